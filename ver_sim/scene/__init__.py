@@ -1,0 +1,1 @@
+"""Readers and writers of the Matterport3D scene formats, and the procedural house generator."""
