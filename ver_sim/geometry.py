@@ -207,7 +207,7 @@ class GridSpec:
 # The VER levels (DESIGN.md): queries 15x15x4 then x2 on every axis; and the paper's 120x120x35.
 VER_LEVELS: tuple[GridSpec, ...] = tuple(GridSpec(shape=(4 * 2**i, 15 * 2**i, 15 * 2**i)) for i in range(4))
 PAPER_GRID = GridSpec(shape=(35, 120, 120))
-DEFAULT_LABEL_GRIDS: tuple[GridSpec, ...] = VER_LEVELS[1:] + (PAPER_GRID,)
+DEFAULT_LABEL_GRIDS: tuple[GridSpec, ...] = VER_LEVELS + (PAPER_GRID,)
 
 
 # --------------------------------------------------------------------------------------------

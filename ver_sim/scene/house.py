@@ -134,8 +134,8 @@ class House:
 # --------------------------------------------------------------------------------------------
 # Reading
 
-# command -> (number of tokens after the command, at least)
-_MIN_TOKENS = {"H": 29, "L": 16, "R": 19, "S": 19, "V": 11, "C": 10, "O": 23, "E": 17}
+# command -> fields after the command that we read (the trailing zeros may be absent)
+_MIN_TOKENS = {"H": 23, "L": 12, "R": 15, "S": 16, "V": 9, "C": 5, "O": 15, "E": 13}
 
 
 def _name(tok: str) -> str:

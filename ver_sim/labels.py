@@ -1,0 +1,278 @@
+"""Ground truth from scene geometry: semantic occupancy, object boxes and room layouts.
+
+The paper's room-object-voxel pipeline (§3.4, "Annotation Generation"), on meshes instead of LiDAR
+points:
+1. One semantic voxel grid per scan (default 0.05 m), built once and cached: the mesh surface is
+   sampled on a regular barycentric lattice finer than half a voxel, and each voxel takes the
+   majority class of its samples.
+2. Amodal objects: every object (classes 6-16) is filled between its lowest and highest surface
+   voxel in each vertical column of its own, so the whole object is occupied, not only its skin.
+3. Surfaces whose category is void/unlabeled take the class of the nearest labelled voxel
+   ("Nearest Neighbors", §3.4).
+4. Per viewpoint and per requested grid (any range and shape, centred on the viewpoint): a cell
+   is occupied if any of its sub-samples of the scan grid is; its class is the majority of the
+   occupied sub-samples. Coarser levels whose shape divides the finest one are pooled from it.
+Boxes: objects of the detection classes in the room holding the viewpoint (occluded ones included,
+"permanence"), or, outside any room, those whose centre lies in the volume; from the `.house`
+oriented box, else the eigenvectors of the object's vertices. Layout: the cuboid of that room.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from . import geometry
+from .categories import EMPTY, IGNORE, NUM_CLASSES, OBJECT_CLASSES, UNLABELED
+from .geometry import GridSpec
+from .scene.scan import Scan
+
+CACHE_VERSION = 1
+
+
+@dataclass
+class SceneGrid:
+    """The semantic voxel grid of a scan: `labels` [Z, Y, X] uint8, voxel centres at lo + (i + 0.5) * res."""
+
+    labels: np.ndarray
+    lo: np.ndarray        # (x, y, z) of the grid's corner
+    res: float
+
+    def lookup(self, points: np.ndarray) -> np.ndarray:
+        """Class at world points [..., 3] (EMPTY outside the grid)."""
+        idx = np.floor((points - self.lo) / self.res).astype(np.int64)
+        nz, ny, nx = self.labels.shape
+        ok = (idx[..., 0] >= 0) & (idx[..., 0] < nx) & (idx[..., 1] >= 0) & (idx[..., 1] < ny) & \
+             (idx[..., 2] >= 0) & (idx[..., 2] < nz)
+        out = np.zeros(points.shape[:-1], dtype=np.uint8)
+        out[ok] = self.labels[idx[ok][:, 2], idx[ok][:, 1], idx[ok][:, 0]]
+        return out
+
+
+def _lattice(n: int) -> np.ndarray:
+    """Barycentric weights [K, 3] of a regular lattice with n steps per edge."""
+    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    m = i + j <= n
+    a, b = i[m] / n, j[m] / n
+    return np.stack([1 - a - b, a, b], 1)
+
+
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points on every triangle, no two lattice neighbours further apart than `spacing`.
+
+    Returns (points [P, 3], face index [P]). Deterministic (no random sampling).
+    """
+    tri = vertices[faces].astype(np.float64)                                 # [F, 3, 3]
+    edge = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=-1), axis=1)
+    steps = np.maximum(1, np.ceil(edge / spacing)).astype(np.int64)
+    pts, fid = [], []
+    for n in np.unique(steps):
+        sel = np.flatnonzero(steps == n)
+        w = _lattice(int(n))                                                  # [K, 3]
+        for chunk in np.array_split(sel, max(1, len(sel) * len(w) // 2_000_000 + 1)):
+            p = np.einsum("kv,fvc->fkc", w, tri[chunk])
+            pts.append(p.reshape(-1, 3))
+            fid.append(np.repeat(chunk, len(w)))
+    return np.concatenate(pts), np.concatenate(fid)
+
+
+def _majority(keys: np.ndarray, values: np.ndarray, n_values: int) -> tuple[np.ndarray, np.ndarray]:
+    """For each distinct key, the most frequent value (ties: the smaller value)."""
+    comb = keys.astype(np.int64) * n_values + values
+    u, cnt = np.unique(comb, return_counts=True)
+    k, v = u // n_values, u % n_values
+    order = np.lexsort((v, -cnt, k))           # per key: highest count first, then smaller value
+    k, v = k[order], v[order]
+    first = np.ones(len(k), dtype=bool)
+    first[1:] = k[1:] != k[:-1]
+    return k[first], v[first]
+
+
+def build_scene_grid(scan: Scan, res: float = 0.05) -> SceneGrid:
+    """Steps 1-3 of the module docstring."""
+    v, f = scan.mesh.vertices, scan.mesh.faces
+    lo_w = v.min(0).astype(np.float64)
+    hi_w = v.max(0).astype(np.float64)
+    # voxel centres on multiples of res: a floor at z = 0 lies on a centre, not on a boundary
+    lo = (np.floor(lo_w / res) - 1.5) * res
+    shape_xyz = np.ceil((hi_w - lo) / res).astype(np.int64) + 2
+    nx, ny, nz = (int(s) for s in shape_xyz)
+    pts, fid = sample_surface(v, f, res / 2)
+    cls = scan.face_classes[fid].astype(np.int64)
+    inst = scan.mesh.segment_id[fid].astype(np.int64)
+    ijk = np.floor((pts - lo) / res).astype(np.int64)
+    flat = (ijk[:, 2] * ny + ijk[:, 1]) * nx + ijk[:, 0]
+    labels = np.zeros(nz * ny * nx, dtype=np.uint8)
+    k, c = _majority(flat, cls, 256)
+    labels[k] = c
+    labels = labels.reshape(nz, ny, nx)
+    # 2. amodal objects: fill each object's own columns between its lowest and highest voxel
+    obj_cls = np.array([o.class_id for o in scan.objects], dtype=np.int64)
+    is_obj = (inst >= 0)
+    is_obj[is_obj] = np.isin(obj_cls[inst[is_obj]], OBJECT_CLASSES)
+    if is_obj.any():
+        ok, oinst = flat[is_obj], inst[is_obj]
+        u = np.unique(oinst * (nz * ny * nx) + ok)
+        oid, vox = u // (nz * ny * nx), u % (nz * ny * nx)
+        col = vox % (ny * nx)
+        z = vox // (ny * nx)
+        key = oid * (ny * nx) + col
+        order = np.argsort(key, kind="stable")
+        key, z, col, oid = key[order], z[order], col[order], oid[order]
+        first = np.r_[True, key[1:] != key[:-1]]
+        starts = np.flatnonzero(first)
+        zmin = np.minimum.reduceat(z, starts)
+        zmax = np.maximum.reduceat(z, starts)
+        ccol, coid = col[starts], oid[starts]
+        flat_lab = labels.reshape(nz, -1)
+        span = zmax - zmin
+        for s in np.unique(span[span > 1]):
+            sel = np.flatnonzero(span == s)
+            zz = zmin[sel, None] + np.arange(1, s)[None]
+            cc = np.repeat(ccol[sel, None], s - 1, axis=1)
+            cur = flat_lab[zz, cc]
+            fill = np.repeat(obj_cls[coid[sel], None], s - 1, axis=1).astype(np.uint8)
+            flat_lab[zz, cc] = np.where(cur == EMPTY, fill, cur)
+    # 3. unlabelled surfaces: the class of the nearest labelled voxel
+    unl = labels == UNLABELED
+    if unl.any():
+        known = (labels != EMPTY) & ~unl
+        if known.any():
+            _, idx = ndimage.distance_transform_edt(~known, return_indices=True)
+            labels[unl] = labels[tuple(i[unl] for i in idx)]
+        else:
+            labels[unl] = IGNORE
+    return SceneGrid(labels, lo, res)
+
+
+@dataclass
+class ViewpointLabels:
+    occupancy: dict[str, np.ndarray]      # grid key ('ZxYxX') -> [Z, Y, X] uint8
+    grids: dict[str, GridSpec]
+    boxes: np.ndarray                     # [K, 7] volume frame
+    box_classes: np.ndarray               # [K] uint8
+    box_instances: np.ndarray             # [K] int32 (.house object index)
+    layout: np.ndarray                    # [7] volume frame (zeros when no room holds the viewpoint)
+    region: int                           # the room holding the viewpoint, -1 none
+
+
+def _reduce_occupied(samples: np.ndarray) -> np.ndarray:
+    """[N, S] classes -> [N]: EMPTY if all empty, else the majority of the non-empty samples."""
+    occ = (samples != EMPTY).any(1)
+    out = np.zeros(len(samples), dtype=np.uint8)
+    if occ.any():
+        s = samples[occ]
+        idx = np.where(s == IGNORE, NUM_CLASSES, s).astype(np.int64)       # IGNORE -> slot 17
+        counts = np.zeros((len(s), NUM_CLASSES + 1), dtype=np.int32)
+        rows = np.repeat(np.arange(len(s)), s.shape[1])
+        np.add.at(counts, (rows, idx.reshape(-1)), 1)
+        counts[:, EMPTY] = 0
+        best = counts.argmax(1)
+        out[occ] = np.where(best == NUM_CLASSES, IGNORE, best).astype(np.uint8)
+    return out
+
+
+def _pool(labels: np.ndarray, f: tuple[int, int, int]) -> np.ndarray:
+    z, y, x = labels.shape
+    a, b, c = f
+    blocks = labels.reshape(z // a, a, y // b, b, x // c, c).transpose(0, 2, 4, 1, 3, 5).reshape(-1, a * b * c)
+    return _reduce_occupied(blocks).reshape(z // a, y // b, x // c)
+
+
+class LabelMaker:
+    """Labels of any viewpoint of a scan; the scan grid is built once (and cached on disk if asked)."""
+
+    def __init__(self, scan: Scan, res: float = 0.05, cache_dir: str | Path | None = None, box_scope: str = "room"):
+        if box_scope not in ("room", "range"):
+            raise ValueError(f"box_scope must be 'room' or 'range', got {box_scope!r}")
+        self.scan, self.res, self.box_scope = scan, res, box_scope
+        self.grid = self._load_or_build(cache_dir)
+
+    def _load_or_build(self, cache_dir) -> SceneGrid:
+        if cache_dir is None:
+            return build_scene_grid(self.scan, self.res)
+        path = Path(cache_dir) / f"{self.scan.id}_grid_{self.res:g}_v{CACHE_VERSION}.npz"
+        if path.exists():
+            try:
+                z = np.load(path)
+                return SceneGrid(z["labels"], z["lo"], float(z["res"]))
+            except Exception:
+                pass        # a damaged cache is rebuilt
+        g = build_scene_grid(self.scan, self.res)
+        from .io import atomic_path
+
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, labels=g.labels, lo=g.lo, res=g.res)
+        return g
+
+    def occupancy(self, centre: np.ndarray, spec: GridSpec) -> np.ndarray:
+        """[Z, Y, X] uint8 for a grid centred on `centre` (world)."""
+        cell = spec.cell_size
+        sub = np.maximum(1, np.round(cell / self.res)).astype(int)          # samples per axis (x, y, z)
+        xs, ys, zs = spec.axis_centres()
+        offs = [(np.arange(n) + 0.5) / n - 0.5 for n in sub]
+        px = (xs[:, None] + offs[0][None] * cell[0]).reshape(-1) + centre[0]
+        py = (ys[:, None] + offs[1][None] * cell[1]).reshape(-1) + centre[1]
+        pz = (zs[:, None] + offs[2][None] * cell[2]).reshape(-1) + centre[2]
+        g = self.grid
+        ix = np.floor((px - g.lo[0]) / g.res).astype(np.int64)
+        iy = np.floor((py - g.lo[1]) / g.res).astype(np.int64)
+        iz = np.floor((pz - g.lo[2]) / g.res).astype(np.int64)
+        nz, ny, nx = g.labels.shape
+        # pad by one empty voxel on every side so out-of-range samples read EMPTY
+        lab = np.pad(g.labels, 1)
+        ix, iy, iz = np.clip(ix + 1, 0, nx + 1), np.clip(iy + 1, 0, ny + 1), np.clip(iz + 1, 0, nz + 1)
+        vals = lab[iz[:, None, None], iy[None, :, None], ix[None, None, :]]   # [Z*sz, Y*sy, X*sx]
+        Z, Y, X = spec.shape
+        vals = vals.reshape(Z, sub[2], Y, sub[1], X, sub[0]).transpose(0, 2, 4, 1, 3, 5).reshape(-1, int(np.prod(sub)))
+        return _reduce_occupied(vals).reshape(Z, Y, X)
+
+    def occupancy_levels(self, centre: np.ndarray, specs: tuple[GridSpec, ...]) -> dict[str, np.ndarray]:
+        """Occupancy of several grids: the finest of each family sampled, coarser ones pooled from it
+        where ranges match and shapes divide (the same rule as sampling, applied to sub-cells)."""
+        out: dict[str, np.ndarray] = {}
+        todo = sorted(specs, key=lambda s: -int(np.prod(s.shape)))
+        done: list[tuple[GridSpec, np.ndarray]] = []
+        for spec in todo:
+            src = next(((s, a) for s, a in done if s.lo == spec.lo and s.hi == spec.hi
+                        and all(n % m == 0 for n, m in zip(s.shape, spec.shape))), None)
+            if src is not None:
+                f = tuple(n // m for n, m in zip(src[0].shape, spec.shape))
+                arr = _pool(src[1], f)
+            else:
+                arr = self.occupancy(centre, spec)
+            done.append((spec, arr))
+            out[spec.key()] = arr
+        return out
+
+    def boxes(self, centre: np.ndarray, region: int, spec: GridSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        objs = [o for o in self.scan.objects if o.class_id in OBJECT_CLASSES]
+        if self.box_scope == "room" and region >= 0:
+            objs = [o for o in objs if o.region == region]
+        rel = [o for o in objs if spec.contains(o.box[:3] - centre)]
+        if not rel:
+            return np.zeros((0, 7)), np.zeros(0, np.uint8), np.zeros(0, np.int32)
+        b = np.stack([o.box for o in rel]).astype(np.float64)
+        b[:, :3] -= centre
+        b[:, 6] = geometry.wrap_angle(b[:, 6])
+        return b, np.array([o.class_id for o in rel], np.uint8), np.array([o.index for o in rel], np.int32)
+
+    def viewpoint(self, vid: str, grids: tuple[GridSpec, ...] = geometry.DEFAULT_LABEL_GRIDS) -> ViewpointLabels:
+        centre = self.scan.viewpoint_position(vid)
+        return self.at(centre, grids)
+
+    def at(self, centre: np.ndarray, grids: tuple[GridSpec, ...] = geometry.DEFAULT_LABEL_GRIDS) -> ViewpointLabels:
+        centre = np.asarray(centre, dtype=np.float64)
+        occ = self.occupancy_levels(centre, grids)
+        region = self.scan.region_of(centre)
+        widest = max(grids, key=lambda s: np.prod(np.array(s.hi) - np.array(s.lo)))
+        boxes, cls, inst = self.boxes(centre, region, widest)
+        if region >= 0:
+            layout = self.scan.regions[region].layout()
+            layout[:3] -= centre
+        else:
+            layout = np.zeros(7)
+        return ViewpointLabels(occ, {g.key(): g for g in grids}, boxes, cls, inst, layout, region)
