@@ -95,12 +95,22 @@ def _sphere(size, n_lat: int = 8, n_lon: int = 12) -> tuple[np.ndarray, np.ndarr
     return np.array(verts), np.array(norms), np.array(faces)
 
 
+def _outward(v: np.ndarray, n: np.ndarray, f: np.ndarray):
+    """Wind every triangle counter-clockwise seen from outside (its normal agrees with its vertices'),
+    so that back-face culling keeps the outside."""
+    g = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    flip = np.einsum("ij,ij->i", g, n[f].sum(1)) < 0
+    f = f.copy()
+    f[flip] = f[flip][:, ::-1]
+    return v, n, f
+
+
 _BUILDERS = {"box": _box, "cylinder": _cylinder, "sphere": _sphere}
 
 
 def part_mesh(part: Part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(vertices [V,3], normals [V,3], faces [F,3]) of a part, in the frame of its centre."""
-    v, n, f = _BUILDERS[part.kind](part.size)
+    v, n, f = _outward(*_BUILDERS[part.kind](part.size))
     c, s = np.cos(part.yaw), np.sin(part.yaw)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return v @ rot.T + np.asarray(part.centre), n @ rot.T, f

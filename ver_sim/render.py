@@ -1,0 +1,266 @@
+"""Off-screen multi-view RGB-D rendering of a scan with SAPIEN 3 (Vulkan; Mesa lavapipe on a CPU).
+
+A render-only SAPIEN scene (`sapien.Scene([RenderSystem()])`, no physics: `build_static` would abort
+at exit, reference/sim_render.md §1.1) with one entity per `.house` object, so the segmentation
+picture's entity channel maps to instance and class. SAPIEN's stock shaders ignore vertex colours
+(§1.2): we copy the installed `default` shader pack to a temporary folder at run time and patch two
+lines so that albedo = base colour x vertex colour. One camera is re-posed for every view.
+
+Conventions (geometry.py): views are indexed `e * n_headings + k`, heading k * 360 / n_headings
+(0 faces +y, clockwise), elevations ascending; with the default rig this is the simulator's 36-view
+viewIndex. Depth is metres along the camera z axis, 0 = no hit.
+"""
+from __future__ import annotations
+
+import atexit
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import geometry
+from .categories import IGNORE, UNLABELED
+from .scene.scan import Scan
+
+
+class RenderDeviceError(RuntimeError):
+    """No Vulkan device: SAPIEN cannot render."""
+
+
+NO_DEVICE_HELP = (
+    "SAPIEN found no Vulkan rendering device. On a machine without a GPU install Mesa's software "
+    "driver lavapipe (24.3 or newer): on Debian 13 `apt-get install mesa-vulkan-drivers`; on Debian 12 "
+    "add the bookworm-backports suite and `apt-get install -t bookworm-backports mesa-vulkan-drivers`. "
+    "`make setup` does this for you."
+)
+
+
+@dataclass(frozen=True)
+class CameraRig:
+    """The views taken at a viewpoint. Angles in degrees; default = the simulator's 36 views."""
+
+    headings: int = 12
+    elevations: tuple[float, ...] = (-30.0, 0.0, 30.0)
+    width: int = 224
+    height: int = 224
+    vfov: float = 60.0
+    near: float = 0.05
+    far: float = 50.0
+
+    def __post_init__(self):
+        if self.headings < 1 or self.width < 1 or self.height < 1 or not 0 < self.vfov < 180:
+            raise ValueError(f"CameraRig: bad values {self}")
+        geometry.view_angles(self.headings, tuple(np.deg2rad(self.elevations)))   # checks ascending
+
+    @property
+    def n_views(self) -> int:
+        return self.headings * len(self.elevations)
+
+    def angles(self) -> tuple[np.ndarray, np.ndarray]:
+        """(headings, elevations) [V] in radians, in view-index order."""
+        return geometry.view_angles(self.headings, tuple(np.deg2rad(self.elevations)))
+
+    @property
+    def intrinsic(self) -> np.ndarray:
+        return geometry.intrinsic_from_vfov(self.width, self.height, np.deg2rad(self.vfov))
+
+
+_SHADER_DIR: Path | None = None
+
+
+def _vertex_colour_shader() -> Path:
+    """A patched copy of the installed SAPIEN `default` shader pack that multiplies albedo by the
+    vertex colour (reference/sim_render.md §1.2). Made once per process, removed at exit."""
+    global _SHADER_DIR
+    if _SHADER_DIR is not None:
+        return _SHADER_DIR
+    import sapien
+
+    src = Path(sapien.__file__).parent / "vulkan_shader" / "default"
+    dst = Path(tempfile.mkdtemp(prefix="ver_sim_shader_")) / "default_vc"
+    shutil.copytree(src, dst)
+    shutil.copytree(src.parent / "common", dst.parent / "common")      # the pack includes ../common/*.glsl
+    atexit.register(shutil.rmtree, dst.parent, ignore_errors=True)
+    vert = (dst / "gbuffer.vert").read_text()
+    frag = (dst / "gbuffer.frag").read_text()
+    anchor_v = "layout(location = 4) out mat3 outTbn;"
+    anchor_f = "layout(location = 4) in mat3 inTbn;"
+    body_f = "    outAlbedo = materialBuffer.baseColor;"
+    if anchor_v not in vert or anchor_f not in frag or body_f not in frag or "void main() {" not in vert:
+        raise RuntimeError(f"the SAPIEN shader in {src} is not the one we know how to patch (sapien 3.0.x expected)")
+    # location 5 of the vertex input is the colour svulkan2 fills from the mesh (1 when absent);
+    # output location 7 is free (the mat3 outTbn takes 4-6).
+    vert = vert.replace(anchor_v, anchor_v + "\nlayout(location = 5) in vec4 color;\nlayout(location = 7) out vec4 outColor;")
+    vert = vert.replace("void main() {", "void main() {\n  outColor = color;", 1)
+    frag = frag.replace(anchor_f, anchor_f + "\nlayout(location = 7) in vec4 inColor;")
+    frag = frag.replace(body_f, "    outAlbedo = materialBuffer.baseColor * inColor;")
+    (dst / "gbuffer.vert").write_text(vert)
+    (dst / "gbuffer.frag").write_text(frag)
+    _SHADER_DIR = dst
+    return dst
+
+
+def _render_ply(m: dict[str, np.ndarray]) -> bytes:
+    """A plain binary PLY (xyz, normal, rgb; triangles) that SAPIEN's assimp loader reads with its
+    vertex colours. (The house-segmentation layout, with its extra face properties, crashes it.)
+
+    assimp skips whitespace after `end_header`, so a body whose first byte is 0x0a (the float 8.49
+    starts so) is read one byte off. A first vertex at x = 1.0 (bytes 00 00 80 3f), used by no face,
+    makes the first byte 0x00.
+    """
+    nv, nf = len(m["vertices"]) + 1, len(m["faces"])
+    head = ("ply\nformat binary_little_endian 1.0\n"
+            f"element vertex {nv}\nproperty float x\nproperty float y\nproperty float z\n"
+            "property float nx\nproperty float ny\nproperty float nz\n"
+            "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+            f"element face {nf}\nproperty list uchar int vertex_indices\nend_header\n")
+    v = np.empty(nv, dtype=[("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 3)])
+    v[0] = ((1.0, 1.0, 1.0), (0.0, 0.0, 1.0), (0, 0, 0))
+    v["p"][1:], v["n"][1:], v["c"][1:] = m["vertices"], m["normals"], m["colors"]
+    f = np.empty(nf, dtype=[("k", "u1"), ("i", "<i4", 3)])
+    f["k"], f["i"] = 3, m["faces"] + 1
+    return head.encode("ascii") + v.tobytes() + f.tobytes()
+
+
+def _sapien_pose(c2w_cv: np.ndarray):
+    """SAPIEN camera entity pose (ROS axes: x forward, y left, z up) of an OpenCV camera -> world."""
+    import sapien
+
+    r_cv = c2w_cv[:3, :3]
+    r = np.stack([r_cv[:, 2], -r_cv[:, 0], -r_cv[:, 1]], axis=1)
+    return sapien.Pose(c2w_cv[:3, 3].astype(np.float32), _quat_wxyz(r))
+
+
+def _quat_wxyz(r: np.ndarray) -> np.ndarray:
+    t = np.trace(r)
+    if t > 0:
+        s = np.sqrt(t + 1.0) * 2
+        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+    else:
+        i = int(np.argmax(np.diag(r)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = np.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k]) * 2
+        q = np.zeros(4)
+        q[0] = (r[k, j] - r[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (r[j, i] + r[i, j]) / s
+        q[1 + k] = (r[k, i] + r[i, k]) / s
+    q = np.asarray(q, dtype=np.float64)
+    return (q / np.linalg.norm(q)).astype(np.float32)
+
+
+class Renderer:
+    """Renders the views of a rig at any viewpoint of a scan."""
+
+    def __init__(self, scan: Scan, rig: CameraRig = CameraRig(), ambient: float = 0.3):
+        import sapien
+
+        self.scan, self.rig = scan, rig
+        try:
+            sapien.render.set_camera_shader_dir(str(_vertex_colour_shader()))
+            self.scene = sapien.Scene([sapien.render.RenderSystem()])
+        except RuntimeError as e:
+            if "device" in str(e).lower():
+                raise RenderDeviceError(f"{NO_DEVICE_HELP} (SAPIEN said: {e})") from None
+            raise
+        self._tmp = Path(tempfile.mkdtemp(prefix=f"ver_sim_{scan.id}_"))
+        self._build(ambient)
+        self.camera = self.scene.add_camera("rig", rig.width, rig.height, float(np.deg2rad(rig.vfov)), rig.near, rig.far)
+        self.scene.add_entity(self.camera.entity) if self.camera.entity.scene is None else None
+
+    # ---- scene ------------------------------------------------------------------------
+    def _build(self, ambient: float) -> None:
+        import sapien
+
+        scan = self.scan
+        self.scene.set_ambient_light([ambient] * 3)
+        self.scene.add_directional_light([0.3, 0.2, -1.0], [0.55, 0.55, 0.52], shadow=False)
+        self.scene.add_directional_light([-0.4, -0.3, -0.6], [0.2, 0.2, 0.22], shadow=False)
+        for r in scan.regions:
+            top = r.floor_z + (r.height if r.height > 0 else 2.5)
+            c = r.layout()[:2]
+            self.scene.add_point_light([float(c[0]), float(c[1]), float(top - 0.3)], [1.2, 1.15, 1.05], shadow=False)
+        obj_cls = np.array([o.class_id for o in scan.objects], dtype=np.uint8)
+        # entity per_scene_id -> instance / class (lights take ids too, so we keep our own map)
+        max_id = 0
+        entries = []
+        white = sapien.render.RenderMaterial(base_color=[1.0, 1.0, 1.0, 1.0], roughness=0.9, specular=0.1)
+        for inst, m in scan.object_meshes().items():
+            path = self._tmp / f"obj_{inst + 1}.ply"
+            path.write_bytes(_render_ply(m))
+            body = sapien.render.RenderBodyComponent()
+            body.attach(sapien.render.RenderShapeTriangleMesh(str(path), [1.0, 1.0, 1.0], white))
+            e = sapien.Entity()
+            e.name = f"object_{inst}"
+            e.add_component(body)
+            self.scene.add_entity(e)
+            entries.append((e.per_scene_id, inst))
+            max_id = max(max_id, e.per_scene_id)
+        self._inst_lut = np.full(max_id + 2, -1, dtype=np.int32)
+        for eid, inst in entries:
+            self._inst_lut[eid] = inst
+        self._cls_of_inst = np.append(obj_cls, np.uint8(IGNORE))      # index -1 -> IGNORE
+        self._cls_of_inst = np.where(self._cls_of_inst == UNLABELED, IGNORE, self._cls_of_inst).astype(np.uint8)
+
+    # ---- pictures ---------------------------------------------------------------------
+    def camera_matrices(self, position: np.ndarray) -> dict[str, np.ndarray]:
+        heads, elevs = self.rig.angles()
+        return geometry.camera_matrices(np.asarray(position, np.float64), heads, elevs, self.rig.intrinsic)
+
+    def render(self, viewpoint: str | np.ndarray, heading_offset: float = 0.0) -> dict[str, np.ndarray]:
+        """All views at a viewpoint id (or a world position [3]).
+
+        Returns rgb uint8 [V,H,W,3], depth float32 [V,H,W] (0 = no hit), semantic uint8 [V,H,W]
+        (our classes, 0 where nothing was hit), instance int32 [V,H,W] (.house object index, -1 where
+        nothing was hit), intrinsic_cv [V,3,3], extrinsic_cv [V,3,4], cam2world_gl [V,4,4].
+        """
+        pos = self.scan.viewpoint_position(viewpoint) if isinstance(viewpoint, str) else np.asarray(viewpoint, np.float64)
+        heads, elevs = self.rig.angles()
+        heads = heads + heading_offset
+        mats = geometry.camera_matrices(pos, heads, elevs, self.rig.intrinsic)
+        v, h, w = len(heads), self.rig.height, self.rig.width
+        rgb = np.zeros((v, h, w, 3), np.uint8)
+        depth = np.zeros((v, h, w), np.float32)
+        inst = np.full((v, h, w), -1, np.int32)
+        for i in range(v):
+            c2w = mats["cam2world_gl"][i] @ np.diag([1.0, -1.0, -1.0, 1.0])
+            self.camera.entity.set_pose(_sapien_pose(c2w))
+            self.scene.update_render()           # a re-posed camera needs it (sim_render.md §1.4)
+            self.camera.take_picture()
+            col = self.camera.get_picture("Color")
+            p = self.camera.get_picture("Position")
+            seg = self.camera.get_picture("Segmentation")
+            rgb[i] = np.clip(col[..., :3] * 255 + 0.5, 0, 255).astype(np.uint8)
+            hit = p[..., 3] < 1.0
+            depth[i] = np.where(hit, -p[..., 2], 0.0)
+            ids = seg[..., 1].astype(np.int64)
+            ids = np.where(ids < len(self._inst_lut), ids, len(self._inst_lut) - 1)
+            inst[i] = np.where(ids > 0, self._inst_lut[ids], -1)
+        semantic = np.where(inst >= 0, self._cls_of_inst[inst], 0).astype(np.uint8)
+        semantic[(inst < 0) & (depth > 0)] = IGNORE
+        return {"rgb": rgb, "depth": depth, "semantic": semantic, "instance": inst, **mats}
+
+    def sapien_camera_matrices(self) -> dict[str, np.ndarray]:
+        """SAPIEN's own matrices of the camera as last posed (for checking our conventions)."""
+        return {"intrinsic_cv": self.camera.get_intrinsic_matrix(), "extrinsic_cv": self.camera.get_extrinsic_matrix(),
+                "cam2world_gl": self.camera.get_model_matrix()}
+
+    def close(self) -> None:
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def panorama(views: np.ndarray, rig: CameraRig, elevation_row: int | None = None) -> np.ndarray:
+    """Tile views [V,H,W,(3)] into rows of elevations (top row = highest) and columns of headings."""
+    n_e = len(rig.elevations)
+    rows = []
+    for e in reversed(range(n_e)) if elevation_row is None else [elevation_row]:
+        rows.append(np.concatenate([views[e * rig.headings + k] for k in range(rig.headings)], axis=1))
+    return np.concatenate(rows, axis=0)
