@@ -14,8 +14,19 @@ have_pkg() { dpkg-query -W -f='${Status}' "$1" 2>/dev/null | grep -q "install ok
 
 # --- Vulkan: a real device or Mesa's lavapipe -------------------------------------------------
 vulkan_ok() {
-  # A GPU driver registers an ICD json; lavapipe registers lvp_icd*.json.
-  ls /usr/share/vulkan/icd.d/*.json /etc/vulkan/icd.d/*.json /usr/local/nvidia/share/vulkan/icd.d/*.json >/dev/null 2>&1
+  # A GPU driver registers an ICD json (nvidia_icd.json, ...); Mesa's lavapipe registers lvp_icd*.json,
+  # and Debian 12's own Mesa (22.3) is too old for SAPIEN: its lavapipe counts only from 24.3 on.
+  local d f
+  for d in /etc/vulkan/icd.d /usr/share/vulkan/icd.d /usr/local/nvidia/share/vulkan/icd.d; do
+    for f in "$d"/*.json; do
+      [ -e "$f" ] || continue
+      case "$(basename "$f")" in
+        lvp_icd*) dpkg --compare-versions "$(dpkg-query -W -f='${Version}' mesa-vulkan-drivers 2>/dev/null || echo 0)" ge 24.3 && return 0 ;;
+        nvidia*|amd*|radeon*|intel*) [ -e /dev/dri ] || [ -e /dev/nvidia0 ] && return 0 ;;
+      esac
+    done
+  done
+  return 1
 }
 if ! vulkan_ok; then
   if [ -f /etc/debian_version ]; then

@@ -21,6 +21,7 @@ NUM_CLASSES = len(CLASS_NAMES)          # 17 including empty
 STUFF_CLASSES = tuple(range(1, 6))
 OBJECT_CLASSES = tuple(range(6, 17))    # the detection classes
 CLASS_ID = {name: i for i, name in enumerate(CLASS_NAMES)}
+WALL_ID, FLOOR_ID, CEILING_ID = CLASS_ID["wall"], CLASS_ID["floor"], CLASS_ID["ceiling"]
 
 # mpcat40 index -> name (metadata/mpcat40.tsv).
 MPCAT40_NAMES: tuple[str, ...] = (

@@ -320,9 +320,15 @@ def box3d_iou(a: np.ndarray, b: np.ndarray, generalized: bool = False) -> np.nda
     vol_a = a[:, 3] * a[:, 4] * a[:, 5]
     vol_b = b[:, 3] * b[:, 4] * b[:, 5]
     out = np.zeros((len(a), len(b)))
+    # only pairs whose bounding circles and z ranges meet can overlap (GIoU needs every pair)
+    ra, rb = np.hypot(a[:, 3], a[:, 4]) / 2, np.hypot(b[:, 3], b[:, 4]) / 2
+    near = (np.linalg.norm(a[:, None, :2] - b[None, :, :2], axis=-1) < ra[:, None] + rb[None]) & \
+           (np.abs(a[:, None, 2] - b[None, :, 2]) < (a[:, None, 5] + b[None, :, 5]) / 2)
     for i in range(len(a)):
         za = (a[i, 2] - a[i, 5] / 2, a[i, 2] + a[i, 5] / 2)
         for j in range(len(b)):
+            if not generalized and not near[i, j]:
+                continue
             zb = (b[j, 2] - b[j, 5] / 2, b[j, 2] + b[j, 5] / 2)
             dz = max(0.0, min(za[1], zb[1]) - max(za[0], zb[0]))
             inter = _polygon_area(_clip_polygon(ca[i], cb[j])) * dz if dz > 0 else 0.0

@@ -25,7 +25,6 @@ from .primitives import Part, part_area, part_mesh
 AGENT_RADIUS = 0.3
 MAX_EDGE = 3.5
 MAP_RES = 0.05
-DETOUR = 1.02
 # Our category_mapping.tsv: raw category name -> mapping index (stable; real scans use theirs).
 CATEGORY_MAPPING = {name: i + 1 for i, name in enumerate((
     "wall", "floor", "ceiling", "door", "window", "chair", "table", "sofa", "bed", "cabinet", "plant",
@@ -316,17 +315,33 @@ def _viewpoints(rng, plan: Plan, maps: _Maps, spacing: float) -> tuple[np.ndarra
     main = {int(lab[i, j]) for i, j in door_ij} - {0}
     ok = ok & np.isin(lab, list(main))
     centres = maps.cell_centres()
+    # Poisson-disc sampling on the map: a taken point blocks the cells within `spacing` of it
+    blocked = np.zeros(maps.shape, dtype=bool)
+    rad = int(np.ceil(spacing / MAP_RES))
+    di, dj = np.meshgrid(np.arange(-rad, rad + 1), np.arange(-rad, rad + 1), indexing="ij")
+    disc = (di * MAP_RES) ** 2 + (dj * MAP_RES) ** 2 < spacing ** 2
+
+    def block(p):
+        i, j = np.floor((p - maps.lo) / MAP_RES).astype(int)
+        i0, j0 = max(i - rad, 0), max(j - rad, 0)
+        i1, j1 = min(i + rad + 1, maps.shape[0]), min(j + rad + 1, maps.shape[1])
+        blocked[i0:i1, j0:j1] |= disc[i0 - (i - rad):i1 - (i - rad), j0 - (j - rad):j1 - (j - rad)]
+
+    for p in pts:
+        block(p)
     for r in plan.rooms:
         m = ok & (centres[..., 0] > r.x0) & (centres[..., 0] < r.x1) & (centres[..., 1] > r.y0) & (centres[..., 1] < r.y1)
-        cand = centres[m]
-        if len(cand) == 0:
+        cells = np.argwhere(m)
+        if len(cells) == 0:
             raise _Retry(f"room {r.index} has no free space")
-        rng.shuffle(cand)
+        rng.shuffle(cells)
         took = 0
-        for c in cand:
-            if all(np.hypot(*(c - q)) >= spacing for q in pts):
+        for i, j in cells:
+            if not blocked[i, j]:
+                c = centres[i, j]
                 pts.append(c)
                 rooms.append(r.index)
+                block(c)
                 took += 1
         if took == 0:                          # at least one per room: the most open cell
             best = centres[m][np.argmax(maps.clearance[m])]
@@ -345,21 +360,9 @@ def _edges(maps: _Maps, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         for j in range(i + 1, n):
             if maps.sample(maps.sight_free, xy[i], xy[j]).all():
                 visible[i, j] = visible[j, i] = True
-            if d[i, j] <= MAX_EDGE and maps.sample(walk, xy[i], xy[j]).all():
+            if d[i, j] <= MAX_EDGE - 0.03 and maps.sample(walk, xy[i], xy[j]).all():   # 3D: z differs by 2 cm at most
                 base[i, j] = base[j, i] = True
-    # Prune over the walkable graph: drop (i, j) when a k with both edges walkable lies almost on the
-    # way (a detour of under 15%). It keeps the graph connected (the detour exists and its edges are
-    # shorter, so by induction they survive or have detours of their own) and brings the mean degree
-    # near the real graphs' 4.
-    keep = base.copy()
-    for i in range(n):
-        for j in range(i + 1, n):
-            if not base[i, j]:
-                continue
-            ks = np.flatnonzero(base[i] & base[j])
-            if np.any(d[i, ks] + d[ks, j] < DETOUR * d[i, j]):
-                keep[i, j] = keep[j, i] = False
-    return keep, visible
+    return base, visible
 
 
 def _components(adj: np.ndarray) -> np.ndarray:
@@ -368,12 +371,12 @@ def _components(adj: np.ndarray) -> np.ndarray:
     return connected_components(adj, directed=False)[1]
 
 
-def _grid_path(walk: np.ndarray, a: tuple[int, int], goal: np.ndarray) -> list[tuple[int, int]] | None:
-    """Breadth-first path on the walkable grid from cell `a` to any cell where `goal` is True."""
+def _grid_path(walk: np.ndarray, starts: list[tuple[int, int]], goal: np.ndarray) -> list[tuple[int, int]] | None:
+    """Breadth-first path on the walkable grid from the nearest of `starts` to any cell where `goal` is True."""
     from collections import deque
 
-    prev = {a: None}
-    q = deque([a])
+    prev = {a: None for a in starts}
+    q = deque(starts)
     nx_, ny_ = walk.shape
     while q:
         c = q.popleft()
@@ -406,20 +409,52 @@ def _bridge(plan: Plan, maps: "_Maps", xy: np.ndarray, rooms: list[int], adj: np
         for k, c in enumerate(ij):
             if comp[k] != 0:
                 goal[c] = True
-        start = ij[int(np.flatnonzero(comp == 0)[0])]
-        path = _grid_path(walk, start, goal)
+        starts = [ij[k] for k in np.flatnonzero(comp == 0)]
+        # route with 5 cm to spare (a doorway's centre has 10), so lines between waypoints clear corners
+        roomy = maps.clearance > AGENT_RADIUS + 0.05
+        for c in starts:
+            roomy[c] = True
+        path = _grid_path(roomy | goal, starts, goal)
+        if path is None:
+            path = _grid_path(walk, starts, goal)
         if path is None:
             break
         centres = [np.array(c) * MAP_RES + maps.lo + MAP_RES / 2 for c in path]
-        last = pts[int(np.flatnonzero(comp == 0)[0])]
-        for k in range(1, len(centres)):
-            seg_ok = maps.sample(walk, last, centres[k]).all() and np.linalg.norm(centres[k] - last) <= 2.0
-            if not seg_ok:
-                last = centres[k - 1]
-                pts.append(last)
-                rooms.append(next((r.index for r in plan.rooms if r.x0 < last[0] < r.x1 and r.y0 < last[1] < r.y1), -1))
+        last = pts[[k for k in np.flatnonzero(comp == 0) if ij[k] == path[0]][0]]
+        end = pts[[k for k, c in enumerate(ij) if c == path[-1]][0]]
+        # string pulling: hop to the farthest path cell within 2 m that a straight walkable line reaches
+        k = 0
+        while not (np.linalg.norm(end - last) <= 2.0 and maps.sample(walk, last, end).all()):
+            ahead = [m for m in range(k + 1, len(centres)) if np.linalg.norm(centres[m] - last) <= 2.0]
+            reach = [m for m in ahead if maps.sample(walk, last, centres[m]).all()]
+            if not reach:
+                break
+            k = max(reach)
+            last = centres[k]
+            pts.append(last)
+            rooms.append(next((r.index for r in plan.rooms if r.x0 < last[0] < r.x1 and r.y0 < last[1] < r.y1), -1))
         adj, _ = _edges(maps, np.array(pts))
     return np.array(pts), rooms
+
+
+def _thin(plan, maps, xy, rooms, unob, vis, n_fixed: int, min_gap: float = 1.0):
+    """Drop viewpoints closer than `min_gap` to another (bridging can leave such pairs) wherever the
+    graph stays connected and every room keeps a viewpoint. The first `n_fixed` (doorways) stay."""
+    xy, rooms = np.array(xy), list(rooms)
+    while True:
+        d = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(len(xy)) * 1e9
+        close = [int(k) for k in np.argsort(d.min(1)) if d[k].min() < min_gap and k >= n_fixed]
+        for k in close:
+            keep = np.r_[0:k, k + 1:len(xy)]
+            if rooms[k] >= 0 and rooms.count(rooms[k]) == 1:
+                continue
+            sub_u, sub_v = unob[np.ix_(keep, keep)], vis[np.ix_(keep, keep)]
+            if _connected(sub_u):
+                xy, unob, vis = xy[keep], sub_u, sub_v
+                rooms = [rooms[i] for i in keep]
+                break
+        else:
+            return xy, rooms, unob, vis
 
 
 class _Retry(Exception):
@@ -457,7 +492,7 @@ def generate_house(seed: int, index: int = 0, max_tries: int = 30) -> Procedural
         cam_z = float(np.round(rng.uniform(1.42, 1.5), 3))
         maps = _Maps(plan, objects, cam_z)
         try:
-            for spacing in (1.8, 1.65, 1.5, 2.1, 2.4):
+            for spacing in (1.5, 1.65, 1.8, 2.1, 2.4):
                 xy, vrooms = _viewpoints(rng, plan, maps, spacing)
                 if 20 <= len(xy) <= 60:
                     break
@@ -470,6 +505,8 @@ def generate_house(seed: int, index: int = 0, max_tries: int = 30) -> Procedural
         if not _connected(unob):
             xy, vrooms = _bridge(plan, maps, xy, vrooms, unob)
             unob, vis = _edges(maps, xy)
+        if _connected(unob):
+            xy, vrooms, unob, vis = _thin(plan, maps, xy, vrooms, unob, vis, n_fixed=len(plan.doors()))
         if not _connected(unob) or not 20 <= len(xy) <= 60:
             last = "navigation graph not connected"
             continue

@@ -1,0 +1,26 @@
+# VER-Sim: `make demo` runs the main job on procedural houses, `make test` runs the tests.
+# Both install what they need first (make setup is idempotent: a second run takes seconds).
+VENV ?= .venv
+PY := $(VENV)/bin/python
+OUT ?= out
+
+.PHONY: setup demo test test-slow bench clean
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	$(PY) scripts/demo.py --out $(OUT)/demo
+
+test: setup
+	$(PY) -m pytest -q
+
+test-slow: setup
+	$(PY) -m pytest -q -m slow
+
+bench: setup
+	$(PY) benchmarks/bench_labels.py
+	$(PY) benchmarks/bench_procedural.py
+
+clean:
+	rm -rf $(OUT) .pytest_cache

@@ -1,0 +1,50 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_MP3D = REPO.parent / "shared" / "data" / "mp3d"
+
+
+@pytest.fixture(scope="session")
+def mp3d_sample() -> Path:
+    """The real Matterport3D connectivity graphs and R2R episodes of ../shared/data/mp3d."""
+    if not (SHARED_MP3D / "connectivity").is_dir():
+        pytest.skip(f"the real Matterport3D sample is absent: expected {SHARED_MP3D} (shared/data/mp3d beside the repo)")
+    return SHARED_MP3D
+
+
+@pytest.fixture(scope="session")
+def houses():
+    """Three procedural houses of seed 0 (in memory)."""
+    from ver_sim.scene.procedural import generate_house
+
+    return [generate_house(0, i) for i in range(3)]
+
+
+@pytest.fixture(scope="session")
+def scenes_dir(tmp_path_factory, houses) -> Path:
+    """Those houses written in the real Matterport3D layout."""
+    from ver_sim.scene.procedural import update_scans_txt, write_house_files
+
+    root = tmp_path_factory.mktemp("scenes")
+    for h in houses:
+        write_house_files(h, root)
+    update_scans_txt(root, [h.scan for h in houses])
+    return root
+
+
+@pytest.fixture(scope="session")
+def scan(scenes_dir, houses):
+    from ver_sim.scene.scan import Scan
+
+    return Scan.load(scenes_dir, houses[0].scan)
+
+
+@pytest.fixture(scope="session")
+def label_maker(scan):
+    from ver_sim.labels import LabelMaker
+
+    return LabelMaker(scan)

@@ -1,0 +1,71 @@
+"""Pictures for people: a top-down map of a scan with its navigation graph, label slices."""
+from __future__ import annotations
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+from .categories import CEILING_ID, CLASS_COLORS, EMPTY
+from .labels import SceneGrid
+from .scene.scan import Scan
+
+
+def topdown_classes(grid: SceneGrid, z_max: float) -> np.ndarray:
+    """[Y, X] class of the highest occupied voxel below `z_max` (world z) in each column."""
+    lab = grid.labels
+    nz = lab.shape[0]
+    top = int(np.clip(np.floor((z_max - grid.lo[2]) / grid.res), 0, nz))
+    sub = lab[:top]
+    occ = (sub != EMPTY) & (sub != CEILING_ID)
+    idx = np.where(occ.any(0), top - 1 - np.argmax(occ[::-1], axis=0), -1)
+    out = np.zeros(lab.shape[1:], dtype=np.uint8)
+    ok = idx >= 0
+    yy, xx = np.nonzero(ok)
+    out[yy, xx] = sub[idx[ok], yy, xx]
+    return out
+
+
+def topdown_map(scan: Scan, grid: SceneGrid, scale: int = 4, paths: list[tuple[list[str], tuple[int, int, int]]] = ()) -> Image.Image:
+    """Class colours seen from above (ceilings removed), the graph's edges and viewpoints, and paths
+    drawn over it (each a list of viewpoint ids and a colour). North (+y) is up."""
+    z_max = min(r.floor_z + (r.height if r.height > 0 else 2.5) for r in scan.regions) - 0.05 if scan.regions else 2.5
+    cls = topdown_classes(grid, z_max)
+    rgb = CLASS_COLORS[cls]
+    rgb[cls == EMPTY] = (255, 255, 255)
+    img = Image.fromarray(np.kron(rgb[::-1], np.ones((scale, scale, 1), dtype=np.uint8)))
+    draw = ImageDraw.Draw(img)
+    ny = cls.shape[0]
+
+    def px(p):
+        x = (p[0] - grid.lo[0]) / grid.res * scale
+        y = (ny - (p[1] - grid.lo[1]) / grid.res) * scale
+        return float(x), float(y)
+
+    g = scan.graph.graph
+    for u, v in g.edges:
+        draw.line([px(g.nodes[u]["position"]), px(g.nodes[v]["position"])], fill=(60, 60, 60), width=max(1, scale // 2))
+    for path, colour in paths:
+        pts = [px(g.nodes[v]["position"]) for v in path]
+        if len(pts) > 1:
+            draw.line(pts, fill=colour, width=max(2, scale))
+    r = max(2, scale)
+    for n in g.nodes:
+        x, y = px(g.nodes[n]["position"])
+        draw.ellipse([x - r, y - r, x + r, y + r], fill=(20, 20, 20))
+    for path, colour in paths:
+        if path:
+            x, y = px(g.nodes[path[0]]["position"])
+            draw.rectangle([x - 2 * r, y - 2 * r, x + 2 * r, y + 2 * r], outline=colour, width=2)
+            x, y = px(g.nodes[path[-1]]["position"])
+            draw.ellipse([x - 2 * r, y - 2 * r, x + 2 * r, y + 2 * r], outline=colour, width=2)
+    return img
+
+
+def occupancy_slices(occ: np.ndarray, n: int = 4) -> Image.Image:
+    """n horizontal slices [Y, X] of an occupancy grid [Z, Y, X] side by side (low to high)."""
+    zs = np.linspace(0, occ.shape[0] - 1, n).round().astype(int)
+    tiles = []
+    for z in zs:
+        rgb = CLASS_COLORS[occ[z]][::-1].copy()
+        rgb[occ[z][::-1] == EMPTY] = 255
+        tiles.append(np.pad(rgb, ((2, 2), (2, 2), (0, 0))))
+    return Image.fromarray(np.concatenate(tiles, axis=1))
