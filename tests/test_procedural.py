@@ -93,10 +93,10 @@ def test_navigation_graphs_are_connected_and_sized_like_the_real_ones(twenty):
         assert max(g.graph.edges[e]["weight"] for e in g.graph.edges) <= 3.5 + 1e-6
         assert np.array_equal(conn.unobstructed, conn.unobstructed.T) and not conn.unobstructed.diagonal().any()
         degrees.append(g.mean_degree())
-        # nearest neighbours 1.5 to 2.5 m apart for most viewpoints
+        # viewpoints about 1.5 m apart (Poisson-disc); bridging waypoints may come closer, rarely
         p = conn.positions
-        d = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(len(p)) * 99
-        assert np.median(d.min(1)) >= 1.5 and np.median(d.min(1)) <= 2.5
+        nn = (np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(len(p)) * 99).min(1)
+        assert 1.45 <= np.median(nn) <= 2.5 and np.mean(nn < 1.0) < 0.25, h.scan
     assert 2.8 <= np.mean(degrees) <= 5.0      # real graphs: 4.06 (reference/vln_formats.md §2.1)
 
 
