@@ -165,20 +165,31 @@ def _reduce_occupied(samples: np.ndarray) -> np.ndarray:
     if occ.any():
         s = samples[occ]
         idx = np.where(s == IGNORE, NUM_CLASSES, s).astype(np.int64)       # IGNORE -> slot 17
-        counts = np.zeros((len(s), NUM_CLASSES + 1), dtype=np.int32)
-        rows = np.repeat(np.arange(len(s)), s.shape[1])
-        np.add.at(counts, (rows, idx.reshape(-1)), 1)
+        rows = np.repeat(np.arange(len(s)) * (NUM_CLASSES + 1), s.shape[1])
+        counts = np.bincount(rows + idx.reshape(-1), minlength=len(s) * (NUM_CLASSES + 1)).reshape(len(s), -1)
         counts[:, EMPTY] = 0
         best = counts.argmax(1)
         out[occ] = np.where(best == NUM_CLASSES, IGNORE, best).astype(np.uint8)
     return out
 
 
-def _pool(labels: np.ndarray, f: tuple[int, int, int]) -> np.ndarray:
-    z, y, x = labels.shape
+def _reduce_blocks(vals: np.ndarray, f: tuple[int, int, int]) -> np.ndarray:
+    """[Z*a, Y*b, X*c] samples -> [Z, Y, X] by the rule of _reduce_occupied over each a x b x c block.
+    Only the occupied blocks are gathered (most of a volume is empty)."""
     a, b, c = f
-    blocks = labels.reshape(z // a, a, y // b, b, x // c, c).transpose(0, 2, 4, 1, 3, 5).reshape(-1, a * b * c)
-    return _reduce_occupied(blocks).reshape(z // a, y // b, x // c)
+    Z, Y, X = vals.shape[0] // a, vals.shape[1] // b, vals.shape[2] // c
+    v6 = vals.reshape(Z, a, Y, b, X, c)
+    occ = (v6 != EMPTY).any(axis=(1, 3, 5))
+    out = np.zeros((Z, Y, X), dtype=np.uint8)
+    zi, yi, xi = np.nonzero(occ)
+    if len(zi):
+        blocks = v6[zi, :, yi, :, xi, :].reshape(len(zi), a * b * c)
+        out[zi, yi, xi] = _reduce_occupied(blocks)
+    return out
+
+
+def _pool(labels: np.ndarray, f: tuple[int, int, int]) -> np.ndarray:
+    return _reduce_blocks(labels, f)
 
 
 class LabelMaker:
@@ -189,6 +200,7 @@ class LabelMaker:
             raise ValueError(f"box_scope must be 'room' or 'range', got {box_scope!r}")
         self.scan, self.res, self.box_scope = scan, res, box_scope
         self.grid = self._load_or_build(cache_dir)
+        self._padded = np.pad(self.grid.labels, 1)
 
     def _load_or_build(self, cache_dir) -> SceneGrid:
         if cache_dir is None:
@@ -222,13 +234,10 @@ class LabelMaker:
         iy = np.floor((py - g.lo[1]) / g.res).astype(np.int64)
         iz = np.floor((pz - g.lo[2]) / g.res).astype(np.int64)
         nz, ny, nx = g.labels.shape
-        # pad by one empty voxel on every side so out-of-range samples read EMPTY
-        lab = np.pad(g.labels, 1)
+        lab = self._padded          # one empty voxel on every side: out-of-range samples read EMPTY
         ix, iy, iz = np.clip(ix + 1, 0, nx + 1), np.clip(iy + 1, 0, ny + 1), np.clip(iz + 1, 0, nz + 1)
         vals = lab[iz[:, None, None], iy[None, :, None], ix[None, None, :]]   # [Z*sz, Y*sy, X*sx]
-        Z, Y, X = spec.shape
-        vals = vals.reshape(Z, sub[2], Y, sub[1], X, sub[0]).transpose(0, 2, 4, 1, 3, 5).reshape(-1, int(np.prod(sub)))
-        return _reduce_occupied(vals).reshape(Z, Y, X)
+        return _reduce_blocks(vals, (int(sub[2]), int(sub[1]), int(sub[0])))
 
     def occupancy_levels(self, centre: np.ndarray, specs: tuple[GridSpec, ...]) -> dict[str, np.ndarray]:
         """Occupancy of several grids: the finest of each family sampled, coarser ones pooled from it
