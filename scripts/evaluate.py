@@ -1,0 +1,81 @@
+"""Closed-loop evaluation of an agent on a split, or scoring of a results file.
+
+Run agents (writes <agent>_trajectories.json, <agent>_metrics.json, <agent>_metrics.md and metrics.md):
+    python scripts/evaluate.py --data DIR --dataset r2r --split val_unseen --agent random shortest --out OUT
+
+Score any results file in the R2R results format, with no meshes at all (real R2R data too):
+    python scripts/evaluate.py --dataset r2r --episodes R2R_val_unseen.json --connectivity CONN_DIR \
+        --trajectories results.json --out OUT
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ver_sim.episodes import load_bboxes, load_r2r, load_reverie, load_split
+from ver_sim.evaluation import (RandomAgent, ShortestPathAgent, load_results, markdown_table, run_closed_loop,
+                                score_results, write_outputs)
+from ver_sim.graph import NavGraph
+from ver_sim.io import atomic_write_text
+from ver_sim.scene.errors import SceneFormatError
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--dataset", default="r2r", choices=["r2r", "reverie", "r4r"])
+    ap.add_argument("--out", required=True, help="folder for the trajectories, metrics JSON and markdown table")
+    ap.add_argument("--data", help="benchmark root (v1/scans, connectivity, R2R/...): closed-loop mode")
+    ap.add_argument("--split", default="val_unseen")
+    ap.add_argument("--agent", nargs="+", default=["random", "shortest"], choices=["random", "shortest"])
+    ap.add_argument("--limit", type=int, help="the first N episodes only")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--trajectories", help="a results file to score (scoring mode)")
+    ap.add_argument("--episodes", help="the episodes file the results were made for (scoring mode)")
+    ap.add_argument("--connectivity", help="the connectivity folder (scoring mode)")
+    ap.add_argument("--bboxes", help="REVERIE BBoxes.json or BBox folder (scoring mode, REVERIE)")
+    args = ap.parse_args(argv)
+    try:
+        return _run(args)
+    except SceneFormatError as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _run(args) -> dict:
+    out = Path(args.out)
+    if args.trajectories:
+        if not (args.episodes and args.connectivity):
+            raise SystemExit("scoring mode needs --episodes and --connectivity")
+        eps = load_reverie(args.episodes) if args.dataset == "reverie" else load_r2r(args.episodes)
+        graphs = {s: NavGraph.from_file(Path(args.connectivity) / f"{s}_connectivity.json", s) for s in {e.scan for e in eps}}
+        bboxes = load_bboxes(args.bboxes) if args.bboxes else None
+        results = load_results(args.trajectories)
+        scores = score_results(results, eps, graphs, args.dataset, bboxes, source=args.trajectories)
+        name = Path(args.trajectories).stem
+        write_outputs(out, name, results, scores, args.dataset)
+        print(markdown_table({name: scores["summary"]}, args.dataset))
+        return {name: scores}
+    if not args.data:
+        raise SystemExit("give --data (closed-loop mode) or --trajectories (scoring mode)")
+    from ver_sim.env import VLNEnv
+
+    env = VLNEnv(args.data, args.dataset, args.split, obs_mode="graph")
+    eps = load_split(args.data, args.dataset, args.split)
+    bboxes = env.bboxes
+    rows, all_scores = {}, {}
+    for name in args.agent:
+        agent = RandomAgent(args.seed) if name == "random" else ShortestPathAgent(env)
+        results = run_closed_loop(env, agent, args.limit, desc=f"{name} on {args.split}")
+        scores = score_results(results, eps, env._graphs, args.dataset, bboxes)
+        write_outputs(out, name, results, scores, args.dataset)
+        rows[name] = scores["summary"]
+        all_scores[name] = scores
+    table = markdown_table(rows, args.dataset)
+    atomic_write_text(out / "metrics.md", table)
+    print(table)
+    return all_scores
+
+
+if __name__ == "__main__":
+    main()

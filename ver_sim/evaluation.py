@@ -1,0 +1,158 @@
+"""Closed-loop evaluation and scoring of results files in the R2R results format.
+
+Results: `[{"instr_id": str, "trajectory": [[viewpoint, heading, elevation], ...]}]`, the start
+viewpoint first, consecutive viewpoints equal or joined by an edge (as the official R2R eval
+requires); REVERIE adds "pred_objid". Metrics JSON: {"summary": {...}, "per_episode": {instr_id: {...}}}.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from . import geometry
+from .episodes import Episode, goal_viewpoints
+from .graph import NavGraph
+from .io import atomic_write_json, atomic_write_text
+from .metrics import score_r2r, score_reverie, summarize
+from .scene.errors import SceneFormatError
+
+R2R_KEYS = ("tl", "ne", "osr", "sr", "spl", "ndtw", "sdtw", "cls")
+REVERIE_KEYS = ("tl", "osr", "sr", "spl", "rgs", "rgspl")
+
+
+def trajectory_entries(g: NavGraph, path: list[str]) -> list[list]:
+    """[[vp, heading, elevation], ...]: the heading and elevation of arrival (the start: 0, 0)."""
+    out = [[path[0], 0.0, 0.0]]
+    for a, b in zip(path[:-1], path[1:]):
+        if a == b:
+            out.append([b, out[-1][1], 0.0])
+            continue
+        h, e, _ = geometry.relative_heading_elevation(g.position(a), g.position(b), 0.0, 0.0)
+        out.append([b, float(np.mod(h, 2 * np.pi)), float(e)])
+    return out
+
+
+def score_results(results: list[dict], episodes: list[Episode], graphs: dict[str, NavGraph], dataset: str = "r2r",
+                  bboxes: dict | None = None, source: str = "results") -> dict:
+    """Score a results list; a wrong file gets an error naming the entry and what is wrong."""
+    by_id = {e.instr_id: e for e in episodes}
+    per = {}
+    for i, r in enumerate(results):
+        where = f"entry {i}"
+        if "instr_id" not in r or "trajectory" not in r:
+            raise SceneFormatError(source, where, "needs 'instr_id' and 'trajectory'")
+        iid = str(r["instr_id"])
+        if iid not in by_id:
+            raise SceneFormatError(source, f"{where} ({iid})", "unknown instr_id: no such episode in the split",
+                                   "score a results file against the episodes it was made for")
+        ep = by_id[iid]
+        g = graphs[ep.scan]
+        traj = r["trajectory"]
+        if not traj:
+            raise SceneFormatError(source, f"{where} ({iid})", "empty trajectory")
+        path = [t[0] if isinstance(t, (list, tuple)) else t for t in traj]
+        for k, v in enumerate(path):
+            if v not in g:
+                raise SceneFormatError(source, f"{where} ({iid}) step {k}", f"viewpoint {v} is not in scan {ep.scan}")
+        if path[0] != ep.start:
+            raise SceneFormatError(source, f"{where} ({iid})", f"starts at {path[0]}, the episode starts at {ep.start}")
+        for k, (a, b) in enumerate(zip(path[:-1], path[1:])):
+            if a != b and not g.graph.has_edge(a, b):
+                raise SceneFormatError(source, f"{where} ({iid}) step {k + 1}",
+                                       f"jumps from {a} to {b} along no edge", "list every viewpoint passed")
+        D = g.distances
+        if dataset == "reverie":
+            goals = goal_viewpoints(bboxes or {}, ep.scan, ep.obj_id)
+            per[iid] = score_reverie(D, path, ep.path, goals, r.get("pred_objid"), ep.obj_id)
+        else:
+            per[iid] = score_r2r(D, path, ep.path)
+    return {"summary": summarize(per), "per_episode": per}
+
+
+def markdown_table(rows: dict[str, dict], dataset: str) -> str:
+    keys = REVERIE_KEYS if dataset == "reverie" else R2R_KEYS
+    head = "| agent | episodes | " + " | ".join(k.upper() for k in keys) + " |"
+    sep = "|---|---|" + "---|" * len(keys)
+    lines = [head, sep]
+    for name, s in rows.items():
+        lines.append(f"| {name} | {s.get('episodes', 0)} | " + " | ".join(f"{s.get(k, float('nan')):.2f}" for k in keys) + " |")
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------------------------
+# Baseline agents (they need no pictures)
+
+
+class RandomAgent:
+    """Walks to a random unvisited neighbour (else any neighbour) for a random 3 to 6 steps, then stops."""
+
+    def __init__(self, seed: int = 0):
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, obs, info):
+        self.budget = int(self.rng.integers(3, 7))
+
+    def act(self, obs, info) -> int:
+        if self.budget <= 0:
+            return 0
+        self.budget -= 1
+        c = obs["candidates"]
+        nodes = c["node"][c["mask"] == 1]
+        fresh = [n for n in nodes if not obs["nodes"]["visited"][n]]
+        pick = fresh if fresh else list(nodes)
+        return int(pick[int(self.rng.integers(len(pick)))]) + 1
+
+
+class ShortestPathAgent:
+    """The oracle: the next viewpoint on the shortest path to the goal, STOP at the goal."""
+
+    def __init__(self, env):
+        self.env = env
+
+    def reset(self, obs, info):
+        pass
+
+    def act(self, obs, info) -> int:
+        env = self.env
+        if env.cur == env.ep.goal:
+            return 0
+        nxt = env.g.shortest_path(env.cur, env.ep.goal)[1]
+        return env.node_index[nxt] + 1
+
+
+def run_closed_loop(env, agent, limit: int | None = None, desc: str = "episodes") -> list[dict]:
+    """Run `agent` over the env's episodes in order; returns results in the R2R results format."""
+    n = len(env.episodes) if limit is None else min(limit, len(env.episodes))
+    results = []
+    for i in tqdm(range(n), desc=desc, unit="ep"):
+        obs, info = env.reset(options={"episode": i})
+        agent.reset(obs, info)
+        while True:
+            obs, _, term, trunc, info = env.step(agent.act(obs, info))
+            if term or trunc:
+                break
+        entry = {"instr_id": env.ep.instr_id, "trajectory": trajectory_entries(env.g, env.path())}
+        if env.dataset == "reverie":
+            entry["pred_objid"] = getattr(agent, "pred_objid", None)
+        results.append(entry)
+    return results
+
+
+def write_outputs(out: str | Path, name: str, results: list[dict], scores: dict, dataset: str) -> None:
+    out = Path(out)
+    atomic_write_json(out / f"{name}_trajectories.json", results)
+    atomic_write_json(out / f"{name}_metrics.json", scores, indent=1)
+    atomic_write_text(out / f"{name}_metrics.md", markdown_table({name: scores["summary"]}, dataset))
+
+
+def load_results(path: str | Path) -> list[dict]:
+    try:
+        data = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise SceneFormatError(path, f"line {e.lineno}", f"not valid JSON: {e.msg}") from None
+    if not isinstance(data, list):
+        raise SceneFormatError(path, "", "expected a JSON list of {instr_id, trajectory} entries")
+    return data
