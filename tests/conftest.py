@@ -48,3 +48,17 @@ def label_maker(scan):
     from ver_sim.labels import LabelMaker
 
     return LabelMaker(scan)
+
+
+@pytest.fixture(scope="session")
+def benchmark_dir(tmp_path_factory) -> Path:
+    """A tiny procedural benchmark: 2 train houses, 1 val_unseen, 1 test, R2R/REVERIE/R4R episodes."""
+    import sys
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    import make_benchmark
+
+    root = tmp_path_factory.mktemp("bench")
+    make_benchmark.main(["--out", str(root), "--seed", "3", "--train-houses", "2", "--val-unseen-houses", "1",
+                         "--test-houses", "1", "--paths-per-house", "6"])
+    return root

@@ -160,6 +160,7 @@ class Renderer:
         self.scan, self.rig = scan, rig
         try:
             sapien.render.set_camera_shader_dir(str(_vertex_colour_shader()))
+            sapien.render.set_picture_format("Color", "r8g8b8a8unorm")      # uint8 straight from the GPU
             self.scene = sapien.Scene([sapien.render.RenderSystem()])
         except RuntimeError as e:
             if "device" in str(e).lower():
@@ -198,11 +199,15 @@ class Renderer:
             self.scene.add_entity(e)
             entries.append((e.per_scene_id, inst))
             max_id = max(max_id, e.per_scene_id)
+        # lookup tables from the segmentation picture's entity id (0 = background; the last slot
+        # catches ids of entities that are not objects, such as lights)
         self._inst_lut = np.full(max_id + 2, -1, dtype=np.int32)
+        self._cls_lut = np.zeros(max_id + 2, dtype=np.uint8)
+        self._cls_lut[-1] = IGNORE
         for eid, inst in entries:
             self._inst_lut[eid] = inst
-        self._cls_of_inst = np.append(obj_cls, np.uint8(IGNORE))      # index -1 -> IGNORE
-        self._cls_of_inst = np.where(self._cls_of_inst == UNLABELED, IGNORE, self._cls_of_inst).astype(np.uint8)
+            c = obj_cls[inst] if inst >= 0 else IGNORE
+            self._cls_lut[eid] = IGNORE if c == UNLABELED else c
 
     # ---- pictures ---------------------------------------------------------------------
     def camera_matrices(self, position: np.ndarray) -> dict[str, np.ndarray]:
@@ -222,24 +227,21 @@ class Renderer:
         mats = geometry.camera_matrices(pos, heads, elevs, self.rig.intrinsic)
         v, h, w = len(heads), self.rig.height, self.rig.width
         rgb = np.zeros((v, h, w, 3), np.uint8)
-        depth = np.zeros((v, h, w), np.float32)
-        inst = np.full((v, h, w), -1, np.int32)
+        pos_zw = np.zeros((v, h, w, 2), np.float32)
+        ids = np.zeros((v, h, w), np.uint32)
         for i in range(v):
             c2w = mats["cam2world_gl"][i] @ np.diag([1.0, -1.0, -1.0, 1.0])
             self.camera.entity.set_pose(_sapien_pose(c2w))
             self.scene.update_render()           # a re-posed camera needs it (sim_render.md §1.4)
             self.camera.take_picture()
-            col = self.camera.get_picture("Color")
-            p = self.camera.get_picture("Position")
-            seg = self.camera.get_picture("Segmentation")
-            rgb[i] = np.clip(col[..., :3] * 255 + 0.5, 0, 255).astype(np.uint8)
-            hit = p[..., 3] < 1.0
-            depth[i] = np.where(hit, -p[..., 2], 0.0)
-            ids = seg[..., 1].astype(np.int64)
-            ids = np.where(ids < len(self._inst_lut), ids, len(self._inst_lut) - 1)
-            inst[i] = np.where(ids > 0, self._inst_lut[ids], -1)
-        semantic = np.where(inst >= 0, self._cls_of_inst[inst], 0).astype(np.uint8)
-        semantic[(inst < 0) & (depth > 0)] = IGNORE
+            rgb[i] = self.camera.get_picture("Color")[..., :3]
+            pos_zw[i] = self.camera.get_picture("Position")[..., 2:4]
+            ids[i] = self.camera.get_picture("Segmentation")[..., 1]
+        # Position: OpenGL camera axes (depth = -z); w = z-buffer, 1 where nothing was hit
+        depth = np.where(pos_zw[..., 1] < 1.0, -pos_zw[..., 0], 0.0).astype(np.float32)
+        np.minimum(ids, len(self._inst_lut) - 1, out=ids)
+        inst = self._inst_lut[ids]                       # entity id -> .house object index (0 -> -1)
+        semantic = self._cls_lut[ids]                    # entity id -> our class (0 -> 0)
         return {"rgb": rgb, "depth": depth, "semantic": semantic, "instance": inst, **mats}
 
     def sapien_camera_matrices(self) -> dict[str, np.ndarray]:

@@ -1,0 +1,91 @@
+"""The closed-loop environment."""
+import gymnasium
+import h5py
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import ver_sim  # noqa: F401  (registers VER/VLN-v0)
+from ver_sim.env import InvalidAction
+from ver_sim.render import CameraRig
+
+SMALL = CameraRig(headings=4, elevations=(0.0,), width=32, height=24)
+
+
+def test_rgbd_env_passes_gymnasiums_checker(benchmark_dir):
+    env = gymnasium.make("VER/VLN-v0", data=benchmark_dir, dataset="r2r", split="val_unseen", obs_mode="rgbd", rig=SMALL)
+    check_env(env.unwrapped)
+    obs, info = env.reset(seed=1)
+    assert obs["rgb"].shape == (4, 24, 32, 3) and obs["depth"].shape == (4, 24, 32)
+    assert (obs["depth"] > 0).all()
+    env.close()
+
+
+@pytest.fixture()
+def genv(benchmark_dir):
+    env = gymnasium.make("VER/VLN-v0", data=benchmark_dir, dataset="r2r", split="val_unseen", obs_mode="graph").unwrapped
+    yield env
+    env.close()
+
+
+def test_candidates_are_the_neighbours_in_the_volume_frame(genv):
+    obs, info = genv.reset(options={"episode": 0})
+    c = obs["candidates"]
+    nbs = set(genv.g.graph.neighbors(genv.cur))
+    assert c["mask"].sum() == len(nbs)
+    for k in np.flatnonzero(c["mask"]):
+        v = info["node_ids"][c["node"][k]]
+        assert v in nbs
+        assert np.allclose(c["position"][k], genv.g.position(v) - genv.g.position(genv.cur), atol=1e-5)
+        assert np.isclose(c["distance"][k], np.linalg.norm(c["position"][k]), atol=1e-4)
+
+
+def test_a_jump_travels_the_observed_shortest_path_and_tl_counts_every_edge(genv):
+    obs, info = genv.reset(options={"episode": 0})
+    start = genv.cur
+    first = info["node_ids"][obs["candidates"]["node"][0]]
+    obs, *_ , info = genv.step(genv.node_index[first] + 1)
+    # jump back to another neighbour of the start: the route passes through the start
+    others = [v for v in genv.g.graph.neighbors(start) if v != first]
+    if not others:
+        pytest.skip("start has one neighbour")
+    target = others[0]
+    obs, r, term, trunc, info = genv.step(genv.node_index[target] + 1)
+    path = genv.path()
+    assert path[-3:] == [first, start, target] or genv.g.graph.has_edge(first, target)
+    for a, b in zip(path[:-1], path[1:]):
+        assert genv.g.graph.has_edge(a, b)
+    obs, r, term, trunc, info = genv.step(0)
+    assert term and np.isclose(info["metrics"]["tl"], genv.g.path_length(path))
+
+
+def test_illegal_actions_raise_clear_errors(genv):
+    obs, info = genv.reset(options={"episode": 0})
+    cur = genv.node_index[genv.cur] + 1
+    with pytest.raises(InvalidAction, match="the current viewpoint"):
+        genv.step(cur)
+    with pytest.raises(InvalidAction, match="no observed node"):
+        genv.step(genv.max_nodes)
+    assert obs["action_mask"][0] == 1 and obs["action_mask"][cur] == 0
+
+
+def test_the_step_limit_truncates(genv):
+    obs, info = genv.reset(options={"episode": 1})
+    for t in range(genv.max_steps):
+        a = genv.action_space.sample(mask=obs["action_mask"] * np.r_[0, np.ones(genv.max_nodes, np.int8)].astype(np.int8))
+        obs, r, term, trunc, info = genv.step(a)
+        assert not term
+    assert trunc and "metrics" in info
+
+
+def test_features_mode_reads_the_cache(benchmark_dir, tmp_path):
+    env = gymnasium.make("VER/VLN-v0", data=benchmark_dir, split="val_unseen", obs_mode="graph").unwrapped
+    scan = env.episodes[0].scan
+    vps = env.graph(scan).viewpoints
+    with h5py.File(tmp_path / f"{scan}.h5", "w") as f:
+        for i, v in enumerate(vps):
+            f[v] = np.full((8, 2, 3, 3), i, np.float32)
+    fenv = gymnasium.make("VER/VLN-v0", data=benchmark_dir, split="val_unseen", obs_mode="features", features=tmp_path).unwrapped
+    obs, info = fenv.reset(options={"episode": 0})
+    assert obs["features"].shape == (8, 2, 3, 3) and obs["features"][0, 0, 0, 0] == vps.index(fenv.cur)
+    check_env(fenv)
