@@ -226,22 +226,24 @@ class Renderer:
         heads = heads + heading_offset
         mats = geometry.camera_matrices(pos, heads, elevs, self.rig.intrinsic)
         v, h, w = len(heads), self.rig.height, self.rig.width
-        rgb = np.zeros((v, h, w, 3), np.uint8)
-        pos_zw = np.zeros((v, h, w, 2), np.float32)
-        ids = np.zeros((v, h, w), np.uint32)
+        rgb = np.empty((v, h, w, 3), np.uint8)
+        depth = np.empty((v, h, w), np.float32)
+        inst = np.empty((v, h, w), np.int32)
+        semantic = np.empty((v, h, w), np.uint8)
+        last = len(self._inst_lut) - 1
         for i in range(v):
             c2w = mats["cam2world_gl"][i] @ np.diag([1.0, -1.0, -1.0, 1.0])
             self.camera.entity.set_pose(_sapien_pose(c2w))
             self.scene.update_render()           # a re-posed camera needs it (sim_render.md §1.4)
             self.camera.take_picture()
             rgb[i] = self.camera.get_picture("Color")[..., :3]
-            pos_zw[i] = self.camera.get_picture("Position")[..., 2:4]
-            ids[i] = self.camera.get_picture("Segmentation")[..., 1]
-        # Position: OpenGL camera axes (depth = -z); w = z-buffer, 1 where nothing was hit
-        depth = np.where(pos_zw[..., 1] < 1.0, -pos_zw[..., 0], 0.0).astype(np.float32)
-        np.minimum(ids, len(self._inst_lut) - 1, out=ids)
-        inst = self._inst_lut[ids]                       # entity id -> .house object index (0 -> -1)
-        semantic = self._cls_lut[ids]                    # entity id -> our class (0 -> 0)
+            # Position: OpenGL camera axes (depth = -z); w = z-buffer, 1 where nothing was hit
+            p = self.camera.get_picture("Position")
+            np.negative(p[..., 2], out=depth[i])
+            depth[i][p[..., 3] >= 1.0] = 0.0
+            ids = np.minimum(self.camera.get_picture("Segmentation")[..., 1], last)
+            np.take(self._inst_lut, ids, out=inst[i])      # entity id -> .house object index (0 -> -1)
+            np.take(self._cls_lut, ids, out=semantic[i])   # entity id -> our class (0 -> 0)
         return {"rgb": rgb, "depth": depth, "semantic": semantic, "instance": inst, **mats}
 
     def sapien_camera_matrices(self) -> dict[str, np.ndarray]:
