@@ -282,64 +282,120 @@ def points_in_boxes(points: np.ndarray, boxes: np.ndarray, margin: float = 0.0) 
     )
 
 
-def _clip_polygon(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:
-    """Sutherland-Hodgman: intersection of convex polygons (counter-clockwise, [K,2])."""
-    out = subject
-    for i in range(len(clip)):
-        if len(out) == 0:
-            break
-        a, b = clip[i], clip[(i + 1) % len(clip)]
-        edge = b - a
-        side = edge[0] * (out[:, 1] - a[1]) - edge[1] * (out[:, 0] - a[0])   # >= 0: inside (left)
-        new = []
-        for j in range(len(out)):
-            p, q = out[j], out[(j + 1) % len(out)]
-            sp, sq = side[j], side[(j + 1) % len(out)]
-            if sp >= 0:
-                new.append(p)
-            if (sp >= 0) != (sq >= 0):
-                t = sp / (sp - sq)
-                new.append(p + t * (q - p))
-        out = np.array(new).reshape(-1, 2)
-    return out
+def _np_ops():
+    return {"stack": np.stack, "cat": np.concatenate, "atan2": np.arctan2, "where": np.where,
+            "take": lambda a, i, axis: np.take_along_axis(a, i, axis), "argsort": lambda a, axis: np.argsort(a, axis=axis),
+            "clip0": lambda a: np.maximum(a, 0.0), "abs": np.abs, "minimum": np.minimum, "maximum": np.maximum,
+            "cos": np.cos, "sin": np.sin, "roll": lambda a, k, axis: np.roll(a, k, axis=axis),
+            "amin": lambda a, axis: a.min(axis=axis), "amax": lambda a, axis: a.max(axis=axis)}
 
 
-def _polygon_area(poly: np.ndarray) -> float:
-    if len(poly) < 3:
-        return 0.0
-    x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+def _torch_ops(torch):
+    return {"stack": torch.stack, "cat": torch.cat, "atan2": torch.atan2, "where": torch.where,
+            "take": lambda a, i, axis: torch.take_along_dim(a, i, dim=axis), "argsort": lambda a, axis: torch.argsort(a, dim=axis),
+            "clip0": lambda a: a.clamp(min=0.0), "abs": torch.abs, "minimum": torch.minimum, "maximum": torch.maximum,
+            "cos": torch.cos, "sin": torch.sin, "roll": lambda a, k, axis: torch.roll(a, k, dims=axis),
+            "amin": lambda a, axis: a.amin(dim=axis), "amax": lambda a, axis: a.amax(dim=axis)}
+
+
+def _ops_for(x):
+    if isinstance(x, np.ndarray):
+        return _np_ops()
+    import torch  # only when the caller hands us tensors (ver_model's losses): ver_sim itself never imports torch
+
+    return _torch_ops(torch)
+
+
+def box3d_iou_pairs(a, b, generalized: bool = False):
+    """IoU (or GIoU) of yaw boxes a [..., 7] and b [..., 7], element by element -> [...].
+
+    One vectorised implementation for numpy arrays (metrics) and torch tensors (losses, with
+    gradients). The footprint intersection is the convex polygon of the corners of each box inside
+    the other and the 16 edge-edge crossings, ordered by angle about their mean (the method of
+    lilanxiao/Rotated_IoU); its area times the z overlap is the intersection volume. GIoU's enclosing
+    volume: the axis-aligned rectangle around both footprints times the joint height.
+    """
+    o = _ops_for(a)
+    ca, cb = _bev_corners(a, o), _bev_corners(b, o)                       # [..., 4, 2]
+    ina = _inside(ca, cb, o)                                              # corners of a inside b
+    inb = _inside(cb, ca, o)
+    pts_x, valid = _edge_crossings(ca, cb, o)                             # [..., 16, 2], [..., 16]
+    pts = o["cat"]([ca, cb, pts_x], -2)                                   # [..., 24, 2]
+    ok = o["cat"]([ina, inb, valid], -1)                                  # [..., 24]
+    okf = ok * 1.0
+    n = okf.sum(-1)[..., None]
+    centre = (pts * okf[..., None]).sum(-2) / o["maximum"](n, 1.0 + 0 * n)
+    rel = pts - centre[..., None, :]
+    ang = o["atan2"](rel[..., 1], rel[..., 0])
+    ang = o["where"](ok, ang, 10.0 + 0 * ang)                             # invalid points sort last
+    idx = o["argsort"](ang, -1)
+    srt = o["take"](pts, o["stack"]([idx, idx], -1), -2)
+    sok = o["take"](ok, idx, -1)
+    first = srt[..., :1, :]
+    srt = o["where"](sok[..., None], srt, first + 0 * srt)                # invalid -> the first point: no area
+    nxt = o["roll"](srt, -1, -2)
+    area = 0.5 * o["abs"]((srt[..., 0] * nxt[..., 1] - srt[..., 1] * nxt[..., 0]).sum(-1))
+    area = o["where"](n[..., 0] >= 3, area, 0.0 * area)
+    za0, za1 = a[..., 2] - a[..., 5] / 2, a[..., 2] + a[..., 5] / 2
+    zb0, zb1 = b[..., 2] - b[..., 5] / 2, b[..., 2] + b[..., 5] / 2
+    dz = o["clip0"](o["minimum"](za1, zb1) - o["maximum"](za0, zb0))
+    inter = area * dz
+    vol_a = a[..., 3] * a[..., 4] * a[..., 5]
+    vol_b = b[..., 3] * b[..., 4] * b[..., 5]
+    union = vol_a + vol_b - inter
+    iou = inter / o["maximum"](union, 1e-9 + 0 * union)
+    if not generalized:
+        return iou
+    allc = o["cat"]([ca, cb], -2)
+    ext = (o["amax"](allc[..., 0], -1) - o["amin"](allc[..., 0], -1)) * (o["amax"](allc[..., 1], -1) - o["amin"](allc[..., 1], -1))
+    enclose = ext * (o["maximum"](za1, zb1) - o["minimum"](za0, zb0))
+    return iou - (enclose - union) / o["maximum"](enclose, 1e-9 + 0 * enclose)
+
+
+def _bev_corners(b, o):
+    c, s = o["cos"](b[..., 6]), o["sin"](b[..., 6])
+    hx, hy = b[..., 3] / 2, b[..., 4] / 2
+    out = []
+    for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1)):                  # counter-clockwise
+        lx, ly = sx * hx, sy * hy
+        out.append(o["stack"]([b[..., 0] + c * lx - s * ly, b[..., 1] + s * lx + c * ly], -1))
+    return o["stack"](out, -2)
+
+
+def _inside(p, poly, o):
+    """[..., 4] corners p inside the counter-clockwise rectangle poly (with 1e-9 slack)."""
+    res = None
+    for i in range(4):
+        a, b = poly[..., i, :], poly[..., (i + 1) % 4, :]
+        e = b - a
+        cross = e[..., None, 0] * (p[..., 1] - a[..., None, 1]) - e[..., None, 1] * (p[..., 0] - a[..., None, 0])
+        ok = cross >= -1e-9
+        res = ok if res is None else res & ok
+    return res
+
+
+def _edge_crossings(ca, cb, o):
+    pts, oks = [], []
+    for i in range(4):
+        p, r = ca[..., i, :], ca[..., (i + 1) % 4, :] - ca[..., i, :]
+        for j in range(4):
+            q, s_ = cb[..., j, :], cb[..., (j + 1) % 4, :] - cb[..., j, :]
+            den = r[..., 0] * s_[..., 1] - r[..., 1] * s_[..., 0]
+            safe = o["where"](o["abs"](den) > 1e-12, den, 1.0 + 0 * den)
+            qp = q - p
+            t = (qp[..., 0] * s_[..., 1] - qp[..., 1] * s_[..., 0]) / safe
+            u = (qp[..., 0] * r[..., 1] - qp[..., 1] * r[..., 0]) / safe
+            ok = (o["abs"](den) > 1e-12) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
+            pts.append(p + t[..., None] * r)
+            oks.append(ok)
+    return o["stack"](pts, -2), o["stack"](oks, -1)
 
 
 def box3d_iou(a: np.ndarray, b: np.ndarray, generalized: bool = False) -> np.ndarray:
-    """IoU [N, M] of yaw boxes a [N,7] and b [M,7] (GIoU with `generalized`, enclosing box axis-aligned
-    to neither: the enclosing volume is the convex hull of both footprints times the joint height)."""
+    """IoU (GIoU with `generalized`) [N, M] of yaw boxes a [N,7] and b [M,7] (see box3d_iou_pairs)."""
     a = np.asarray(a, dtype=np.float64).reshape(-1, 7)
     b = np.asarray(b, dtype=np.float64).reshape(-1, 7)
-    ca, cb = box_corners(a)[:, :4, :2], box_corners(b)[:, :4, :2]
-    vol_a = a[:, 3] * a[:, 4] * a[:, 5]
-    vol_b = b[:, 3] * b[:, 4] * b[:, 5]
-    out = np.zeros((len(a), len(b)))
-    # only pairs whose bounding circles and z ranges meet can overlap (GIoU needs every pair)
-    ra, rb = np.hypot(a[:, 3], a[:, 4]) / 2, np.hypot(b[:, 3], b[:, 4]) / 2
-    near = (np.linalg.norm(a[:, None, :2] - b[None, :, :2], axis=-1) < ra[:, None] + rb[None]) & \
-           (np.abs(a[:, None, 2] - b[None, :, 2]) < (a[:, None, 5] + b[None, :, 5]) / 2)
-    for i in range(len(a)):
-        za = (a[i, 2] - a[i, 5] / 2, a[i, 2] + a[i, 5] / 2)
-        for j in range(len(b)):
-            if not generalized and not near[i, j]:
-                continue
-            zb = (b[j, 2] - b[j, 5] / 2, b[j, 2] + b[j, 5] / 2)
-            dz = max(0.0, min(za[1], zb[1]) - max(za[0], zb[0]))
-            inter = _polygon_area(_clip_polygon(ca[i], cb[j])) * dz if dz > 0 else 0.0
-            union = vol_a[i] + vol_b[j] - inter
-            iou = inter / union if union > 0 else 0.0
-            if generalized:
-                from scipy.spatial import ConvexHull
-
-                pts = np.concatenate([ca[i], cb[j]])
-                hull_area = ConvexHull(pts).volume  # 2D hull: .volume is the area
-                enclose = hull_area * (max(za[1], zb[1]) - min(za[0], zb[0]))
-                iou = iou - (enclose - union) / enclose if enclose > 0 else iou
-            out[i, j] = iou
-    return out
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros((len(a), len(b)))
+    return box3d_iou_pairs(np.broadcast_to(a[:, None], (len(a), len(b), 7)),
+                           np.broadcast_to(b[None], (len(a), len(b), 7)), generalized)

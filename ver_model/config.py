@@ -1,0 +1,135 @@
+"""Configs: plain dataclasses, loaded from YAML (scripts/configs/{tiny,small,paper}.yaml) and
+overridden from the command line with `key=value` (nested keys with dots: `model.dim=128`).
+
+The paper (§3.1, "Implementation Details") is the default of every field; where the released code
+departs (reference/perception.md §0), the departure is an option with its name, never a default.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "scripts" / "configs"
+
+
+@dataclass
+class ModelConfig:
+    dim: int = 768                               # D_e = D_i (paper: 768)
+    queries: tuple[int, int, int] = (4, 15, 15)  # (Z, Y, X) volume queries (paper: 15 x 15 x 4)
+    lo: tuple[float, float, float] = (-6.0, -6.0, -1.5)
+    hi: tuple[float, float, float] = (6.0, 6.0, 2.0)
+    cva_layers: int = 6                          # L (paper: 6; released code: 3)
+    heads: int = 8                               # attention heads
+    points: int = 6                              # S sampling points per head and view (paper: 6; released: 8)
+    anchors: int = 1                             # reference points per query, along z in its cell (released: 1)
+    ffn_dim: int = 1536
+    levels: int = 3                              # M cascaded up-sampling levels (paper: 3)
+    upsample: str = "deconv"                     # deconv | trilinear | none (table_coarse2fine)
+    cva_after_upsample: bool = True              # paper Eq. 2; the released code has none (`released_no_refine_cva`)
+    supervise_all_levels: bool = True            # paper; the released code supervises the final level only
+    backbone: str = "cnn"                        # cnn (from scratch) | vit (ViT-B/16 from a local file)
+    backbone_weights: str | None = None          # a local file the user names (vit); nothing is downloaded
+    backbone_stride: int = 8
+    det_queries: int = 100
+    decoder_layers: int = 6
+    dropout: float = 0.1
+
+
+@dataclass
+class LossConfig:
+    task_weights: tuple[float, float, float] = (2.0, 0.25, 0.25)   # occupancy, detection, layout (paper §3.1)
+    tasks: tuple[str, ...] = ("occupancy", "detection", "layout")  # drop one for table_jointlearning
+    focal_gamma: float = 2.0
+    focal_alpha: float = 0.25
+    det_cls: float = 2.0                         # within detection: focal class, L1 and GIoU terms
+    det_l1: float = 0.25
+    det_giou: float = 0.25
+    layout_l1: float = 1.0
+    layout_giou: float = 1.0
+    level_weights: str = "equal"                 # equal | surroundocc (0.5^(M-i), coarse to fine)
+
+
+@dataclass
+class TrainConfig:
+    lr: float = 1e-4                             # paper: AdamW 1e-4
+    weight_decay: float = 0.01
+    batch_size: int = 1
+    steps: int = 1000
+    grad_clip: float = 35.0
+    log_every: int = 10
+    ckpt_every: int = 200
+    seed: int = 0
+    workers: int = 0
+    time_limit_min: float = 0.0                  # stop (and checkpoint) after this many minutes; 0 = none
+
+
+@dataclass
+class Config:
+    name: str = "paper"
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def dumps(self) -> str:
+        return json.dumps(self.to_dict(), indent=1)
+
+
+def _build(cls, data: dict, where: str):
+    kw = {}
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    for k, v in (data or {}).items():
+        if k not in names:
+            raise ValueError(f"{where}: unknown key {k!r} (known: {', '.join(names)})")
+        sub = {"model": ModelConfig, "loss": LossConfig, "train": TrainConfig}.get(k) if cls is Config else None
+        kw[k] = _build(sub, v, f"{where}.{k}") if sub else (tuple(v) if isinstance(v, list) else v)
+    return cls(**kw)
+
+
+def _coerce(old, text: str):
+    if isinstance(old, bool):
+        if text.lower() in ("1", "true", "yes"):
+            return True
+        if text.lower() in ("0", "false", "no"):
+            return False
+        raise ValueError(f"expected true/false, got {text!r}")
+    if isinstance(old, tuple):
+        val = yaml.safe_load(text)
+        return tuple(val) if isinstance(val, (list, tuple)) else (val,)
+    if old is None:
+        return None if text.lower() in ("none", "null") else text
+    return type(old)(yaml.safe_load(text)) if not isinstance(old, str) else text
+
+
+def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
+    """A named config (tiny, small, paper) or a YAML path, then `key=value` overrides."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = CONFIG_DIR / f"{name_or_path}.yaml"
+    if not path.exists():
+        raise FileNotFoundError(f"config {name_or_path!r}: no file {path} (the named configs are tiny, small, paper)")
+    cfg = _build(Config, yaml.safe_load(path.read_text()) or {}, str(path))
+    for ov in overrides:
+        if "=" not in ov:
+            raise ValueError(f"override {ov!r}: write key=value, e.g. model.dim=128")
+        key, text = ov.split("=", 1)
+        target = cfg
+        parts = key.split(".")
+        for p in parts[:-1]:
+            if not hasattr(target, p):
+                raise ValueError(f"override {ov!r}: no section {p!r}")
+            target = getattr(target, p)
+        if not hasattr(target, parts[-1]):
+            raise ValueError(f"override {ov!r}: no key {parts[-1]!r} in {type(target).__name__}")
+        setattr(target, parts[-1], _coerce(getattr(target, parts[-1]), text))
+    return cfg
+
+
+def config_from_dict(d: dict) -> Config:
+    return _build(Config, d, "checkpoint config")

@@ -1,0 +1,124 @@
+"""The VER environment encoder (§3.1): volume queries, L CVA layers, M coarse-to-fine levels.
+
+Eq. (1): F3d(x, y, z) = CVA(Q(x, y, z), F2d). Eq. (2): F3d(m) = up(F3d(m-1)), each up-sampling a 3D
+deconvolution followed by CVA against the 2D features again (the paper), supervised at every level.
+`upsample="trilinear"` and `"none"` are the ablations of table_coarse2fine: trilinear interpolation
+instead of the deconvolution, or no coarse-to-fine at all (queries at the finest resolution, coarser
+levels pooled from it).
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .cva import CrossViewAttention, project
+
+
+def level_shapes(cfg) -> list[tuple[int, int, int]]:
+    """(Z, Y, X) of each output level, coarse to fine: the query grid times 2^m, m = 0..M."""
+    z, y, x = cfg.queries
+    return [(z * 2 ** m, y * 2 ** m, x * 2 ** m) for m in range(cfg.levels + 1)]
+
+
+def cell_centres(shape, lo, hi, anchors: int = 1) -> torch.Tensor:
+    """Reference points [Z*Y*X, A, 3] (volume frame, metres), z-major like the label arrays [Z, Y, X];
+    A anchors spread along z inside each cell (one: the cell centre)."""
+    nz, ny, nx = shape
+    axes = [lo[i] + (torch.arange(n, dtype=torch.float32) + 0.5) * (hi[i] - lo[i]) / n for i, n in enumerate((nx, ny, nz))]
+    z, y, x = torch.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
+    pts = torch.stack([x, y, z], -1).reshape(-1, 1, 3).repeat(1, anchors, 1)
+    if anchors > 1:
+        dz = (hi[2] - lo[2]) / nz
+        pts[..., 2] += (torch.linspace(-0.5, 0.5, anchors + 2)[1:-1] * dz)[None]
+    return pts
+
+
+class CVALayer(nn.Module):
+    """(cross_attn, norm, ffn, norm), as BEVFormer's encoder layer without temporal self-attention."""
+
+    def __init__(self, cfg):
+        super().__init__()
+        self.attn = CrossViewAttention(cfg.dim, cfg.heads, cfg.points, cfg.anchors, cfg.dropout)
+        self.norm1 = nn.LayerNorm(cfg.dim)
+        self.ffn = nn.Sequential(nn.Linear(cfg.dim, cfg.ffn_dim), nn.ReLU(inplace=True), nn.Dropout(cfg.dropout),
+                                 nn.Linear(cfg.ffn_dim, cfg.dim))
+        self.norm2 = nn.LayerNorm(cfg.dim)
+
+    def forward(self, x, pos, feats, uv, mask):
+        x = self.norm1(self.attn(x, pos, feats, uv, mask))
+        return self.norm2(x + self.ffn(x))
+
+
+class PositionEmbedding(nn.Module):
+    """A learned embedding of the normalised cell centre (B, N, C)."""
+
+    def __init__(self, dim: int, lo, hi):
+        super().__init__()
+        self.register_buffer("lo", torch.tensor(lo, dtype=torch.float32), persistent=False)
+        self.register_buffer("hi", torch.tensor(hi, dtype=torch.float32), persistent=False)
+        self.mlp = nn.Sequential(nn.Linear(3, dim), nn.ReLU(inplace=True), nn.Linear(dim, dim))
+
+    def forward(self, pts: torch.Tensor) -> torch.Tensor:
+        return self.mlp((pts[:, 0] - self.lo) / (self.hi - self.lo))[None]
+
+
+class VEREncoder(nn.Module):
+    """feats (B, V, C, h, w), intrinsic (B, V, 3, 3), extrinsic_vol (B, V, 3, 4), image (H, W)
+    -> [F3d(0), ..., F3d(M)], each (B, C, Z_m, Y_m, X_m), coarse to fine."""
+
+    def __init__(self, cfg):
+        super().__init__()
+        if cfg.upsample not in ("deconv", "trilinear", "none"):
+            raise ValueError(f"model.upsample must be deconv, trilinear or none, got {cfg.upsample!r}")
+        self.cfg = cfg
+        self.shapes = level_shapes(cfg)
+        first = self.shapes[-1] if cfg.upsample == "none" else self.shapes[0]
+        n0 = first[0] * first[1] * first[2]
+        self.query = nn.Parameter(torch.randn(n0, cfg.dim) * 0.02)
+        self.pos = PositionEmbedding(cfg.dim, cfg.lo, cfg.hi)
+        for m, shape in enumerate(self.shapes):
+            self.register_buffer(f"ref{m}", cell_centres(shape, cfg.lo, cfg.hi, cfg.anchors), persistent=False)
+        self.layers = nn.ModuleList(CVALayer(cfg) for _ in range(cfg.cva_layers))
+        self.ups = nn.ModuleList()
+        self.refine = nn.ModuleList()
+        if cfg.upsample != "none":
+            for _ in range(cfg.levels):
+                if cfg.upsample == "deconv":
+                    up = nn.ConvTranspose3d(cfg.dim, cfg.dim, 2, stride=2)
+                else:
+                    up = nn.Sequential(nn.Upsample(scale_factor=2, mode="trilinear", align_corners=False),
+                                       nn.Conv3d(cfg.dim, cfg.dim, 1))
+                self.ups.append(nn.Sequential(up, nn.GroupNorm(min(8, cfg.dim), cfg.dim), nn.ReLU(inplace=True)))
+                self.refine.append(CVALayer(cfg) if cfg.cva_after_upsample else nn.Identity())
+
+    def _tokens_to_volume(self, x, shape):
+        b, n, c = x.shape
+        return x.transpose(1, 2).reshape(b, c, *shape)
+
+    def forward(self, feats, intrinsic, extrinsic_vol, image_hw):
+        b = feats.shape[0]
+        cfg = self.cfg
+        m0 = len(self.shapes) - 1 if cfg.upsample == "none" else 0
+        ref = getattr(self, f"ref{m0}")
+        uv, mask = project(ref, intrinsic, extrinsic_vol, image_hw)
+        pos = self.pos(ref)
+        x = self.query[None].expand(b, -1, -1)
+        for layer in self.layers:
+            x = layer(x, pos, feats, uv, mask)
+        vol = self._tokens_to_volume(x, self.shapes[m0])
+        if cfg.upsample == "none":
+            outs = [vol]
+            for _ in range(cfg.levels):                 # coarser levels pooled from the finest
+                outs.insert(0, F.avg_pool3d(outs[0], 2))
+            return outs
+        outs = [vol]
+        for m, (up, refine) in enumerate(zip(self.ups, self.refine), start=1):
+            vol = up(vol)                                                            # Eq. (2)
+            if isinstance(refine, CVALayer):
+                ref = getattr(self, f"ref{m}")
+                uv, mask = project(ref, intrinsic, extrinsic_vol, image_hw)
+                t = vol.flatten(2).transpose(1, 2)
+                vol = self._tokens_to_volume(refine(t, self.pos(ref), feats, uv, mask), self.shapes[m])
+            outs.append(vol)
+        return outs

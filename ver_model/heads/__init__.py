@@ -1,0 +1,1 @@
+"""Perception heads on the volume: occupancy (per level), detection and layout (query heads)."""

@@ -1,0 +1,70 @@
+"""VERPerception: backbone -> environment encoder -> occupancy, detection and layout heads, and the
+multi-task criterion. Everything takes plain tensors from ver_sim's arrays; nothing here knows SAPIEN."""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ver_sim.categories import OBJECT_CLASSES
+
+from .backbone import build_backbone
+from .cva import volume_frame_extrinsics
+from .encoder import VEREncoder, level_shapes
+from .heads.occupancy import OccupancyHead
+from .heads.query import QueryHead
+from .losses import detection_loss, layout_loss, occupancy_loss
+
+N_DET_CLASSES = len(OBJECT_CLASSES)      # detection classes 0..10 = our classes 6..16
+
+
+class VERPerception(nn.Module):
+    def __init__(self, cfg):
+        super().__init__()
+        m = cfg.model
+        self.cfg = cfg
+        self.backbone = build_backbone(m)
+        self.encoder = VEREncoder(m)
+        self.shapes = level_shapes(m)
+        self.occ = OccupancyHead(m.dim, len(self.shapes))
+        self.det = QueryHead(m.dim, m.det_queries, N_DET_CLASSES, m.decoder_layers, m.heads, m.ffn_dim, m.lo, m.hi, m.dropout)
+        self.layout = QueryHead(m.dim, 1, 0, m.decoder_layers, m.heads, m.ffn_dim, m.lo, m.hi, m.dropout, prior_size=4.0)
+
+    def encode(self, rgb, intrinsic, extrinsic, position):
+        """rgb (B, V, H, W, 3) uint8, intrinsic (B, V, 3, 3), extrinsic (B, V, 3, 4) world -> camera,
+        position (B, 3) -> [F3d(0..M)] each (B, C, Z, Y, X) in the volume frame of the viewpoint."""
+        b, v, h, w, _ = rgb.shape
+        feats = self.backbone(rgb.reshape(b * v, h, w, 3).permute(0, 3, 1, 2))
+        feats = feats.view(b, v, *feats.shape[1:])
+        return self.encoder(feats, intrinsic, volume_frame_extrinsics(extrinsic, position), (h, w))
+
+    def forward(self, batch: dict) -> dict:
+        vols = self.encode(batch["rgb"], batch["intrinsic_cv"], batch["extrinsic_cv"], batch["position"])
+        out = {"volumes": vols, "occupancy": self.occ(vols)}
+        mem_level = min(1, len(vols) - 1)
+        mem = vols[mem_level].flatten(2).transpose(1, 2)
+        pos = self.encoder.pos(getattr(self.encoder, f"ref{mem_level}"))
+        out["det_logits"], out["det_boxes"] = self.det(mem, pos)
+        _, lay = self.layout(mem, pos)
+        out["layout"] = lay[:, 0]
+        return out
+
+    def loss(self, out: dict, batch: dict) -> tuple[torch.Tensor, dict]:
+        lc = self.cfg.loss
+        w_occ, w_det, w_lay = lc.task_weights
+        parts, total = {}, out["det_boxes"].sum() * 0
+        if "occupancy" in lc.tasks:
+            levels = range(len(self.shapes)) if self.cfg.model.supervise_all_levels else [len(self.shapes) - 1]
+            l_occ = occupancy_loss([out["occupancy"][i] for i in levels], [batch["occupancy"][i] for i in levels],
+                                   lc.focal_gamma, lc.level_weights)
+            total = total + w_occ * l_occ
+            parts["occupancy"] = float(l_occ.detach())
+        if "detection" in lc.tasks:
+            l_det, p = detection_loss(out["det_logits"], out["det_boxes"], batch["targets"], lc)
+            total = total + w_det * l_det
+            parts.update(p, detection=float(l_det.detach()))
+        if "layout" in lc.tasks:
+            l_lay, p = layout_loss(out["layout"], batch["layout"], batch["layout_valid"], lc)
+            total = total + w_lay * l_lay
+            parts.update(p, layout=float(l_lay.detach()))
+        parts["total"] = float(total.detach())
+        return total, parts
