@@ -105,8 +105,8 @@ class CrossViewAttention(nn.Module):
             att = self.attention_weights(qg).view(b, v, L, hd, self.anchors * self.points).softmax(-1)
             grid = (2 * loc - 1).permute(0, 1, 3, 2, 4, 5, 6).reshape(b * v * hd, L, self.anchors * self.points, 2)
             smp = F.grid_sample(value, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # (BVh, d, L, AP)
-            att = att.permute(0, 1, 3, 2, 4).reshape(b * v * hd, 1, L, self.anchors * self.points)
-            out = (smp * att).sum(-1).view(b, v, hd, d, L).permute(0, 1, 4, 2, 3).reshape(b, v, L, c)
+            att = att.permute(0, 1, 3, 2, 4).reshape(b * v * hd, L, self.anchors * self.points)
+            out = torch.einsum("ndlp,nlp->nld", smp, att).view(b, v, hd, L, d).permute(0, 1, 3, 2, 4).reshape(b, v, L, c)
             out = out * valid[..., None]
             slots.scatter_add_(1, order.reshape(b, v * L)[..., None].expand(-1, -1, c), out.reshape(b, v * L, c))
         slots = slots / count.clamp(min=1)[..., None]

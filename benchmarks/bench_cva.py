@@ -1,0 +1,104 @@
+"""CVA against dense cross-attention, and the forward cost of the tiny, small and paper configs.
+
+    python benchmarks/bench_cva.py [--views 36] [--feat 12] [--dim 64]
+
+1. The same 15x15x4 volume queries and the same 2D features of V views: our cross-view deformable
+   attention (each query samples S points per head in the views it hits) against dense
+   cross-attention over all pixels of all views (nn.MultiheadAttention, queries x V*h*w keys), the
+   paper's reason for deformable attention (§3.1). Forward + backward time and peak memory, as
+   ratios; each variant runs in a fresh process so that its peak resident memory is its own.
+2. Forward time and peak memory of VERPerception for the tiny, small and paper configs on one
+   viewpoint (batch 1), each in a fresh process.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+
+
+def _child(kind: str, views: int, feat: int, dim: int, size: int) -> dict:
+    import numpy as np
+    import torch
+
+    from ver_model.cva import CrossViewAttention, project, volume_frame_extrinsics
+    from ver_model.encoder import cell_centres
+    from ver_sim import geometry
+
+    torch.manual_seed(0)
+    heads, elevs = geometry.view_angles(views // 3 if views >= 3 else views, tuple(np.deg2rad([-30, 0, 30][: min(3, views)])))
+    k = geometry.intrinsic_from_vfov(feat * 8, feat * 8, np.deg2rad(60))
+    m = geometry.camera_matrices(np.zeros(3), heads, elevs, k)
+    K = torch.tensor(m["intrinsic_cv"], dtype=torch.float32)[None]
+    E = torch.tensor(m["extrinsic_cv"], dtype=torch.float32)[None]
+    t0 = time.perf_counter()
+    if kind.split(":")[0] in ("cva", "dense"):
+        kind, shape = kind.split(":")
+        ref = cell_centres(tuple(int(x) for x in shape.split("x")), (-6, -6, -1.5), (6, 6, 2.0))
+        q = torch.randn(1, ref.shape[0], dim, requires_grad=True)
+        feats = torch.randn(1, len(heads), dim, feat, feat, requires_grad=True)
+        if kind == "cva":
+            uv, mask = project(ref, K, volume_frame_extrinsics(E, torch.zeros(1, 3)), (feat * 8, feat * 8))
+            layer = CrossViewAttention(dim, heads=8, points=6)
+            t0 = time.perf_counter()
+            out = layer(q, None, feats, uv, mask)
+        else:
+            layer = torch.nn.MultiheadAttention(dim, 8, batch_first=True)
+            kv = feats.permute(0, 1, 3, 4, 2).reshape(1, -1, dim)
+            t0 = time.perf_counter()
+            out = layer(q, kv, kv, need_weights=False)[0]
+        out.sum().backward()
+    else:
+        from ver_model.config import load_config
+        from ver_model.perception import VERPerception
+
+        cfg = load_config(kind)
+        model = VERPerception(cfg).eval()
+        v = len(heads)
+        b = {"rgb": torch.randint(0, 255, (1, v, size, size, 3), dtype=torch.uint8),
+             "intrinsic_cv": torch.tensor(geometry.intrinsic_from_vfov(size, size, np.deg2rad(60)), dtype=torch.float32).expand(1, v, 3, 3),
+             "extrinsic_cv": E, "position": torch.zeros(1, 3)}
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            model(b)
+    dt = time.perf_counter() - t0
+    return {"time_s": dt, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def run(kind, *args, timeout=1200) -> dict:
+    r = subprocess.run([sys.executable, __file__, "--child", kind, *map(str, args)], capture_output=True, text=True, timeout=timeout)
+    if r.returncode != 0:
+        return {"error": (r.stderr.strip().splitlines() or ["killed"])[-1][:200]}
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None) -> None:
+    if argv is None and len(sys.argv) > 1 and sys.argv[1] == "--child":
+        kind, views, feat, dim, size = sys.argv[2], *map(int, sys.argv[3:7])
+        print(json.dumps(_child(kind, views, feat, dim, size)))
+        return
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--views", type=int, default=36)
+    ap.add_argument("--feat", type=int, default=12, help="feature map side (96 px images at stride 8)")
+    ap.add_argument("--dim", type=int, default=64)
+    ap.add_argument("--configs", default="tiny,small,paper")
+    ap.add_argument("--size", type=int, default=96, help="image side for the config forward passes")
+    args = ap.parse_args(argv)
+    for shape in ("4x15x15", "8x30x30", "16x60x60"):
+        cva = run("cva:" + shape, args.views, args.feat, args.dim, args.size)
+        dense = run("dense:" + shape, args.views, args.feat, args.dim, args.size)
+        print(f"{shape} queries, {args.views} views of {args.feat}x{args.feat} features, dim {args.dim}, forward + backward:")
+        print(f"  CVA   {cva}")
+        print(f"  dense {dense}")
+        if "error" not in cva and "error" not in dense:
+            print(f"  dense / CVA: time {dense['time_s'] / cva['time_s']:.1f}x, peak memory {dense['peak_rss_mb'] / cva['peak_rss_mb']:.2f}x "
+                  "(peak resident memory of the whole process, interpreter and torch included)")
+    for name in args.configs.split(","):
+        print(f"forward of {name} ({args.views} views at {args.size}x{args.size}, batch 1): {run(name, args.views, args.feat, args.dim, args.size)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,164 @@
+"""The VER perception model: CVA geometry, shapes, a training step, checkpoints, metrics."""
+import numpy as np
+import pytest
+import torch
+
+from ver_model.config import load_config
+from ver_model.cva import CrossViewAttention, project, volume_frame_extrinsics
+from ver_model.encoder import VEREncoder, cell_centres, level_shapes
+from ver_model.perception import VERPerception
+from ver_model.perception_metrics import DetectionMetric, LayoutMetric, OccupancyMetric, voc_ap
+from ver_model.train import checkpoint
+from ver_sim import geometry
+
+
+def _rig(position, n=4, w=32, h=24):
+    heads, elevs = geometry.view_angles(n, (0.0,))
+    k = geometry.intrinsic_from_vfov(w, h, np.deg2rad(60))
+    m = geometry.camera_matrices(position, heads, elevs, k)
+    t = lambda a: torch.tensor(a, dtype=torch.float32)[None]      # noqa: E731
+    return t(m["intrinsic_cv"]), t(m["extrinsic_cv"]), (h, w)
+
+
+def test_reference_point_projects_where_ver_sim_says():
+    pos = np.array([2.0, -1.0, 1.45])
+    K, E, hw = _rig(pos)
+    pts_vol = torch.tensor([[[0.5, 2.0, 0.1]], [[-1.0, -3.0, -0.5]]])
+    uv, mask = project(pts_vol, K, volume_frame_extrinsics(E, torch.tensor(pos, dtype=torch.float32)[None]), hw)
+    for v in range(4):
+        want, depth = geometry.project_points(pts_vol[:, 0].numpy() + pos, K[0, v].numpy().astype(np.float64),
+                                              E[0, v].numpy().astype(np.float64))
+        got = uv[0, v, :, 0].numpy() * np.array([hw[1], hw[0]])
+        inside = (depth > 0) & (want[:, 0] > 0) & (want[:, 0] < hw[1]) & (want[:, 1] > 0) & (want[:, 1] < hw[0])
+        assert np.array_equal(mask[0, v, :, 0].numpy(), inside)
+        assert np.allclose(got[inside], want[inside], atol=1e-3)
+    # the point 2 m ahead at heading 0 (+y) is in view 0 only
+    assert mask[0, :, 0, 0].tolist() == [True, False, False, False]
+
+
+def test_a_query_outside_every_view_attends_to_nothing():
+    torch.manual_seed(0)
+    attn = CrossViewAttention(16, heads=2, points=3, anchors=1, dropout=0.0)
+    q = torch.randn(1, 5, 16)
+    feats = torch.randn(1, 4, 16, 6, 8)
+    uv = torch.rand(1, 4, 5, 1, 2) * 0.8 + 0.1
+    mask = torch.ones(1, 4, 5, 1, dtype=torch.bool)
+    mask[:, :, 2] = False                          # query 2 hits no view
+    out = attn(q, None, feats, uv, mask)
+    assert torch.equal(out[0, 2], q[0, 2])
+    assert not torch.allclose(out[0, 1], q[0, 1])
+    # and a view that a query does not hit does not change its result
+    feats2 = feats.clone()
+    mask2 = mask.clone()
+    mask2[:, 3, 0] = False
+    a = attn(q, None, feats, uv, mask2)
+    feats2[:, 3] = 100.0
+    b = attn(q, None, feats2, uv, mask2)
+    assert torch.allclose(a[0, 0], b[0, 0])
+
+
+@pytest.mark.parametrize("upsample", ["deconv", "trilinear", "none"])
+def test_every_level_has_its_shape(upsample):
+    cfg = load_config("tiny", [f"model.upsample={upsample}", "model.levels=2"])
+    enc = VEREncoder(cfg.model)
+    K, E, hw = _rig(np.zeros(3))
+    feats = torch.randn(1, 4, cfg.model.dim, 3, 4)
+    outs = enc(feats, K, volume_frame_extrinsics(E, torch.zeros(1, 3)), hw)
+    assert [tuple(o.shape[2:]) for o in outs] == [(4, 15, 15), (8, 30, 30), (16, 60, 60)] == level_shapes(cfg.model)
+    assert all(o.shape[:2] == (1, cfg.model.dim) for o in outs)
+
+
+def test_cell_centres_follow_the_grid_convention():
+    pts = cell_centres((4, 15, 15), (-6, -6, -1.5), (6, 6, 2.0))
+    centres = geometry.GridSpec(shape=(4, 15, 15)).cell_centres().reshape(-1, 3)
+    assert np.allclose(pts[:, 0].numpy(), centres, atol=1e-5)
+
+
+def _batch(cfg):
+    torch.manual_seed(1)
+    K, E, hw = _rig(np.array([0.0, 0.0, 1.5]), n=4, w=32, h=24)
+    shapes = level_shapes(cfg.model)
+    occ = []
+    for z, y, x in shapes:
+        t = torch.zeros(1, z, y, x, dtype=torch.long)
+        t[:, 0] = 2                                     # a floor
+        t[:, :, : y // 4] = 1                           # a wall
+        occ.append(t)
+    return {"rgb": torch.randint(0, 255, (1, 4, 24, 32, 3), dtype=torch.uint8), "intrinsic_cv": K, "extrinsic_cv": E,
+            "position": torch.tensor([[0.0, 0.0, 1.5]]), "occupancy": occ,
+            "targets": [(torch.tensor([1, 4]), torch.tensor([[1.0, 2.0, -1.0, 1.0, 0.8, 0.7, 0.2], [-2.0, 1.0, -1.2, 2.0, 1.5, 0.5, 0.0]]))],
+            "layout": torch.tensor([[0.5, 0.3, 0.0, 4.0, 3.5, 2.8, 0.0]]), "layout_valid": torch.tensor([True]), "ids": ["x"]}
+
+
+def test_one_training_step_lowers_the_loss_on_a_fixed_batch():
+    cfg = load_config("tiny")
+    torch.manual_seed(0)
+    model = VERPerception(cfg)
+    batch = _batch(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(6):
+        loss, parts = model.loss(model(batch), batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(parts["total"])
+    assert losses[-1] < losses[0]
+    assert set(parts) >= {"occupancy", "detection", "layout", "total"}
+
+
+def test_tasks_can_be_switched_off():
+    cfg = load_config("tiny", ["loss.tasks=[occupancy]"])
+    model = VERPerception(cfg)
+    batch = _batch(cfg)
+    _, parts = model.loss(model(batch), batch)
+    assert "detection" not in parts and "layout" not in parts and "occupancy" in parts
+
+
+def test_checkpoints_refuse_another_config_and_a_truncated_file(tmp_path):
+    cfg = load_config("tiny")
+    model = VERPerception(cfg)
+    checkpoint.save(tmp_path / "c.pt", kind="perception", config=cfg.to_dict(), model=model.state_dict(), step=1)
+    ck = checkpoint.load(tmp_path / "c.pt", "perception", cfg.to_dict()["model"])
+    assert ck["step"] == 1
+    other = load_config("tiny", ["model.dim=32"])
+    with pytest.raises(checkpoint.CheckpointError, match=r"another model config \(dim: checkpoint 16 vs config 32"):
+        checkpoint.load(tmp_path / "c.pt", "perception", other.to_dict()["model"])
+    data = (tmp_path / "c.pt").read_bytes()
+    (tmp_path / "t.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(checkpoint.CheckpointError, match="truncated"):
+        checkpoint.load(tmp_path / "t.pt", "perception")
+
+
+def test_occupancy_metric_by_hand():
+    m = OccupancyMetric()
+    gt = np.array([0, 0, 1, 1, 2, 255])
+    pred = np.array([0, 1, 1, 2, 2, 3])
+    m.add(pred, gt)
+    r = m.compute()
+    # geometry: tp = 3 (gt 1,1,2 all predicted occupied), fp = 1, fn = 0 -> 75
+    assert np.isclose(r["iou"], 75.0)
+    # class 1: tp 1, pred 2, gt 2 -> 1/3 ; class 2: tp 1, pred 2, gt 1 -> 1/2
+    assert np.isclose(r["miou"], 100 * (1 / 3 + 1 / 2) / 2)
+
+
+def test_detection_metric_by_hand():
+    gt = np.array([[0, 0, 0, 1, 1, 1, 0.0], [5, 5, 0, 1, 1, 1, 0.3]])
+    m = DetectionMetric(0.5)
+    m.add("a", gt, np.array([0, 0]), np.array([0.9, 0.8]), gt, np.array([0, 0]))
+    assert np.isclose(m.compute()["map"], 100) and np.isclose(m.compute()["mar"], 100)
+    m = DetectionMetric(0.5)
+    far = gt + np.array([20, 0, 0, 0, 0, 0, 0])
+    m.add("a", np.r_[far[:1], gt[1:]], np.array([0, 0]), np.array([0.9, 0.8]), gt, np.array([0, 0]))
+    r = m.compute()           # a false positive ranked first, then a hit: AP = 0.5 * 0.5
+    assert np.isclose(r["map"], 25) and np.isclose(r["mar"], 50)
+    assert np.isclose(voc_ap(np.array([0.5, 1.0]), np.array([1.0, 1.0])), 1.0)
+
+
+def test_layout_metric_and_box_iou_by_hand():
+    m = LayoutMetric()
+    box = np.array([0, 0, 1, 4, 3, 2.5, 0.1])
+    m.add(box, box)
+    shifted = box + np.array([2 * np.cos(0.1), 2 * np.sin(0.1), 0, 0, 0, 0, 0])   # half its length along its axis: IoU 1/3
+    m.add(shifted, box)
+    assert np.isclose(m.compute()["layout_iou"], 100 * (1 + 1 / 3) / 2)

@@ -1,0 +1,55 @@
+"""Perception training end to end on a tiny rendered dataset: train, resume, evaluate, export, env."""
+import json
+import subprocess
+import sys
+
+import gymnasium
+import pytest
+
+import ver_sim  # noqa: F401
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(benchmark_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("pds")
+    r = subprocess.run([sys.executable, "scripts/render_dataset.py", "--data", str(benchmark_dir), "--split", "val_unseen",
+                        "--out", str(out), "--limit", "3", "--width", "32", "--height", "32", "--headings", "4",
+                        "--elevations=0"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=600)
+
+
+def test_train_resume_evaluate_export(tiny_dataset, benchmark_dir, tmp_path):
+    run = tmp_path / "run"
+    r = _run("scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(run),
+             "train.steps=2", "train.ckpt_every=1")
+    assert r.returncode == 0, r.stderr
+    assert '"name": "tiny"' in r.stdout                                    # the run prints its config
+    r = _run("scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(run), "train.steps=4")
+    assert "resumed from" in r.stdout and "at step 2" in r.stdout
+    log = [json.loads(l) for l in (run / "log.jsonl").read_text().splitlines()]
+    assert log[-1]["step"] == 4 and (run / "loss_curve.png").stat().st_size > 0
+    # a checkpoint of another config is refused with a clear message
+    r = _run("scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(run),
+             "train.steps=5", "model.dim=32")
+    assert r.returncode == 2 and "another model config" in r.stderr and "Traceback" not in r.stderr
+    r = _run("scripts/eval_perception.py", "--ckpt", str(run / "checkpoint.pt"), "--data", str(tiny_dataset), "--out", str(tmp_path / "ev"))
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "ev" / "perception_metrics.json").read_text())
+    assert set(m["levels"]) == {"4x15x15", "8x30x30"} and {"map", "mar", "layout_iou"} <= set(m)
+    feats = tmp_path / "feats"
+    r = _run("scripts/eval_perception.py", "--ckpt", str(run / "checkpoint.pt"), "--data", str(tiny_dataset), "--out", str(feats),
+             "--export-features")
+    assert r.returncode == 0, r.stderr
+    env = gymnasium.make("VER/VLN-v0", data=benchmark_dir, split="val_unseen", obs_mode="features", features=feats).unwrapped
+    assert env.observation_space["features"].shape == (16, 4, 15, 15)
+
+
+def test_a_dataset_without_the_needed_grid_is_named(tiny_dataset, tmp_path):
+    r = _run("scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(tmp_path / "r"),
+             "model.queries=[5,15,15]")
+    assert r.returncode == 2 and "no occupancy grid 5x15x15" in r.stderr

@@ -1,0 +1,1 @@
+"""Training loops: perception (the environment encoder and its heads) and, later, navigation."""

@@ -1,0 +1,55 @@
+"""Checkpoints: written atomically, loaded with weights_only=True, checked against the config."""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+FORMAT = "ver-sim-checkpoint-1"
+
+
+class CheckpointError(RuntimeError):
+    pass
+
+
+def save(path: str | Path, **state) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save({"format": FORMAT, **state}, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def load(path: str | Path, kind: str | None = None, model_config: dict | None = None) -> dict:
+    """Load a checkpoint; a truncated file, another kind or another model config is a clear error."""
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # truncated zip, pickle refused, ...
+        raise CheckpointError(f"{path}: cannot be read ({type(e).__name__}: {e}); it may be truncated: "
+                              "delete it and train again (training resumes from the last good checkpoint)") from None
+    if not isinstance(ck, dict) or ck.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a VER-Sim checkpoint (format {ck.get('format') if isinstance(ck, dict) else type(ck)})")
+    if kind and ck.get("kind") != kind:
+        raise CheckpointError(f"{path}: a {ck.get('kind')} checkpoint, expected {kind}")
+    if model_config is not None:
+        have = ck["config"]["model"]
+        diff = {k: (have.get(k), v) for k, v in model_config.items() if _norm(have.get(k)) != _norm(v)}
+        if diff:
+            items = ", ".join(f"{k}: checkpoint {a!r} vs config {b!r}" for k, (a, b) in list(diff.items())[:5])
+            raise CheckpointError(f"{path}: made with another model config ({items}); pass the config it was "
+                                  f"trained with (--config {ck['config'].get('name')}) or train a new one")
+    return ck
+
+
+def _norm(v):
+    return list(v) if isinstance(v, tuple) else v
