@@ -65,6 +65,7 @@ class TrainConfig:
     seed: int = 0
     workers: int = 0
     time_limit_min: float = 0.0                  # stop (and checkpoint) after this many minutes; 0 = none
+    check_sync: bool = False                     # under DDP: compare every rank's weights after each step
 
 
 @dataclass

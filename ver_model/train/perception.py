@@ -82,6 +82,8 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, log=print
             step += 1
             rate = len(batch["ids"]) * world / max(time.time() - t0, 1e-6)
             last = {"step": step, **parts, "samples_per_s": rate, "time_s": time.time() - t_start}
+            if world > 1 and tc.check_sync:
+                last["ranks_in_sync"] = ranks_in_sync(model)
             if rank == 0:
                 bar.update(1)
                 bar.set_postfix(loss=f"{parts['total']:.3f}", sps=f"{rate:.2f}")
@@ -107,6 +109,14 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, log=print
         loss_curve_png(out / "log.jsonl", out / "loss_curve.png")
         log(f"[train] step {step}: checkpoint {ck_path}, log {out / 'log.jsonl'}, curve {out / 'loss_curve.png'}")
     return {"step": step, **last}
+
+
+def ranks_in_sync(model) -> bool:
+    """True when every rank holds the same weights (exactly): all-gathers one flat copy per rank."""
+    flat = torch.cat([p.detach().reshape(-1) for p in model.parameters()])
+    gathered = [torch.empty_like(flat) for _ in range(torch.distributed.get_world_size())]
+    torch.distributed.all_gather(gathered, flat)
+    return all(torch.equal(gathered[0], g) for g in gathered[1:])
 
 
 def decode_detections(logits: torch.Tensor, boxes: torch.Tensor, score_threshold: float = 0.05):

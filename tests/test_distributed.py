@@ -1,0 +1,20 @@
+"""Distributed training under torchrun (gloo on CPU): the ranks hold identical weights after each step."""
+import json
+import os
+import subprocess
+import sys
+
+from tests.test_train_perception import tiny_dataset  # noqa: F401  (the fixture)
+
+
+def test_two_ranks_stay_in_sync_during_perception_training(tiny_dataset, tmp_path):  # noqa: F811
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+                        "scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(tmp_path / "ddp"),
+                        "train.steps=3", "train.log_every=1", "train.check_sync=true"],
+                       capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    log = [json.loads(l) for l in (tmp_path / "ddp" / "log.jsonl").read_text().splitlines()]
+    assert [x["step"] for x in log] == [1, 2, 3]
+    assert all(x["ranks_in_sync"] for x in log)
+    assert "world size 2" in r.stdout
