@@ -1,0 +1,72 @@
+"""Volume state estimation and episodic memory: the equations' shapes and identities."""
+import torch
+
+from ver_model.memory import EpisodicMemory, GlobalActionHead, pillar_embeddings
+from ver_model.state import (VolumeStateEstimator, candidate_cells, centernet_focal, gaussian_heatmap,
+                             local_action_probs, neighbourhood, p3d)
+
+
+def test_height_groups_and_full_attention_give_the_same_shapes():
+    torch.manual_seed(0)
+    text, mask = torch.randn(2, 5, 16), torch.ones(2, 5, dtype=torch.bool)
+    vol = torch.randn(2, 16, 4, 15, 15)
+    for groups in (True, False):
+        est = VolumeStateEstimator(16, layers=1, heads=2, height_groups=groups)
+        logits, feats = est(text, mask, vol)
+        assert logits.shape == (2, 4, 15, 15) and feats.shape == (2, 16, 4, 15, 15)
+        assert torch.allclose(p3d(logits).sum((1, 2, 3)), torch.ones(2))
+
+
+def test_neighbourhoods():
+    assert len(neighbourhood(9)) == 9 and (0, 0) in neighbourhood(9) and (-1, -1) in neighbourhood(9)
+    assert len(neighbourhood(4)) == 4 and len(neighbourhood(25)) == 25
+
+
+def test_local_action_probabilities_sum_the_neighbourhood():
+    p = torch.zeros(1, 2, 15, 15)
+    p[0, :, 7, 7] = 0.25            # mass around the centre: the current viewpoint (STOP)
+    p[0, :, 7, 12] = 0.25           # and at a candidate 5 cells to the +x side
+    p = p / p.sum()
+    cells = torch.tensor([[[7, 7], [7, 11], [2, 2]]])
+    probs = local_action_probs(p, cells, torch.tensor([[True, True, True]]), omega=9)
+    assert torch.allclose(probs, torch.tensor([[0.5, 0.5, 0.0]]))
+    # a masked candidate gets nothing and the rest renormalise
+    probs = local_action_probs(p, cells, torch.tensor([[True, False, True]]), omega=9)
+    assert torch.allclose(probs, torch.tensor([[1.0, 0.0, 0.0]]))
+
+
+def test_candidate_cells_follow_the_grid():
+    cells = candidate_cells(torch.tensor([[[0.0, 0.0], [5.9, -5.9], [20.0, 0.0]]]), (-6, -6), (6, 6), (15, 15))
+    assert cells.tolist() == [[[7, 7], [0, 14], [7, 14]]]
+
+
+def test_heatmap_and_focal_loss():
+    h = gaussian_heatmap(torch.tensor([[3, 4]]), (2, 15, 15), sigma=3.0)
+    assert h.shape == (1, 2, 15, 15) and h[0, 0, 3, 4] == 1 and h[0, 1, 3, 4] == 1 and h[0, 0, 3, 7] < 1
+    good = h.clamp(1e-4, 1 - 1e-4)
+    bad = torch.full_like(h, 0.5)
+    assert centernet_focal(good, h) < centernet_focal(bad, h)
+
+
+def test_memory_averages_a_node_seen_again_and_pools_pillars():
+    vol = torch.zeros(4, 2, 15, 15)
+    vol[:, :, 7, 7] = 9.0
+    e = pillar_embeddings(vol, torch.tensor([[7, 7], [0, 0]]), omega=9)
+    assert torch.allclose(e[0], torch.ones(4)) and torch.allclose(e[1], torch.zeros(4))
+    m = EpisodicMemory()
+    m.update("a", ["b", "c"], torch.tensor([[1.0], [2.0], [3.0]]))
+    m.update("b", ["a", "d"], torch.tensor([[4.0], [5.0], [6.0]]))
+    assert m.ids == ["a", "b", "c", "d"] and m.visited == {"a", "b"}
+    assert torch.allclose(m.embeddings()[:, 0], torch.tensor([3.0, 3.0, 3.0, 6.0]))   # a: (1+5)/2, b: (2+4)/2
+
+
+def test_global_action_and_fusion():
+    torch.manual_seed(0)
+    head = GlobalActionHead(8, layers=1, heads=2)
+    p_g = head.global_probs(torch.randn(1, 3, 8), torch.ones(1, 3, dtype=torch.bool), torch.randn(1, 4, 8),
+                            torch.tensor([[True, True, True, False]]))
+    assert torch.allclose(p_g.sum(), torch.tensor(1.0)) and p_g[0, 3] == 0
+    fused = head.fuse(p_g, torch.tensor([[0.0, 0.6, 0.0, 0.0]]), torch.tensor([[False, True, False, False]]),
+                      torch.tensor([0.4]), torch.tensor([[True, True, True, False]]))
+    w = torch.sigmoid(head.w_g)
+    assert torch.allclose(fused, w * p_g + (1 - w) * torch.tensor([[0.4, 0.6, 0.4, 0.0]]))

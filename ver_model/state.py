@@ -1,0 +1,120 @@
+"""Volume state estimation (§3.2) and the local action probabilities it gives (§3.3, Eq. 6).
+
+Eq. (3)/(5): the VER F3d (B, C, Z, Y, X) is split into Z height-aware groups of X*Y tokens; one
+multi-layer transformer (MLT) with weights shared by the groups runs over [E; F_g] for each group.
+Eq. (4): p3d = softmax over all X*Y*Z cells of MLP(F~3d).
+Eq. (6): p_h = mean of p3d over z; the local action probability of candidate n is the sum of p_h
+over its neighbourhood Omega_n in the XY plane (n = 0: the current viewpoint, i.e. STOP),
+normalised over the candidates.
+Supervision (§3.5): a Gaussian heatmap (sigma = 3 cells) around the teacher's next viewpoint, with
+CenterNet's focal loss (alpha 2, beta 4).
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+class MLT(nn.Module):
+    """Multi-layer transformer over the concatenation [E; F]: (B, L, C), (B, N, C) -> (B, N, C)."""
+
+    def __init__(self, dim: int, layers: int, heads: int, ffn: int, dropout: float = 0.1):
+        super().__init__()
+        layer = nn.TransformerEncoderLayer(dim, heads, ffn, dropout, batch_first=True, norm_first=True)
+        self.encoder = nn.TransformerEncoder(layer, layers)
+        self.token_type = nn.Embedding(2, dim)           # text vs. volume tokens
+
+    def forward(self, text, text_mask, tokens):
+        b, n, _ = tokens.shape
+        x = torch.cat([text + self.token_type.weight[0], tokens + self.token_type.weight[1]], 1)
+        pad = torch.cat([~text_mask, torch.zeros(b, n, dtype=torch.bool, device=tokens.device)], 1)
+        return self.encoder(x, src_key_padding_mask=pad)[:, text.shape[1]:]
+
+
+class VolumeStateEstimator(nn.Module):
+    """text (B, L, C), text_mask (B, L) bool (True = a word), F3d (B, C, Z, Y, X)
+    -> logits (B, Z, Y, X) (p3d = softmax over all cells), F~3d (B, C, Z, Y, X)."""
+
+    def __init__(self, dim: int, layers: int = 4, heads: int = 8, ffn: int | None = None, dropout: float = 0.1,
+                 height_groups: bool = True, volume_shape: tuple[int, int, int] = (4, 15, 15)):
+        super().__init__()
+        self.height_groups = height_groups
+        self.mlt = MLT(dim, layers, heads, ffn or 2 * dim, dropout)
+        z, y, x = volume_shape
+        self.pos = nn.Parameter(torch.zeros(1, dim, z, y, x))
+        nn.init.trunc_normal_(self.pos, std=0.02)
+        self.mlp = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(inplace=True), nn.Linear(dim, 1))
+
+    def forward(self, text, text_mask, vol):
+        b, c, z, y, x = vol.shape
+        vol = vol + self.pos
+        if self.height_groups:          # Eq. (5): Z groups of X*Y tokens, shared weights
+            g = vol.permute(0, 2, 3, 4, 1).reshape(b * z, y * x, c)
+            t = text.repeat_interleave(z, 0)
+            m = text_mask.repeat_interleave(z, 0)
+            out = self.mlt(t, m, g).view(b, z, y, x, c)
+        else:                           # Eq. (3): one MLT over all X*Y*Z tokens
+            out = self.mlt(text, text_mask, vol.flatten(2).transpose(1, 2)).view(b, z, y, x, c)
+        logits = self.mlp(out)[..., 0]                                    # Eq. (4), before the softmax
+        return logits, out.permute(0, 4, 1, 2, 3)
+
+
+def p3d(logits: torch.Tensor) -> torch.Tensor:
+    """Eq. (4): softmax over all X*Y*Z cells. (B, Z, Y, X) -> (B, Z, Y, X)."""
+    b = logits.shape[0]
+    return logits.reshape(b, -1).softmax(-1).view_as(logits)
+
+
+def neighbourhood(size: int) -> list[tuple[int, int]]:
+    """Omega offsets (dy, dx) of |Omega| = size cells: 4 = 2x2, 9 = 3x3, 16 = 4x4, 25 = 5x5 around a cell."""
+    k = int(round(math.sqrt(size)))
+    if k * k != size:
+        raise ValueError(f"|Omega| must be a square (4, 9, 16, 25), got {size}")
+    lo = -(k // 2) if k % 2 else -(k // 2 - 1)
+    return [(dy, dx) for dy in range(lo, lo + k) for dx in range(lo, lo + k)]
+
+
+def candidate_cells(positions: torch.Tensor, lo, hi, shape_yx) -> torch.Tensor:
+    """Volume-frame xy positions (B, N, >=2) -> cell indices (B, N, 2) as (iy, ix), clamped to the grid."""
+    ny, nx = shape_yx
+    fx = (positions[..., 0] - lo[0]) / (hi[0] - lo[0]) * nx
+    fy = (positions[..., 1] - lo[1]) / (hi[1] - lo[1]) * ny
+    return torch.stack([fy.floor().clamp(0, ny - 1), fx.floor().clamp(0, nx - 1)], -1).long()
+
+
+def local_action_probs(p: torch.Tensor, cells: torch.Tensor, mask: torch.Tensor, omega: int = 9) -> torch.Tensor:
+    """Eq. (6). p (B, Z, Y, X) = p3d; cells (B, N+1, 2) = (iy, ix) of the current viewpoint (index 0)
+    and the N candidates; mask (B, N+1) bool. -> p2d (B, N+1), normalised over the valid entries."""
+    ph = p.mean(1)                                                        # mean over the height
+    b, ny, nx = ph.shape
+    acc = torch.zeros(cells.shape[:2], dtype=p.dtype, device=p.device)
+    for dy, dx in neighbourhood(omega):
+        iy = (cells[..., 0] + dy).clamp(0, ny - 1)
+        ix = (cells[..., 1] + dx).clamp(0, nx - 1)
+        inside = ((cells[..., 0] + dy) >= 0) & ((cells[..., 0] + dy) < ny) & ((cells[..., 1] + dx) >= 0) & ((cells[..., 1] + dx) < nx)
+        acc = acc + torch.gather(ph.reshape(b, -1), 1, iy * nx + ix) * inside
+    acc = acc * mask
+    return acc / acc.sum(-1, keepdim=True).clamp(min=1e-12)
+
+
+def gaussian_heatmap(cell: torch.Tensor, shape: tuple[int, int, int], sigma: float = 3.0) -> torch.Tensor:
+    """Target heatmap (B, Z, Y, X) with peak 1 at each (iy, ix) of cell (B, 2), the same in every z."""
+    z, ny, nx = shape
+    yy = torch.arange(ny, dtype=torch.float32, device=cell.device)[None, :, None]
+    xx = torch.arange(nx, dtype=torch.float32, device=cell.device)[None, None, :]
+    d2 = (yy - cell[:, 0, None, None].float()) ** 2 + (xx - cell[:, 1, None, None].float()) ** 2
+    h = torch.exp(-d2 / (2 * sigma ** 2))
+    return h[:, None].expand(-1, z, -1, -1)
+
+
+def centernet_focal(pred: torch.Tensor, gt: torch.Tensor, alpha: float = 2.0, beta: float = 4.0) -> torch.Tensor:
+    """CenterNet `_neg_loss`: pred and gt (B, ...) in [0, 1]; gt == 1 at the peaks."""
+    pred = pred.clamp(1e-4, 1 - 1e-4)
+    pos = gt.eq(1).float()
+    neg = 1 - pos
+    pos_loss = (torch.log(pred) * (1 - pred) ** alpha * pos).sum()
+    neg_loss = (torch.log(1 - pred) * pred ** alpha * (1 - gt) ** beta * neg).sum()
+    n = pos.sum()
+    return -(pos_loss + neg_loss) / n.clamp(min=1)
