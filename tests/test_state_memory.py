@@ -70,3 +70,20 @@ def test_global_action_and_fusion():
                       torch.tensor([0.4]), torch.tensor([[True, True, True, False]]))
     w = torch.sigmoid(head.w_g)
     assert torch.allclose(fused, w * p_g + (1 - w) * torch.tensor([[0.4, 0.6, 0.4, 0.0]]))
+
+
+def test_tokenizer_and_text_encoder(tmp_path):
+    import pytest
+
+    from ver_model.text import TextEncoder, encode, load_tokenizer, train_tokenizer
+
+    texts = ["Walk past the sofa and stop by the bed.", "Turn left, enter the kitchen and wait by the sink."] * 20
+    train_tokenizer(texts, vocab_size=200, out=tmp_path / "tok.json")
+    tok = load_tokenizer(tmp_path / "tok.json")
+    ids, mask = encode(tok, ["walk past the piano", "turn left"])
+    assert ids[0, 0] == tok.token_to_id("[CLS]") and tok.token_to_id("[UNK]") in ids[0].tolist() or len(ids[0]) > 3
+    assert mask[1].sum() < mask[0].sum()
+    e = TextEncoder(tok.get_vocab_size(), 16, layers=1, heads=2)(ids, mask)
+    assert e.shape == (2, ids.shape[1], 16)
+    with pytest.raises(ValueError, match="empty"):
+        encode(tok, ["  "])

@@ -1,0 +1,69 @@
+"""The instruction encoder: a tokenizer trained offline (HF `tokenizers`, WordPiece) or loaded from a
+local file the user names, and a transformer encoder trained from scratch -> E (B, L, C).
+
+Words the vocabulary lacks map to [UNK]; an empty instruction is an error. A local BERT checkpoint
+(the paper initialises from LXMERT/BERT) can replace the encoder where `transformers` is installed.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import nn
+
+SPECIAL = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]"]
+
+
+def train_tokenizer(texts, vocab_size: int = 2000, out: str | Path | None = None):
+    """A WordPiece tokenizer trained on `texts` (seconds for the R2R training instructions)."""
+    from tokenizers import Tokenizer, models, normalizers, pre_tokenizers, trainers
+
+    tok = Tokenizer(models.WordPiece(unk_token="[UNK]"))
+    tok.normalizer = normalizers.BertNormalizer(lowercase=True)
+    tok.pre_tokenizer = pre_tokenizers.BertPreTokenizer()
+    tok.train_from_iterator(list(texts), trainers.WordPieceTrainer(vocab_size=vocab_size, special_tokens=SPECIAL))
+    if out is not None:
+        from ver_sim.io import atomic_path
+
+        with atomic_path(out) as tmp:
+            tok.save(str(tmp))
+    return tok
+
+
+def load_tokenizer(path: str | Path):
+    from tokenizers import Tokenizer
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no tokenizer file (train one with ver_model.text.train_tokenizer)")
+    return Tokenizer.from_file(str(path))
+
+
+def encode(tok, texts: list[str], max_len: int = 80) -> tuple[torch.Tensor, torch.Tensor]:
+    """-> ids (B, L) long with [CLS] first, mask (B, L) bool (True = a token)."""
+    for i, t in enumerate(texts):
+        if not t or not t.strip():
+            raise ValueError(f"instruction {i} is empty")
+    cls_id, pad_id = tok.token_to_id("[CLS]"), tok.token_to_id("[PAD]")
+    rows = [[cls_id] + tok.encode(t).ids[: max_len - 1] for t in texts]
+    ids = torch.full((len(rows), max(len(r) for r in rows)), pad_id, dtype=torch.long)
+    for i, r in enumerate(rows):
+        ids[i, : len(r)] = torch.tensor(r)
+    return ids, ids != pad_id
+
+
+class TextEncoder(nn.Module):
+    """ids (B, L), mask (B, L) -> E (B, L, dim): embeddings + positions + a transformer encoder."""
+
+    def __init__(self, vocab_size: int, dim: int, layers: int = 2, heads: int = 4, max_len: int = 128, dropout: float = 0.1):
+        super().__init__()
+        self.tok = nn.Embedding(vocab_size, dim)
+        self.pos = nn.Embedding(max_len, dim)
+        layer = nn.TransformerEncoderLayer(dim, heads, 2 * dim, dropout, batch_first=True, norm_first=True)
+        self.encoder = nn.TransformerEncoder(layer, layers)
+        self.norm = nn.LayerNorm(dim)
+
+    def forward(self, ids, mask):
+        pos = torch.arange(ids.shape[1], device=ids.device)[None]
+        x = self.tok(ids) + self.pos(pos)
+        return self.norm(self.encoder(x, src_key_padding_mask=~mask))
