@@ -81,7 +81,10 @@ def test_tokenizer_and_text_encoder(tmp_path):
     train_tokenizer(texts, vocab_size=200, out=tmp_path / "tok.json")
     tok = load_tokenizer(tmp_path / "tok.json")
     ids, mask = encode(tok, ["walk past the piano", "turn left"])
-    assert ids[0, 0] == tok.token_to_id("[CLS]") and tok.token_to_id("[UNK]") in ids[0].tolist() or len(ids[0]) > 3
+    assert ids[0, 0] == tok.token_to_id("[CLS]")
+    assert tok.decode(ids[0].tolist()).startswith("walk past the")
+    # a character never seen in training maps to [UNK]
+    assert tok.token_to_id("[UNK]") in encode(tok, ["walk to the ☃"])[0][0].tolist()
     assert mask[1].sum() < mask[0].sum()
     e = TextEncoder(tok.get_vocab_size(), 16, layers=1, heads=2)(ids, mask)
     assert e.shape == (2, ids.shape[1], 16)
