@@ -61,7 +61,7 @@ def export_features(model, dataset, out: Path, level: int) -> int:
                 for i in tqdm(idx, desc=f"features {f.stem}", unit="vp"):
                     item = dataset[i]
                     b = collate([item])
-                    vol = model.encode(b["rgb"], b["intrinsic_cv"], b["extrinsic_cv"], b["position"])[level][0]
+                    vol = model.encode(b["rgb"], b["intrinsic_cv"], b["extrinsic_cv"], b["position"], max_level=level)[level][0]
                     h.create_dataset(dataset.items[i][1], data=vol.numpy().astype(np.float32))
                     n += 1
     return n

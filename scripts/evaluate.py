@@ -27,7 +27,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", required=True, help="folder for the trajectories, metrics JSON and markdown table")
     ap.add_argument("--data", help="benchmark root (v1/scans, connectivity, R2R/...): closed-loop mode")
     ap.add_argument("--split", default="val_unseen")
-    ap.add_argument("--agent", nargs="+", default=["random", "shortest"], choices=["random", "shortest"])
+    ap.add_argument("--agent", nargs="+", default=["random", "shortest"], choices=["random", "shortest", "ver"])
+    ap.add_argument("--ckpt", help="the VER agent's checkpoint (scripts/train_nav.py), for --agent ver")
+    ap.add_argument("--features", help="exported VER features, for --agent ver")
+    ap.add_argument("--zero-visual", action="store_true", help="evaluate the VER agent with its features zeroed")
+    ap.add_argument("--name", help="row name for the VER agent (default: ver)")
     ap.add_argument("--limit", type=int, help="the first N episodes only")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--trajectories", help="a results file to score (scoring mode)")
@@ -60,12 +64,19 @@ def _run(args) -> dict:
         raise SystemExit("give --data (closed-loop mode) or --trajectories (scoring mode)")
     from ver_sim.env import VLNEnv
 
-    env = VLNEnv(args.data, args.dataset, args.split, obs_mode="graph")
+    if "ver" in args.agent and not (args.ckpt and args.features):
+        raise SystemExit("--agent ver needs --ckpt (scripts/train_nav.py) and --features (exported VER features)")
+    env = VLNEnv(args.data, args.dataset, args.split, obs_mode="features" if "ver" in args.agent else "graph",
+                 features=args.features)
     eps = load_split(args.data, args.dataset, args.split)
     bboxes = env.bboxes
     rows, all_scores = {}, {}
     for name in args.agent:
-        agent = RandomAgent(args.seed) if name == "random" else ShortestPathAgent(env)
+        if name == "ver":
+            agent = _ver_agent(args, env)
+            name = args.name or ("ver_zero_visual" if args.zero_visual else "ver")
+        else:
+            agent = RandomAgent(args.seed) if name == "random" else ShortestPathAgent(env)
         results = run_closed_loop(env, agent, args.limit, desc=f"{name} on {args.split}")
         scores = score_results(results, eps, env._graphs, args.dataset, bboxes)
         write_outputs(out, name, results, scores, args.dataset)
@@ -75,6 +86,20 @@ def _run(args) -> dict:
     atomic_write_text(out / "metrics.md", table)
     print(table)
     return all_scores
+
+
+def _ver_agent(args, env):
+    from ver_model.agent import AgentConfig, VERAgent
+    from ver_model.train import checkpoint
+    from ver_model.train.navigation import ClosedLoopVER
+
+    ck = checkpoint.load(args.ckpt, "navigation")
+    cfg = AgentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in ck["config"]["agent"].items()})
+    if args.zero_visual:
+        cfg.zero_visual = True
+    agent = VERAgent(cfg)
+    agent.load_state_dict(ck["model"])
+    return ClosedLoopVER(agent, env)
 
 
 if __name__ == "__main__":

@@ -96,7 +96,8 @@ class VEREncoder(nn.Module):
         b, n, c = x.shape
         return x.transpose(1, 2).reshape(b, c, *shape)
 
-    def forward(self, feats, intrinsic, extrinsic_vol, image_hw):
+    def forward(self, feats, intrinsic, extrinsic_vol, image_hw, max_level: int | None = None):
+        """max_level: stop after that level (e.g. 0 for the query grid alone, as the feature export does)."""
         b = feats.shape[0]
         cfg = self.cfg
         m0 = len(self.shapes) - 1 if cfg.upsample == "none" else 0
@@ -114,6 +115,8 @@ class VEREncoder(nn.Module):
             return outs
         outs = [vol]
         for m, (up, refine) in enumerate(zip(self.ups, self.refine), start=1):
+            if max_level is not None and m > max_level:
+                break
             vol = up(vol)                                                            # Eq. (2)
             if isinstance(refine, CVALayer):
                 ref = getattr(self, f"ref{m}")

@@ -29,13 +29,13 @@ class VERPerception(nn.Module):
         self.det = QueryHead(m.dim, m.det_queries, N_DET_CLASSES, m.decoder_layers, m.heads, m.ffn_dim, m.lo, m.hi, m.dropout)
         self.layout = QueryHead(m.dim, 1, 0, m.decoder_layers, m.heads, m.ffn_dim, m.lo, m.hi, m.dropout, prior_size=4.0)
 
-    def encode(self, rgb, intrinsic, extrinsic, position):
+    def encode(self, rgb, intrinsic, extrinsic, position, max_level: int | None = None):
         """rgb (B, V, H, W, 3) uint8, intrinsic (B, V, 3, 3), extrinsic (B, V, 3, 4) world -> camera,
         position (B, 3) -> [F3d(0..M)] each (B, C, Z, Y, X) in the volume frame of the viewpoint."""
         b, v, h, w, _ = rgb.shape
         feats = self.backbone(rgb.reshape(b * v, h, w, 3).permute(0, 3, 1, 2))
         feats = feats.view(b, v, *feats.shape[1:])
-        return self.encoder(feats, intrinsic, volume_frame_extrinsics(extrinsic, position), (h, w))
+        return self.encoder(feats, intrinsic, volume_frame_extrinsics(extrinsic, position), (h, w), max_level)
 
     def forward(self, batch: dict) -> dict:
         vols = self.encode(batch["rgb"], batch["intrinsic_cv"], batch["extrinsic_cv"], batch["position"])

@@ -1,0 +1,117 @@
+"""VERAgent: instruction + VER -> volume state -> local actions, episodic memory -> global actions, fused.
+
+Per step (§3.3 "State Transition and Memory Update"): (1) the VER of the current viewpoint
+(the frozen encoder's features, from the env's `features` mode); (2) volume state estimation
+(state.py, Eq. 3-5) and the local action probabilities over [STOP] + candidates (Eq. 6); (3) the
+pillar embeddings of the current viewpoint and its candidates enter the episodic memory (Eq. 7);
+(4) global action probabilities over the memory nodes (Eq. 8), fused with the local ones (Eq. 9).
+The action is a memory node: the current node means STOP, any other a jump (the env walks it).
+
+Ablations (table_overalldesign): `use_volume_state=False` scores the candidates from their pooled
+pillars with an MLP instead of p3d; `use_memory=False` keeps only the local probabilities (W_g = 0).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from .memory import EpisodicMemory, GlobalActionHead, pillar_embeddings
+from .state import VolumeStateEstimator, candidate_cells, local_action_probs, p3d
+from .text import TextEncoder
+
+
+@dataclass
+class AgentConfig:
+    dim: int = 64
+    feat_dim: int = 64                 # channels of the exported VER features
+    volume_shape: tuple[int, int, int] = (4, 15, 15)
+    lo: tuple[float, float, float] = (-6.0, -6.0, -1.5)
+    hi: tuple[float, float, float] = (6.0, 6.0, 2.0)
+    vocab_size: int = 512
+    text_layers: int = 2
+    state_layers: int = 2              # paper: 4-layer MLTs
+    global_layers: int = 2
+    heads: int = 4
+    omega: int = 9                     # |Omega_n| (paper: 9)
+    height_groups: bool = True         # Eq. (5)
+    use_volume_state: bool = True
+    use_memory: bool = True
+    zero_visual: bool = False          # diagnostic: the VER replaced by zeros (is vision used?)
+    dropout: float = 0.1
+    extra: dict = field(default_factory=dict)
+
+
+class VERAgent(nn.Module):
+    def __init__(self, cfg: AgentConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.text = TextEncoder(cfg.vocab_size, cfg.dim, cfg.text_layers, cfg.heads, dropout=cfg.dropout)
+        self.proj = nn.Conv3d(cfg.feat_dim, cfg.dim, 1)
+        self.state = VolumeStateEstimator(cfg.dim, cfg.state_layers, cfg.heads, dropout=cfg.dropout,
+                                          height_groups=cfg.height_groups, volume_shape=cfg.volume_shape)
+        self.cand_mlp = nn.Sequential(nn.Linear(2 * cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
+        self.node_pos = nn.Linear(4, cfg.dim)          # relative position (x, y, z) / 6 m and visited flag
+        self.global_head = GlobalActionHead(cfg.dim, cfg.global_layers, cfg.heads, dropout=cfg.dropout)
+
+    # ---- per episode ------------------------------------------------------------------
+    def start(self, obs) -> dict:
+        ids = torch.as_tensor(obs["instruction_tokens"])[None]
+        mask = ids != 0
+        mask[:, 0] = True
+        return {"text": self.text(ids, mask), "text_mask": mask, "memory": EpisodicMemory()}
+
+    def step(self, ep: dict, obs, info) -> dict:
+        """One decision. Returns node ids and the fused probabilities p_hat over them (index of the
+        current node = STOP), with the pieces the losses need."""
+        cfg = self.cfg
+        feats = torch.as_tensor(obs["features"])[None]
+        if cfg.zero_visual:
+            feats = torch.zeros_like(feats)
+        vol = self.proj(feats)
+        text, tmask = ep["text"], ep["text_mask"]
+        node_ids = info["node_ids"]
+        cur = info["viewpoint"]
+        cand = obs["candidates"]
+        k = int(cand["mask"].sum())
+        cand_ids = [node_ids[i] for i in cand["node"][:k]]
+        rel = np.concatenate([np.zeros((1, 3), np.float32), cand["position"][:k]], 0)        # [current] + candidates
+        cells = candidate_cells(torch.as_tensor(rel)[None], cfg.lo, cfg.hi, cfg.volume_shape[1:])
+        valid = torch.ones(1, k + 1, dtype=torch.bool)
+        if cfg.use_volume_state:
+            logits, vol_t = self.state(text, tmask, vol)
+            p2d = local_action_probs(p3d(logits), cells, valid, cfg.omega)[0]                # Eq. (6)
+        else:
+            logits, vol_t = None, vol
+            pil = pillar_embeddings(vol_t[0], cells[0], cfg.omega)
+            t = (text * tmask[..., None]).sum(1) / tmask.sum(1, keepdim=True)
+            s = self.cand_mlp(torch.cat([pil, t.expand(len(pil), -1)], -1))[:, 0]
+            p2d = s.softmax(0)
+        emb = pillar_embeddings(vol_t[0], cells[0], cfg.omega)                               # Eq. (7)
+        ep["memory"].update(cur, cand_ids, emb)
+        mem = ep["memory"]
+        order = mem.ids
+        here = np.asarray(obs["position"], np.float32)
+        pos_of = {v: obs["nodes"]["position"][i] for i, v in enumerate(node_ids)}
+        npos = torch.tensor(np.stack([np.r_[(pos_of[v] - here) / 6.0, float(v in mem.visited)] for v in order]), dtype=torch.float32)
+        nodes = (mem.embeddings() + self.node_pos(npos))[None]
+        nmask = torch.ones(1, len(order), dtype=torch.bool)
+        idx = {v: i for i, v in enumerate(order)}
+        local_on_nodes = torch.zeros(1, len(order))
+        is_cand = torch.zeros(1, len(order), dtype=torch.bool)
+        for j, v in enumerate([cur] + cand_ids):
+            local_on_nodes[0, idx[v]] = p2d[j]
+            is_cand[0, idx[v]] = True
+        if cfg.use_memory:
+            p_g = self.global_head.global_probs(text, tmask, nodes, nmask)                    # Eq. (8)
+            p_hat = self.global_head.fuse(p_g, local_on_nodes, is_cand, p2d[:1], nmask)[0]     # Eq. (9)
+        else:
+            p_g, p_hat = None, local_on_nodes[0]
+        return {"nodes": order, "p_hat": p_hat, "p_g": p_g, "p2d": p2d, "state_logits": logits, "cells": cells[0],
+                "local_ids": [cur] + cand_ids, "current": cur}
+
+    @staticmethod
+    def to_env_action(decision: dict, choice: str, node_index: dict) -> int:
+        return 0 if choice == decision["current"] else node_index[choice] + 1
