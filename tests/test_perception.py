@@ -162,3 +162,32 @@ def test_layout_metric_and_box_iou_by_hand():
     shifted = box + np.array([2 * np.cos(0.1), 2 * np.sin(0.1), 0, 0, 0, 0, 0])   # half its length along its axis: IoU 1/3
     m.add(shifted, box)
     assert np.isclose(m.compute()["layout_iou"], 100 * (1 + 1 / 3) / 2)
+
+
+def test_vit_backbone_loads_a_local_timm_file_and_refuses_others(tmp_path):
+    from ver_model.backbone import _TIMM, ViTBackbone
+
+    # a timm-named state dict of the right shapes, made by inverting our key map
+    inverse = {}
+    for timm_key, ours in _TIMM.items():
+        if "{}" in ours:
+            for i in range(12):
+                inverse[ours.format(i)] = f"blocks.{i}.{timm_key}"
+        else:
+            inverse[ours] = timm_key
+    shapes = {"patch.weight": (768, 3, 16, 16), "patch.bias": (768,), "pos": (1, 197, 768), "norm.weight": (768,), "norm.bias": (768,)}
+    layer = torch.nn.TransformerEncoderLayer(768, 12, 3072, 0.0, activation="gelu", batch_first=True, norm_first=True)
+    for k, v in layer.state_dict().items():
+        for i in range(12):
+            shapes[f"blocks.layers.{i}.{k}"] = tuple(v.shape)
+    sd = {inverse[k]: torch.full(s, 0.01) for k, s in shapes.items()}
+    sd["cls_token"] = torch.zeros(1, 1, 768)
+    torch.save(sd, tmp_path / "vit.pth")
+    vit = ViTBackbone(32, str(tmp_path / "vit.pth"))
+    assert torch.allclose(vit.patch.weight, torch.full((768, 3, 16, 16), 0.01))
+    assert vit(torch.zeros(2, 3, 64, 48)).shape == (2, 32, 4, 3)
+    torch.save({"something": torch.zeros(3)}, tmp_path / "other.pth")
+    with pytest.raises(ValueError, match="not a timm ViT-B/16 state dict"):
+        ViTBackbone(32, str(tmp_path / "other.pth"))
+    with pytest.raises(ValueError, match="nothing is downloaded"):
+        ViTBackbone(32, None)
