@@ -110,7 +110,10 @@ def train_dagger(agent, env, out: str | Path, steps: int, batch: int = 8, lr: fl
 
 
 class ClosedLoopVER:
-    """The trained agent behind the evaluation interface (reset/act) of ver_sim.evaluation."""
+    """The trained agent behind the evaluation interface (reset/act) of ver_sim.evaluation.
+
+    As DUET, when the step limit comes before a STOP, the last action goes to the visited node with
+    the highest stop probability seen there (the episode then ends at that node)."""
 
     def __init__(self, agent, env):
         self.agent, self.env = agent.eval(), env
@@ -118,9 +121,15 @@ class ClosedLoopVER:
     def reset(self, obs, info):
         with torch.no_grad():
             self.ep = self.agent.start(obs)
+        self.stop_scores: dict[str, float] = {}
 
     @torch.no_grad()
     def act(self, obs, info) -> int:
         d = self.agent.step(self.ep, obs, info)
-        choice = d["nodes"][int(torch.argmax(d["p_hat"]))]
+        p = d["p_hat"] / d["p_hat"].sum().clamp(min=1e-12)
+        self.stop_scores[d["current"]] = max(self.stop_scores.get(d["current"], 0.0), float(p[0]))
+        choice = d["nodes"][int(torch.argmax(p))]
+        if choice != d["current"] and self.env.steps >= self.env.max_steps - 1:
+            best = max(self.stop_scores, key=self.stop_scores.get)
+            choice = best
         return self.agent.to_env_action(d, choice, self.env.node_index)
