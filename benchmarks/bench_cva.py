@@ -86,8 +86,9 @@ def main(argv=None) -> None:
     ap.add_argument("--dim", type=int, default=64)
     ap.add_argument("--configs", default="tiny,small,paper")
     ap.add_argument("--size", type=int, default=96, help="image side for the config forward passes")
+    ap.add_argument("--shapes", default="4x15x15,8x30x30,16x60x60", help="query grids to compare")
     args = ap.parse_args(argv)
-    for shape in ("4x15x15", "8x30x30", "16x60x60"):
+    for shape in args.shapes.split(","):
         cva = run("cva:" + shape, args.views, args.feat, args.dim, args.size)
         dense = run("dense:" + shape, args.views, args.feat, args.dim, args.size)
         print(f"{shape} queries, {args.views} views of {args.feat}x{args.feat} features, dim {args.dim}, forward + backward:")
@@ -96,7 +97,7 @@ def main(argv=None) -> None:
         if "error" not in cva and "error" not in dense:
             print(f"  dense / CVA: time {dense['time_s'] / cva['time_s']:.1f}x, peak memory {dense['peak_rss_mb'] / cva['peak_rss_mb']:.2f}x "
                   "(peak resident memory of the whole process, interpreter and torch included)")
-    for name in args.configs.split(","):
+    for name in filter(None, args.configs.split(",")):
         print(f"forward of {name} ({args.views} views at {args.size}x{args.size}, batch 1): {run(name, args.views, args.feat, args.dim, args.size)}")
 
 
