@@ -45,20 +45,19 @@ def test_splits_keep_unseen_houses_apart(benchmark_dir):
     assert not train & seen
 
 
-def test_instructions_name_what_the_path_shows(benchmark_dir):
-    from ver_sim.episodes.instructions import OBJECT_WORDS, ROOM_WORDS
+def test_instructions_name_the_rooms_the_path_passes(benchmark_dir):
+    from ver_sim.episodes.instructions import OBJECT_WORDS, ROOM_WORDS, room_word
 
-    words = set(OBJECT_WORDS.values()) | set(ROOM_WORDS.values())
+    rooms_only = set(ROOM_WORDS.values()) - set(OBJECT_WORDS.values())     # 'toilet' names an object too
+
+    scans = {}
     for r in json.loads((benchmark_dir / "R2R" / "R2R_train.json").read_text()):
-        scan = Scan.load(benchmark_dir, r["scan"])
-        rooms = {scan.regions[scan.region_of(scan.viewpoint_position(v))].label for v in r["path"]} - {None}
-        from ver_sim.episodes.instructions import room_word
-
-        room_names = {room_word(x) for x in rooms} | {"hallway"}
+        scan = scans.setdefault(r["scan"], Scan.load(benchmark_dir, r["scan"]))
+        regions = [scan.region_of(scan.viewpoint_position(v)) for v in r["path"]]
+        room_names = {room_word(scan.regions[i].label) for i in regions if i >= 0} | {"hallway"}
         for s in r["instructions"]:
-            named = {w for w in ROOM_WORDS.values() if f"the {w}" in s}
-            assert named <= room_names, (s, room_names)
-        break
+            named = {w for w in rooms_only if f"the {w}" in s}
+            assert named and named <= room_names, (s, room_names)
 
 
 def test_reverie_items_and_bboxes_agree(benchmark_dir):

@@ -1,6 +1,5 @@
 """Ground truth from geometry: the invariants a user relies on."""
 import numpy as np
-import pytest
 
 from ver_sim import geometry
 from ver_sim.categories import CLASS_ID, EMPTY, FLOOR_ID, IGNORE, OBJECT_CLASSES

@@ -2,7 +2,6 @@
 focal classification cost 2.0 + L1 box cost 0.25, optional GIoU cost), solved with scipy."""
 from __future__ import annotations
 
-import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 

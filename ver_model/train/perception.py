@@ -7,7 +7,6 @@ torchrun sets WORLD_SIZE (gloo on CPU, nccl on GPU).
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from pathlib import Path
