@@ -21,6 +21,9 @@ test-slow: setup
 bench: setup
 	$(PY) benchmarks/bench_labels.py
 	$(PY) benchmarks/bench_procedural.py
+	$(PY) benchmarks/bench_render.py --viewpoints 8
+	$(PY) benchmarks/bench_dataset.py
+	$(PY) benchmarks/bench_cva.py --configs tiny,small
 
 clean:
 	rm -rf $(OUT) .pytest_cache
