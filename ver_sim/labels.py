@@ -188,10 +188,6 @@ def _reduce_blocks(vals: np.ndarray, f: tuple[int, int, int]) -> np.ndarray:
     return out
 
 
-def _pool(labels: np.ndarray, f: tuple[int, int, int]) -> np.ndarray:
-    return _reduce_blocks(labels, f)
-
-
 class LabelMaker:
     """Labels of any viewpoint of a scan; the scan grid is built once (and cached on disk if asked)."""
 
@@ -250,7 +246,7 @@ class LabelMaker:
                         and all(n % m == 0 for n, m in zip(s.shape, spec.shape))), None)
             if src is not None:
                 f = tuple(n // m for n, m in zip(src[0].shape, spec.shape))
-                arr = _pool(src[1], f)
+                arr = _reduce_blocks(src[1], f)
             else:
                 arr = self.occupancy(centre, spec)
             done.append((spec, arr))

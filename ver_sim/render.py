@@ -169,7 +169,6 @@ class Renderer:
         self._tmp = Path(tempfile.mkdtemp(prefix=f"ver_sim_{scan.id}_"))
         self._build(ambient)
         self.camera = self.scene.add_camera("rig", rig.width, rig.height, float(np.deg2rad(rig.vfov)), rig.near, rig.far)
-        self.scene.add_entity(self.camera.entity) if self.camera.entity.scene is None else None
 
     # ---- scene ------------------------------------------------------------------------
     def _build(self, ambient: float) -> None:
