@@ -1,10 +1,13 @@
-"""Train the VER navigation agent in closed loop with DAgger on exported VER features.
+"""Train the VER navigation agent: offline pretraining, then DAgger in closed loop, on exported VER features.
 
-    python scripts/train_nav.py --data BENCH --features FEATURES --out runs/nav [--steps 200] [--batch 8]
+    python scripts/train_nav.py --data BENCH --features FEATURES --out runs/nav [--dataset r2r reverie]
+        [--pretrain-steps 300] [--tasks mlm sap og] [--steps 200] [--batch 8]
         [--no-volume-state] [--no-episodic-memory] [--neighbourhood 9] [--zero-visual]
+    torchrun --nproc_per_node 2 scripts/train_nav.py ...   (gloo on CPU; gradients averaged over ranks)
 
 FEATURES: a folder of <scan>.h5 from `scripts/eval_perception.py --export-features` covering the
-split's scans. Resumes from OUT/checkpoint.pt. (The offline pretraining of §3.5 is not here yet.)
+split's scans. Pretraining (§3.5: MLM, SAP, and OG on REVERIE, one task per mini-batch at equal
+ratios) writes OUT/pretrain/; DAgger starts from it and writes OUT/. Both resume from their checkpoints.
 """
 from __future__ import annotations
 
@@ -13,8 +16,11 @@ import dataclasses
 import json
 from pathlib import Path
 
+import torch
+
 from ver_model.agent import AgentConfig, VERAgent
-from ver_model.train.navigation import train_dagger
+from ver_model.train import checkpoint
+from ver_model.train.navigation import train_nav
 from ver_sim.env import VLNEnv
 
 
@@ -38,21 +44,41 @@ def main(argv=None) -> dict:
     ap.add_argument("--data", required=True)
     ap.add_argument("--features", required=True)
     ap.add_argument("--out", required=True)
-    ap.add_argument("--dataset", default="r2r")
+    ap.add_argument("--dataset", nargs="+", default=["r2r"], choices=["r2r", "reverie", "r4r"])
     ap.add_argument("--split", default="train")
-    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--pretrain-steps", type=int, default=0, help="offline pretraining mini-batches (0: none)")
+    ap.add_argument("--tasks", nargs="+", default=["mlm", "sap", "og"], help="pretraining tasks")
+    ap.add_argument("--pretrain-lr", type=float, default=1e-3)
+    ap.add_argument("--steps", type=int, default=200, help="DAgger mini-batches")
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--lr", type=float, default=1e-4)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    ap.add_argument("--check-sync", action="store_true", help="under torchrun: compare the ranks' weights every step")
     add_agent_flags(ap)
     args = ap.parse_args(argv)
-    env = VLNEnv(args.data, args.dataset, args.split, obs_mode="features", features=args.features)
-    cfg = agent_config(env, args)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    envs = {d: VLNEnv(args.data, d, args.split, obs_mode="features", features=args.features) for d in args.dataset}
+    first = envs[args.dataset[0]]
+    cfg = agent_config(first, args)
     print(f"[train_nav] agent config: {json.dumps(dataclasses.asdict(cfg))}")
+    torch.manual_seed(args.seed)
     agent = VERAgent(cfg)
     out = Path(args.out)
-    res = train_dagger(agent, env, out, args.steps, args.batch, args.lr, args.seed,
-                       config={"agent": dataclasses.asdict(cfg), "args": vars(args)})
+    meta = {"agent": dataclasses.asdict(cfg), "args": vars(args)}
+    res = {}
+    if args.pretrain_steps:
+        res["pretrain"] = train_nav(agent, envs, out / "pretrain", args.pretrain_steps, "pretrain", args.batch,
+                                    args.pretrain_lr, args.seed, config=meta, tasks=tuple(args.tasks),
+                                    check_sync=args.check_sync)
+        if not (out / "checkpoint.pt").exists():
+            agent.load_state_dict(checkpoint.load(out / "pretrain" / "checkpoint.pt", "navigation")["model"])
+    if args.steps:
+        res["dagger"] = train_nav(agent, envs, out, args.steps, "dagger", args.batch, args.lr, args.seed,
+                                  config=meta, check_sync=args.check_sync)
+    elif args.pretrain_steps:
+        checkpoint.save(out / "checkpoint.pt", kind="navigation", config=meta, model=agent.state_dict(), step=0)
     print(f"[train_nav] {res} -> {out / 'checkpoint.pt'}")
     return res
 

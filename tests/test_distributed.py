@@ -18,3 +18,20 @@ def test_two_ranks_stay_in_sync_during_perception_training(tiny_dataset, tmp_pat
     assert [x["step"] for x in log] == [1, 2, 3]
     assert all(x["ranks_in_sync"] for x in log)
     assert "world size 2" in r.stdout
+
+
+def test_two_ranks_stay_in_sync_during_navigation_training(benchmark_dir, tmp_path):
+    from tests.test_navigation import write_random_features
+
+    feats = write_random_features(benchmark_dir, "val_unseen", tmp_path / "feats")
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+                        "scripts/train_nav.py", "--data", str(benchmark_dir), "--split", "val_unseen", "--features", str(feats),
+                        "--dataset", "r2r", "reverie", "--out", str(tmp_path / "nav"), "--pretrain-steps", "3", "--steps", "2",
+                        "--batch", "1", "--dim", "16", "--check-sync"],
+                       capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for stage, folder, n in (("pretrain", tmp_path / "nav" / "pretrain", 3), ("dagger", tmp_path / "nav", 2)):
+        log = [json.loads(l) for l in (folder / "log.jsonl").read_text().splitlines()]
+        assert [x["step"] for x in log] == list(range(1, n + 1)) and all(x["stage"] == stage for x in log)
+        assert all(x["world_size"] == 2 and x["ranks_in_sync"] for x in log)

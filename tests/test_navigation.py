@@ -13,17 +13,21 @@ from ver_model.train.navigation import rollout, train_dagger
 from ver_sim.env import VLNEnv
 
 
-@pytest.fixture(scope="module")
-def features(benchmark_dir, tmp_path_factory):
-    """Random (8, 4, 15, 15) features for every viewpoint of the val_unseen scans."""
-    out = tmp_path_factory.mktemp("feats")
-    env = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="graph")
+def write_random_features(benchmark_dir, split, out):
+    """Random (8, 4, 15, 15) features for every viewpoint of the split's scans."""
+    out.mkdir(parents=True, exist_ok=True)
+    env = VLNEnv(benchmark_dir, "r2r", split, obs_mode="graph")
     rng = np.random.default_rng(0)
-    for scan in {e.scan for e in env.episodes}:
+    for scan in sorted({e.scan for e in env.episodes}):
         with h5py.File(out / f"{scan}.h5", "w") as f:
             for v in env.graph(scan).viewpoints:
                 f[v] = rng.normal(size=(8, 4, 15, 15)).astype(np.float32)
     return out
+
+
+@pytest.fixture(scope="module")
+def features(benchmark_dir, tmp_path_factory):
+    return write_random_features(benchmark_dir, "val_unseen", tmp_path_factory.mktemp("feats"))
 
 
 @pytest.fixture()
@@ -87,3 +91,105 @@ def test_train_and_evaluate_scripts(benchmark_dir, features, tmp_path):
                             "--out", str(tmp_path / "ev"), *extra], capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, r.stderr[-2000:]
     assert (tmp_path / "ev" / "ver_metrics.json").exists() and (tmp_path / "ev" / "ver_zero_visual_metrics.json").exists()
+
+
+@pytest.fixture()
+def reverie_env(benchmark_dir, features):
+    return VLNEnv(benchmark_dir, "reverie", "val_unseen", obs_mode="features", features=features)
+
+
+def test_reverie_objects_are_the_visible_ones_in_the_volume_frame(reverie_env):
+    from ver_sim.scene.scan import Scan
+
+    env = reverie_env
+    ep = env.episodes[0]
+    scan = Scan.load(env.root, ep.scan)
+    obs, info = env.reset(options={"episode": 0})
+    for _ in range(len(ep.path) - 1):                      # walk the reference path to the goal
+        obs, *_ = env.step(env.node_index[ep.path[len(env.path())]] + 1)
+    assert env.cur == ep.goal
+    o = obs["objects"]
+    k = int(o["mask"].sum())
+    ids = list(o["id"][:k])
+    assert sorted(ids) == sorted(int(i) for i in env.bboxes[f"{ep.scan}_{ep.goal}"])
+    assert int(ep.obj_id) in ids
+    for j, oid in enumerate(ids):                          # volume frame = world box minus the viewpoint position
+        np.testing.assert_allclose(o["box"][j, :3] + obs["position"], scan.objects[oid].box[:3], atol=1e-4)
+    assert (o["id"][k:] == -1).all() and env.observation_space.contains(obs)
+
+
+def test_grounding_scores_the_objects_and_trains(reverie_env, tmp_path):
+    from ver_model.train.navigation import grounding_loss
+
+    env = reverie_env
+    agent = _agent(env)
+    rng = np.random.default_rng(0)
+    obs, info = env.reset(options={"episode": 0})
+    d = agent.step(agent.start(obs), obs, info)
+    k = int(obs["objects"]["mask"].sum())
+    assert k == 0 or (d["obj_logits"].shape == (k,) and d["obj_ids"] == list(obs["objects"]["id"][:k]))
+    with torch.no_grad():
+        before = torch.stack([rollout(agent, env, i, "teacher", rng, action_loss=False)[0] for i in range(2)]).mean()
+    env.episodes = env.episodes[:2]
+    from ver_model.train.navigation import train_nav
+
+    train_nav(agent, {"reverie": env}, tmp_path / "og", steps=6, stage="pretrain", batch=2, lr=3e-3, tasks=("og",),
+              log=lambda *_: None)
+    with torch.no_grad():
+        after = torch.stack([rollout(agent, env, i, "teacher", rng, action_loss=False)[0] for i in range(2)]).mean()
+    assert after < before
+    assert grounding_loss({"obj_logits": None}, "3") is None
+
+
+def test_pretraining_cycles_the_tasks_and_mlm_learns(env, reverie_env, tmp_path):
+    from ver_model.train.navigation import mlm_loss, train_nav
+
+    agent = _agent(env)
+    rng = np.random.default_rng(0)
+    with torch.no_grad():
+        before = torch.stack([mlm_loss(agent, env, i, np.random.default_rng(1)) for i in range(2)]).mean()
+    env.episodes = env.episodes[:2]
+    train_nav(agent, {"r2r": env, "reverie": reverie_env}, tmp_path / "pre", steps=15, stage="pretrain", batch=2,
+              lr=3e-3, log=lambda *_: None)
+    log = [json.loads(l) for l in (tmp_path / "pre" / "log.jsonl").read_text().splitlines()]
+    assert [(x["task"], x["dataset"]) for x in log[:5]] == [("mlm", "r2r"), ("mlm", "reverie"), ("sap", "r2r"),
+                                                             ("sap", "reverie"), ("og", "reverie")]
+    with torch.no_grad():
+        after = torch.stack([mlm_loss(agent, env, i, np.random.default_rng(1)) for i in range(2)]).mean()
+    assert after < before
+    assert rng is not None
+
+
+def test_closed_loop_reverie_names_an_object_it_sees(reverie_env):
+    from ver_model.train.navigation import ClosedLoopVER
+    from ver_sim.evaluation import run_closed_loop
+
+    env = reverie_env
+    res = run_closed_loop(env, ClosedLoopVER(_agent(env), env), limit=4)
+    for i, r in enumerate(res):
+        seen = env.bboxes.get(f"{env.episodes[i].scan}_{r['trajectory'][-1][0]}", {})
+        if seen:
+            assert r["pred_objid"] in seen
+        else:
+            assert r["pred_objid"] is None
+
+
+def test_end_rule_goes_to_the_best_stop_score(env):
+    """DUET's end rule: at the step limit the last action goes to the visited node with the highest
+    STOP probability recorded there; before the limit the argmax is taken."""
+    from ver_model.train.navigation import ClosedLoopVER
+
+    agent = ClosedLoopVER(_agent(env), env)
+    obs, info = env.reset(options={"episode": 0})
+    start = info["viewpoint"]
+    other = info["node_ids"][1]
+    obs, _, _, _, info = env.step(env.node_index[other] + 1)
+    third = next(v for v in info["node_ids"] if v not in (start, other))
+    agent.reset(obs, info)
+    agent.agent.step = lambda ep, o, i: {"nodes": [other, third], "current": other, "p_hat": torch.tensor([0.3, 0.7]),
+                                        "obj_logits": None}
+    agent.stop_scores = {start: 0.9}
+    assert agent.act(obs, info) == env.node_index[third] + 1          # before the limit: the argmax
+    env.steps = env.max_steps - 1
+    assert agent.act(obs, info) == env.node_index[start] + 1          # at the limit: the best stop score
+    assert agent.stop_scores[other] == pytest.approx(0.3)

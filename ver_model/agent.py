@@ -7,6 +7,14 @@ pillar embeddings of the current viewpoint and its candidates enter the episodic
 (4) global action probabilities over the memory nodes (Eq. 8), fused with the local ones (Eq. 9).
 The action is a memory node: the current node means STOP, any other a jump (the env walks it).
 
+REVERIE object grounding (supplementary "Object Prediction"): one token per candidate object joins
+every height group of the state MLT, O~ = sum over z of its outputs, p_o = softmax(MLP(O~)). The paper's
+object features are ViT-B/16 features of the object's image crop; the `features` mode has no images, so
+our object token at height z is the VER pooled over the object's footprint cells at that height plus its
+box geometry and orientation (heading, elevation) features, a departure named here.
+Pretraining (§3.5): MLM predicts masked words from the text outputs of the global MLT over [E; G]
+(`mlm_logits`); SAP and OG reuse `step` on the ground-truth path (ver_model/train/navigation.py).
+
 Ablations (table_overalldesign): `use_volume_state=False` scores the candidates from their pooled
 pillars with an MLP instead of p3d; `use_memory=False` keeps only the local probabilities (W_g = 0).
 """
@@ -41,6 +49,7 @@ class AgentConfig:
     use_memory: bool = True
     zero_visual: bool = False          # diagnostic: the VER replaced by zeros (is vision used?)
     dropout: float = 0.1
+    grounding: bool = True             # REVERIE object grounding head
     extra: dict = field(default_factory=dict)
 
 
@@ -48,20 +57,57 @@ class VERAgent(nn.Module):
     def __init__(self, cfg: AgentConfig):
         super().__init__()
         self.cfg = cfg
-        self.text = TextEncoder(cfg.vocab_size, cfg.dim, cfg.text_layers, cfg.heads, dropout=cfg.dropout)
+        self.mask_id = cfg.vocab_size                 # [MASK] for MLM: one row past the vocabulary
+        self.text = TextEncoder(cfg.vocab_size + 1, cfg.dim, cfg.text_layers, cfg.heads, dropout=cfg.dropout)
         self.proj = nn.Conv3d(cfg.feat_dim, cfg.dim, 1)
         self.state = VolumeStateEstimator(cfg.dim, cfg.state_layers, cfg.heads, dropout=cfg.dropout,
                                           height_groups=cfg.height_groups, volume_shape=cfg.volume_shape)
         self.cand_mlp = nn.Sequential(nn.Linear(2 * cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
         self.node_pos = nn.Linear(4, cfg.dim)          # relative position (x, y, z) / 6 m and visited flag
         self.global_head = GlobalActionHead(cfg.dim, cfg.global_layers, cfg.heads, dropout=cfg.dropout)
+        self.mlm_head = nn.Linear(cfg.dim, cfg.vocab_size)
+        self.obj_geom = nn.Linear(11, cfg.dim)        # box centre/6 m, size, sin/cos yaw, sin/cos heading, sin/cos elevation
+        self.obj_mlp = nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
 
     # ---- per episode ------------------------------------------------------------------
-    def start(self, obs) -> dict:
-        ids = torch.as_tensor(obs["instruction_tokens"])[None]
-        mask = ids != 0
+    def start(self, obs, ids: torch.Tensor | None = None) -> dict:
+        """ids: (1, L) token ids to use instead of the observation's (MLM passes the masked ones)."""
+        if ids is None:
+            ids = torch.as_tensor(obs["instruction_tokens"])[None]
+        mask = torch.as_tensor(obs["instruction_tokens"])[None] != 0
         mask[:, 0] = True
         return {"text": self.text(ids, mask), "text_mask": mask, "memory": EpisodicMemory()}
+
+    def mlm_logits(self, ep: dict) -> torch.Tensor:
+        """MLM (§3.5): word logits (L, vocab) from the global MLT over [E; G] at the episode's last step."""
+        _, txt = self.global_head.mlt(ep["text"], ep["text_mask"], ep["nodes_tensor"], return_text=True)
+        return self.mlm_head(txt[0])
+
+    def _object_tokens(self, vol: torch.Tensor, objects: dict) -> tuple[torch.Tensor, list[int]]:
+        """Object tokens (1, Z, K, C) at every height and their objIds, from obs['objects']."""
+        cfg = self.cfg
+        k = int(objects["mask"].sum())
+        box = torch.as_tensor(objects["box"][:k], dtype=torch.float32)
+        _, c, z, ny, nx = vol.shape
+        lo, hi = cfg.lo, cfg.hi
+        cy = lo[1] + (torch.arange(ny) + 0.5) * (hi[1] - lo[1]) / ny
+        cx = lo[0] + (torch.arange(nx) + 0.5) * (hi[0] - lo[0]) / nx
+        tokens = []
+        for b in box:
+            half = torch.maximum(b[3:5].abs() / 2, torch.tensor([(hi[0] - lo[0]) / nx / 2, (hi[1] - lo[1]) / ny / 2]))
+            inx = (cx - b[0]).abs() <= half[0]
+            iny = (cy - b[1]).abs() <= half[1]
+            cell = candidate_cells(b[None, None, :2], lo, hi, (ny, nx))[0, 0]
+            m = iny[:, None] & inx[None, :]
+            m[cell[0], cell[1]] = True                                     # at least the centre's cell
+            tokens.append((vol[0] * m).sum((-1, -2)) / m.sum())             # (C, Z)
+        feat = torch.stack(tokens, 0).permute(2, 0, 1) if k else vol.new_zeros(z, 0, c)    # (Z, K, C)
+        d = box[:, :3].norm(dim=-1).clamp(min=1e-6)
+        head = torch.atan2(box[:, 0], box[:, 1])                          # the object's bearing (heading convention)
+        elev = torch.asin((box[:, 2] / d).clamp(-1, 1))
+        geom = torch.cat([box[:, :3] / 6.0, box[:, 3:6], torch.sin(box[:, 6:7]), torch.cos(box[:, 6:7]),
+                          torch.sin(head)[:, None], torch.cos(head)[:, None], torch.sin(elev)[:, None]], -1)
+        return (feat + self.obj_geom(geom)[None])[None], [int(i) for i in objects["id"][:k]]
 
     def step(self, ep: dict, obs, info) -> dict:
         """One decision. Returns node ids and the fused probabilities p_hat over them (index of the
@@ -80,11 +126,22 @@ class VERAgent(nn.Module):
         rel = np.concatenate([np.zeros((1, 3), np.float32), cand["position"][:k]], 0)        # [current] + candidates
         cells = candidate_cells(torch.as_tensor(rel)[None], cfg.lo, cfg.hi, cfg.volume_shape[1:])
         valid = torch.ones(1, k + 1, dtype=torch.bool)
+        objects = obs.get("objects") if cfg.grounding else None
+        obj_tok, obj_ids, obj_logits = None, [], None
+        if objects is not None and int(objects["mask"].sum()):
+            obj_tok, obj_ids = self._object_tokens(vol, objects)
         if cfg.use_volume_state:
-            logits, vol_t = self.state(text, tmask, vol)
+            if obj_tok is not None:
+                logits, vol_t, obj_out = self.state(text, tmask, vol, extra=obj_tok)
+                obj_logits = self.obj_mlp(obj_out[0].sum(0))[:, 0]                          # p_o before the softmax
+            else:
+                logits, vol_t = self.state(text, tmask, vol)
             p2d = local_action_probs(p3d(logits), cells, valid, cfg.omega)[0]                # Eq. (6)
         else:
             logits, vol_t = None, vol
+            if obj_tok is not None:
+                t = (text * tmask[..., None]).sum(1) / tmask.sum(1, keepdim=True)
+                obj_logits = self.obj_mlp(obj_tok[0].mean(0) + t)[:, 0]
             pil = pillar_embeddings(vol_t[0], cells[0], cfg.omega)
             t = (text * tmask[..., None]).sum(1) / tmask.sum(1, keepdim=True)
             s = self.cand_mlp(torch.cat([pil, t.expand(len(pil), -1)], -1))[:, 0]
@@ -97,6 +154,7 @@ class VERAgent(nn.Module):
         pos_of = {v: obs["nodes"]["position"][i] for i, v in enumerate(node_ids)}
         npos = torch.tensor(np.stack([np.r_[(pos_of[v] - here) / 6.0, float(v in mem.visited)] for v in order]), dtype=torch.float32)
         nodes = (mem.embeddings() + self.node_pos(npos))[None]
+        ep["nodes_tensor"] = nodes
         nmask = torch.ones(1, len(order), dtype=torch.bool)
         idx = {v: i for i, v in enumerate(order)}
         local_on_nodes = torch.zeros(1, len(order))
@@ -110,7 +168,7 @@ class VERAgent(nn.Module):
         else:
             p_g, p_hat = None, local_on_nodes[0]
         return {"nodes": order, "p_hat": p_hat, "p_g": p_g, "p2d": p2d, "state_logits": logits, "cells": cells[0],
-                "local_ids": [cur] + cand_ids, "current": cur}
+                "local_ids": [cur] + cand_ids, "current": cur, "obj_logits": obj_logits, "obj_ids": obj_ids}
 
     @staticmethod
     def to_env_action(decision: dict, choice: str, node_index: dict) -> int:

@@ -26,16 +26,21 @@ class MLT(nn.Module):
         self.encoder = nn.TransformerEncoder(layer, layers)
         self.token_type = nn.Embedding(2, dim)           # text vs. volume tokens
 
-    def forward(self, text, text_mask, tokens):
+    def forward(self, text, text_mask, tokens, return_text: bool = False):
         b, n, _ = tokens.shape
         x = torch.cat([text + self.token_type.weight[0], tokens + self.token_type.weight[1]], 1)
         pad = torch.cat([~text_mask, torch.zeros(b, n, dtype=torch.bool, device=tokens.device)], 1)
-        return self.encoder(x, src_key_padding_mask=pad)[:, text.shape[1]:]
+        y = self.encoder(x, src_key_padding_mask=pad)
+        l = text.shape[1]
+        return (y[:, l:], y[:, :l]) if return_text else y[:, l:]
 
 
 class VolumeStateEstimator(nn.Module):
     """text (B, L, C), text_mask (B, L) bool (True = a word), F3d (B, C, Z, Y, X)
-    -> logits (B, Z, Y, X) (p3d = softmax over all cells), F~3d (B, C, Z, Y, X)."""
+    -> logits (B, Z, Y, X) (p3d = softmax over all cells), F~3d (B, C, Z, Y, X).
+
+    `extra` (B, Z, K, C): tokens that join each height group (REVERIE's object tokens, supplementary
+    "Object Grounding"); their outputs (B, Z, K, C) come back third."""
 
     def __init__(self, dim: int, layers: int = 4, heads: int = 8, ffn: int | None = None, dropout: float = 0.1,
                  height_groups: bool = True, volume_shape: tuple[int, int, int] = (4, 15, 15)):
@@ -47,18 +52,28 @@ class VolumeStateEstimator(nn.Module):
         nn.init.trunc_normal_(self.pos, std=0.02)
         self.mlp = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(inplace=True), nn.Linear(dim, 1))
 
-    def forward(self, text, text_mask, vol):
+    def forward(self, text, text_mask, vol, extra=None):
         b, c, z, y, x = vol.shape
         vol = vol + self.pos
+        k = 0 if extra is None else extra.shape[2]
         if self.height_groups:          # Eq. (5): Z groups of X*Y tokens, shared weights
             g = vol.permute(0, 2, 3, 4, 1).reshape(b * z, y * x, c)
+            if k:
+                g = torch.cat([g, extra.reshape(b * z, k, c)], 1)
             t = text.repeat_interleave(z, 0)
             m = text_mask.repeat_interleave(z, 0)
-            out = self.mlt(t, m, g).view(b, z, y, x, c)
+            res = self.mlt(t, m, g)
+            out, ext = res[:, : y * x].reshape(b, z, y, x, c), res[:, y * x:].reshape(b, z, k, c)
         else:                           # Eq. (3): one MLT over all X*Y*Z tokens
-            out = self.mlt(text, text_mask, vol.flatten(2).transpose(1, 2)).view(b, z, y, x, c)
+            g = vol.flatten(2).transpose(1, 2)
+            if k:
+                g = torch.cat([g, extra.reshape(b, z * k, c)], 1)
+            res = self.mlt(text, text_mask, g)
+            out, ext = res[:, : z * y * x].reshape(b, z, y, x, c), res[:, z * y * x:].reshape(b, z, k, c)
         logits = self.mlp(out)[..., 0]                                    # Eq. (4), before the softmax
-        return logits, out.permute(0, 4, 1, 2, 3)
+        if extra is None:
+            return logits, out.permute(0, 4, 1, 2, 3)
+        return logits, out.permute(0, 4, 1, 2, 3), ext
 
 
 def p3d(logits: torch.Tensor) -> torch.Tensor:

@@ -11,7 +11,9 @@ DIR/connectivity (the real layout). At each step the agent is at a viewpoint and
 - its `position` and `heading`; the `candidates` (its neighbours: node index, position in the volume
   frame, relative heading, elevation, distance, padded with a mask); the observed-node table `nodes`
   (every viewpoint visited or seen as a neighbour, in the order first observed) and `action_mask`;
-  the `instruction` (text) and its `instruction_tokens`.
+  the `instruction` (text) and its `instruction_tokens`. REVERIE adds `objects`: the candidate objects
+  visible from the viewpoint (BBoxes.json), their `id` (objId), `box` [cx, cy, cz, dx, dy, dz, yaw] in
+  the volume frame (from the .house oriented boxes) and `mask`, for object grounding.
 Action: 0 = STOP, k >= 1 = go to `nodes[k - 1]`, any observed node but the current one. A jump travels
 the shortest path over the graph the agent has observed, as DUET executes it; the trajectory and TL
 count every edge. An action the agent may not take raises `InvalidAction`. `action_space.sample()`
@@ -60,7 +62,7 @@ class VLNEnv(gym.Env):
     def __init__(self, data: str | Path, dataset: str = "r2r", split: str = "val_unseen", obs_mode: str = "rgbd",
                  rig=None, features: str | Path | None = None, max_steps: int = 15, max_nodes: int = 100,
                  max_candidates: int = 16, max_instruction_tokens: int = 80, vocab: str | Path | None = None,
-                 episodes: list[Episode] | None = None):
+                 episodes: list[Episode] | None = None, max_objects: int = 32):
         from .render import CameraRig
 
         if obs_mode not in ("rgbd", "features", "graph"):
@@ -71,6 +73,8 @@ class VLNEnv(gym.Env):
             raise ValueError(f"{self.root}: split {split!r} of {dataset!r} has no episodes")
         self.max_steps, self.max_nodes, self.max_candidates = max_steps, max_nodes, max_candidates
         self.max_tokens = max_instruction_tokens
+        self.max_objects = max_objects
+        self._object_boxes: dict[str, dict[int, np.ndarray]] = {}
         self.rig = rig if rig is not None else CameraRig()
         vocab = Path(vocab) if vocab else self.root / "R2R" / "vocab.txt"
         self.vocab = Vocab.load(vocab) if vocab.exists() else Vocab([])
@@ -110,6 +114,10 @@ class VLNEnv(gym.Env):
                         "intrinsic_cv": box((v, 3, 3)), "extrinsic_cv": box((v, 3, 4)), "cam2world_gl": box((v, 4, 4))})
         elif self.obs_mode == "features":
             obs["features"] = box(self._features.shape)
+        if self.dataset == "reverie":
+            k = self.max_objects
+            obs["objects"] = spaces.Dict({"id": box((k,), -1, np.iinfo(np.int64).max, np.int64), "box": box((k, 7)),
+                                          "mask": box((k,), 0, 1, np.int8)})
         self.observation_space = spaces.Dict(obs)
         self.action_space = _StopDefaultDiscrete(n + 1)
 
@@ -118,6 +126,27 @@ class VLNEnv(gym.Env):
         if scan not in self._graphs:
             self._graphs[scan] = NavGraph.from_file(connectivity_path(self.root, scan), scan)
         return self._graphs[scan]
+
+    def object_boxes(self, scan: str) -> dict[int, np.ndarray]:
+        """World-frame boxes [7] of the scan's objects, by .house index (the REVERIE objId)."""
+        if scan not in self._object_boxes:
+            from .scene.house import read_house
+
+            house = read_house(self.root / "v1" / "scans" / scan / "house_segmentations" / f"{scan}.house")
+            self._object_boxes[scan] = {o.index: geometry.box_from_obb(o.centre, o.axes, o.radii)
+                                        for o in house.objects if np.all(o.radii > 0)}
+        return self._object_boxes[scan]
+
+    def _objects(self, vid: str, pos: np.ndarray) -> dict[str, np.ndarray]:
+        k = self.max_objects
+        out = {"id": np.full(k, -1, np.int64), "box": np.zeros((k, 7), np.float32), "mask": np.zeros(k, np.int8)}
+        boxes = self.object_boxes(self.ep.scan)
+        seen = sorted((int(i) for i in self.bboxes.get(f"{self.ep.scan}_{vid}", {}) if int(i) in boxes))
+        for j, oid in enumerate(seen[:k]):
+            b = boxes[oid].copy()
+            b[:3] -= pos
+            out["id"][j], out["box"][j], out["mask"][j] = oid, b, 1
+        return out
 
     def _views(self, vid: str) -> dict[str, np.ndarray]:
         from .render import Renderer
@@ -238,6 +267,8 @@ class VLNEnv(gym.Env):
                         "cam2world_gl": v["cam2world_gl"].astype(np.float32)})
         elif self.obs_mode == "features":
             obs["features"] = self._features.get(self.ep.scan, cur)
+        if self.dataset == "reverie":
+            obs["objects"] = self._objects(cur, pos)
         return obs
 
     def path(self) -> list[str]:

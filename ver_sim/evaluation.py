@@ -21,6 +21,7 @@ from .scene.errors import SceneFormatError
 
 R2R_KEYS = ("tl", "ne", "osr", "sr", "spl", "ndtw", "sdtw", "cls")
 REVERIE_KEYS = ("tl", "osr", "sr", "spl", "rgs", "rgspl")
+R4R_KEYS = ("tl", "ne", "sr", "cls", "ndtw", "sdtw")
 
 
 def trajectory_entries(g: NavGraph, path: list[str]) -> list[list]:
@@ -73,7 +74,7 @@ def score_results(results: list[dict], episodes: list[Episode], graphs: dict[str
 
 
 def markdown_table(rows: dict[str, dict], dataset: str) -> str:
-    keys = REVERIE_KEYS if dataset == "reverie" else R2R_KEYS
+    keys = {"reverie": REVERIE_KEYS, "r4r": R4R_KEYS}.get(dataset, R2R_KEYS)
     head = "| agent | episodes | " + " | ".join(k.upper() for k in keys) + " |"
     sep = "|---|---|" + "---|" * len(keys)
     lines = [head, sep]
