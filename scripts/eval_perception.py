@@ -16,9 +16,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ver_model.config import config_from_dict
 from ver_model.data import PerceptionDataset, collate
-from ver_model.perception import VERPerception
+from ver_model.perception import VERPerception, load_perception
 from ver_model.train import checkpoint
 from ver_model.train.perception import evaluate
 from ver_sim.dataset import DatasetError
@@ -26,15 +25,7 @@ from ver_sim.io import atomic_path, atomic_write_json, atomic_write_text
 
 
 def load_model(path) -> VERPerception:
-    ck = checkpoint.load(path, "perception")
-    cfg = config_from_dict(ck["config"])
-    model = VERPerception(cfg)
-    try:
-        model.load_state_dict(ck["model"])
-    except RuntimeError as e:
-        raise checkpoint.CheckpointError(f"{path}: weights do not fit the model its config builds ({str(e)[:200]})") from None
-    model.eval()
-    return model
+    return load_perception(path)
 
 
 def table(res: dict, name: str) -> str:

@@ -32,6 +32,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--features", help="exported VER features, for --agent ver")
     ap.add_argument("--zero-visual", action="store_true", help="evaluate the VER agent with its features zeroed")
     ap.add_argument("--name", help="row name for the VER agent (default: ver)")
+    ap.add_argument("--trace", action="store_true",
+                    help="VER agent: also write <name>_trace.json (per step p3d, memory graph, fused probabilities) for the viewer")
     ap.add_argument("--limit", type=int, help="the first N episodes only")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--trajectories", help="a results file to score (scoring mode)")
@@ -80,6 +82,10 @@ def _run(args) -> dict:
         results = run_closed_loop(env, agent, args.limit, desc=f"{name} on {args.split}")
         scores = score_results(results, eps, env._graphs, args.dataset, bboxes)
         write_outputs(out, name, results, scores, args.dataset)
+        if getattr(agent, "traces", None) is not None:
+            from ver_sim.io import atomic_write_json
+
+            atomic_write_json(out / f"{name}_trace.json", agent.traces)
         rows[name] = scores["summary"]
         all_scores[name] = scores
     table = markdown_table(rows, args.dataset)
@@ -99,7 +105,7 @@ def _ver_agent(args, env):
         cfg.zero_visual = True
     agent = VERAgent(cfg)
     agent.load_state_dict(ck["model"])
-    return ClosedLoopVER(agent, env)
+    return ClosedLoopVER(agent, env, trace=args.trace)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs what VER-Sim needs and nothing that is already there; a second run takes seconds.
 # System: the Vulkan software driver (Mesa lavapipe >= 24.3) when no Vulkan device is found,
-# libusb for open3d. Python: a .venv, torch==2.13.0 first (the CPU wheel), then the project.
+# libusb for open3d, Debian's chromium for the viewer's browser test. Python: a .venv, torch==2.13.0 first (the CPU wheel), then the project.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
@@ -52,6 +52,8 @@ fi
 # --- other system libraries ------------------------------------------------------------------
 have_pkg libusb-1.0-0 || need_apt+=(libusb-1.0-0)    # open3d imports it
 have_pkg libgomp1 || need_apt+=(libgomp1)
+# the viewer's browser test (headless, WebGL in software); VER_SIM_NO_BROWSER=1 skips it
+[ -n "${VER_SIM_NO_BROWSER:-}" ] || command -v chromium >/dev/null || need_apt+=(chromium)
 if [ ${#need_apt[@]} -gt 0 ]; then
   say "installing ${need_apt[*]}"
   $SUDO apt-get update -qq

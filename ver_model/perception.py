@@ -68,3 +68,17 @@ class VERPerception(nn.Module):
             parts.update(p, layout=float(l_lay.detach()))
         parts["total"] = float(total.detach())
         return total, parts
+
+
+def load_perception(path) -> VERPerception:
+    """A trained perception model from its checkpoint (scripts/train_perception.py), in eval mode."""
+    from .config import config_from_dict
+    from .train import checkpoint
+
+    ck = checkpoint.load(path, "perception")
+    model = VERPerception(config_from_dict(ck["config"]))
+    try:
+        model.load_state_dict(ck["model"])
+    except RuntimeError as e:
+        raise checkpoint.CheckpointError(f"{path}: weights do not fit the model its config builds ({str(e)[:200]})") from None
+    return model.eval()

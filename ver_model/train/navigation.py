@@ -231,12 +231,15 @@ class ClosedLoopVER:
     As DUET, when the step limit comes before a STOP, the last action goes to the visited node with
     the highest stop probability seen there (the episode then ends at that node)."""
 
-    def __init__(self, agent, env):
+    def __init__(self, agent, env, trace: bool = False):
         self.agent, self.env = agent.eval(), env
+        self.traces: dict[str, list[dict]] | None = {} if trace else None
 
     def reset(self, obs, info):
         with torch.no_grad():
             self.ep = self.agent.start(obs)
+        if self.traces is not None:
+            self.traces[info["instr_id"]] = []
         self.stop_scores: dict[str, float] = {}
         self.objects: dict[str, str] = {}          # REVERIE: the grounded objId at each visited node
         self.pred_objid = None
@@ -254,4 +257,12 @@ class ClosedLoopVER:
         if choice != cur and self.env.steps >= self.env.max_steps - 1:
             choice = max(self.stop_scores, key=self.stop_scores.get)
         self.pred_objid = self.objects.get(choice)                 # the object grounded where the episode ends
+        if self.traces is not None:                                # for the viewer's episode playback
+            mem = self.ep["memory"]
+            ph = None if d.get("state_logits") is None else \
+                torch.softmax(d["state_logits"].flatten(), 0).view_as(d["state_logits"])[0].mean(0)
+            self.traces[info["instr_id"]].append({
+                "viewpoint": cur, "nodes": list(d["nodes"]), "p_hat": [round(float(x), 5) for x in p],
+                "p3d_mean_z": None if ph is None else np.round(ph.numpy(), 6).tolist(),
+                "visited": sorted(mem.visited), "edges": sorted(mem.edges), "choice": choice})
         return self.agent.to_env_action(d, choice, self.env.node_index)

@@ -1,0 +1,124 @@
+"""The viser viewer: the scene the server holds (no browser), the HTML export, and a headless Chromium
+screenshot (PLATFORM.md) that must show the house."""
+import json
+import shutil
+import socket
+import subprocess
+
+import numpy as np
+import pytest
+
+viser = pytest.importorskip("viser")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def traced_episodes(benchmark_dir, tmp_path_factory):
+    """A VER agent (untrained) run with --trace on the val_unseen split: trajectories + trace files."""
+    import torch
+
+    from tests.test_navigation import write_random_features
+    from ver_model.agent import AgentConfig, VERAgent
+    from ver_model.train.navigation import ClosedLoopVER
+    from ver_sim.env import VLNEnv
+    from ver_sim.evaluation import run_closed_loop
+
+    out = tmp_path_factory.mktemp("traced")
+    feats = write_random_features(benchmark_dir, "val_unseen", out / "feats")
+    env = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=feats)
+    torch.manual_seed(0)
+    agent = ClosedLoopVER(VERAgent(AgentConfig(dim=16, feat_dim=8, vocab_size=len(env.vocab), state_layers=1,
+                                               global_layers=1, text_layers=1, heads=2)), env, trace=True)
+    res = run_closed_loop(env, agent, limit=2)
+    (out / "ver_trajectories.json").write_text(json.dumps(res))
+    (out / "ver_trace.json").write_text(json.dumps(agent.traces))
+    return out / "ver_trajectories.json", env.episodes[0].scan
+
+
+def _nodes(server):
+    return set(server.scene._handle_from_node_name)
+
+
+def test_the_server_holds_the_scene(benchmark_dir, traced_episodes, tmp_path):
+    from ver_sim.viewer import SceneViewer
+
+    traj, scan = traced_episodes
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        v = SceneViewer(server, benchmark_dir, scan, episodes=traj)
+        nodes = _nodes(server)
+        assert {"/mesh/colour", "/mesh/classes", "/graph/edges", "/episode/reference"} <= nodes
+        assert {f"/graph/viewpoints/{vid}" for vid in v.positions} <= nodes
+        assert len(v.episodes) >= 1 and v.episodes[0]["trace"]
+        ep = v.episodes[0]
+        assert "/episode/p3d" in _nodes(server)                       # the heatmap of step 0
+        assert f"/episode/memory/nodes/{ep['reference'][0]}" in _nodes(server)
+        if len(ep["trace"]) > 1:
+            v.show_episode(ep["instr_id"], 1)
+            assert "/episode/path" in _nodes(server)
+        vid = ep["reference"][0]
+        v.select(vid)
+        nodes = _nodes(server)
+        n_views = len(v._views["rgb"])
+        assert {f"/viewpoint/frustum/{i}" for i in range(n_views)} <= nodes
+        assert "/gt/occupancy/floor" in nodes and "/gt/occupancy/wall" in nodes and "/gt/layout" in nodes
+        assert any(n.startswith("/gt/boxes/") for n in nodes)
+        floor = server.scene._handle_from_node_name["/gt/occupancy/floor"]
+        wall = server.scene._handle_from_node_name["/gt/occupancy/wall"]
+        v.g_classes[2].value = True                                   # the class toggles
+        v._update_class_visibility()
+        assert floor.visible and wall.visible
+        v.g_classes[1].value = False
+        v._update_class_visibility()
+        assert not wall.visible and floor.visible
+        assert v.g_rgb.image.shape == v._views["rgb"][0].shape         # the picture and depth of view 0
+        html = server.get_scene_serializer().as_html()
+        assert "__VISER_EMBED_DATA__" in html and len(html) > 10_000
+        v.close()
+    finally:
+        server.stop()
+
+
+def test_export_html_script(benchmark_dir, traced_episodes, tmp_path):
+    import sys
+
+    traj, scan = traced_episodes
+    out = tmp_path / "scene.html"
+    r = subprocess.run([sys.executable, "scripts/viewer.py", "--data", str(benchmark_dir), "--scan", scan,
+                        "--episodes", str(traj), "--port", str(_free_port()), "--export-html", str(out)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert out.read_text().count("__VISER_EMBED_DATA__") == 1
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium is not installed (make setup installs it)")
+def test_a_browser_shows_the_house(benchmark_dir, traced_episodes, tmp_path):
+    from PIL import Image
+
+    from ver_sim.viewer import SceneViewer
+
+    _, scan = traced_episodes
+    port = _free_port()
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    try:
+        v = SceneViewer(server, benchmark_dir, scan)
+        shot = tmp_path / "shot.png"
+        r = subprocess.run(["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
+                            "--enable-unsafe-swiftshader", "--disable-background-networking", "--no-first-run",
+                            f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1000,700",
+                            "--virtual-time-budget=8000", f"--screenshot={shot}", f"http://127.0.0.1:{port}"],
+                           capture_output=True, text=True, timeout=400)
+        assert shot.exists(), r.stderr[-2000:]
+        img = np.asarray(Image.open(shot).convert("RGB")).astype(np.int32)
+        assert img.std() > 5                                          # not blank
+        canvas = img[180:650, 150:640]                                 # left of the GUI panel, below the notice
+        drawn = np.abs(canvas - canvas[-5:, :5].mean((0, 1))).sum(-1) > 40
+        assert drawn.mean() > 0.05, f"only {drawn.mean():.1%} of the canvas differs from the background"
+        v.close()
+    finally:
+        server.stop()
