@@ -1,14 +1,18 @@
-"""The main job on the embedded default (procedural houses), as far as the pipeline exists.
+"""The main job on the embedded default (procedural houses), end to end.
 
-    python scripts/demo.py --out out/demo
+    python scripts/demo.py --out out/demo          (make demo; about 15 minutes on 2 CPU cores)
 
-1. a small procedural benchmark: houses in the Matterport3D layout with R2R, REVERIE and R4R
-   episodes (train / val_seen / val_unseen / test);
-2. the 36-view panorama (RGB and depth) at one viewpoint, a top-down map of the house with its
-   navigation graph and a few reference paths, and occupancy slices at that viewpoint, as PNGs;
-3. the val_unseen dataset rendered to HDF5 (the first viewpoints of each scan);
-4. closed-loop evaluation of the random and shortest-path agents on val_unseen, printed as a table.
-Re-running reuses what is already done.
+1. a small procedural benchmark: houses in the Matterport3D layout with R2R, REVERIE and R4R episodes;
+2. pictures: the 36-view panorama (RGB and depth) at one viewpoint, a top-down map with reference
+   paths, occupancy slices;
+3. the train and val_unseen datasets rendered to HDF5 (36 views at 96x96, every label);
+4. the tiny perception model trained for a few minutes, evaluated on val_unseen, its VER exported;
+5. the navigation agent pretrained (MLM, SAP, OG) and finetuned with DAgger for a few minutes;
+6. closed-loop evaluation on val_unseen: the VER agent next to the random and shortest-path agents;
+7. a top-down PNG of a few episodes (reference green, agent red, graph) and a standalone HTML scene
+   of the viewer with those episodes.
+Every step keeps its output; re-running reuses what is already done. These are minutes-long toy
+runs that show the pipeline working, not results: benchmarks/RESULTS.md has the measured ones.
 """
 from __future__ import annotations
 
@@ -23,62 +27,114 @@ from PIL import Image
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import eval_perception  # noqa: E402
 import evaluate  # noqa: E402
 import make_benchmark  # noqa: E402
 import render_dataset  # noqa: E402
+import train_nav  # noqa: E402
+import train_perception  # noqa: E402
 
 from ver_sim.labels import LabelMaker  # noqa: E402
 from ver_sim.render import CameraRig, Renderer, panorama  # noqa: E402
 from ver_sim.scene.scan import Scan  # noqa: E402
 from ver_sim.viz import occupancy_slices, topdown_map  # noqa: E402
 
+STEPS = 8
+
+
+def stage(i: int, text: str) -> None:
+    print(f"[demo] {i}/{STEPS} {text}", flush=True)
+
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="out/demo")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--size", type=int, default=224, help="view width and height (pixels)")
-    ap.add_argument("--dataset-viewpoints", type=int, default=4, help="viewpoints per scan rendered to HDF5")
+    ap.add_argument("--size", type=int, default=96, help="view width and height of the datasets (pixels)")
+    ap.add_argument("--perception-steps", type=int, default=300)
+    ap.add_argument("--pretrain-steps", type=int, default=60)
+    ap.add_argument("--dagger-steps", type=int, default=25)
     args = ap.parse_args(argv)
     out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     bench = out / "benchmark"
     t0 = time.time()
 
     if not (bench / "splits.json").exists():
-        print("[demo] 1/4 generating the procedural benchmark")
+        stage(1, "generating the procedural benchmark")
         make_benchmark.main(["--out", str(bench), "--seed", str(args.seed), "--train-houses", "4",
-                             "--val-unseen-houses", "2", "--test-houses", "1", "--paths-per-house", "8"])
+                             "--val-unseen-houses", "2", "--test-houses", "1", "--paths-per-house", "16"])
     else:
-        print(f"[demo] 1/4 benchmark already in {bench}")
+        stage(1, f"benchmark already in {bench}")
     splits = json.loads((bench / "splits.json").read_text())
-
-    print("[demo] 2/4 panorama, top-down map and labels")
     scan = Scan.load(bench, splits["val_unseen"][0])
-    vid = max(scan.graph.viewpoints, key=lambda v: scan.graph.graph.degree[v])
-    rig = CameraRig(width=args.size, height=args.size)
-    renderer = Renderer(scan, rig)
-    views = renderer.render(vid)
-    renderer.close()
-    Image.fromarray(panorama(views["rgb"], rig)).save(out / "panorama.png")
-    depth = (np.clip(views["depth"] / 8.0, 0, 1) * 255).astype(np.uint8)[..., None].repeat(3, -1)
-    Image.fromarray(panorama(depth, rig)).save(out / "panorama_depth.png")
     labels = LabelMaker(scan, cache_dir=bench / "cache")
-    lab = labels.viewpoint(vid)
-    eps = json.loads((bench / "R2R" / "R2R_val_unseen.json").read_text())
-    colours = [(220, 30, 30), (30, 120, 220), (30, 170, 60)]
-    paths = [(e["path"], colours[k % 3]) for k, e in enumerate([e for e in eps if e["scan"] == scan.id][:3])]
-    topdown_map(scan, labels.grid, paths=paths).save(out / "topdown.png")
-    occupancy_slices(lab.occupancy["32x120x120"]).save(out / "occupancy_slices.png")
 
-    print("[demo] 3/4 rendering the val_unseen dataset")
-    render_dataset.main(["--data", str(bench), "--split", "val_unseen", "--out", str(out / "dataset"),
-                         "--limit", str(args.dataset_viewpoints), "--width", str(args.size), "--height", str(args.size)])
+    stage(2, "panorama, top-down map and labels")
+    if not (out / "occupancy_slices.png").exists():
+        vid = max(scan.graph.viewpoints, key=lambda v: scan.graph.graph.degree[v])
+        rig = CameraRig(width=224, height=224)
+        renderer = Renderer(scan, rig)
+        views = renderer.render(vid)
+        renderer.close()
+        Image.fromarray(panorama(views["rgb"], rig)).save(out / "panorama.png")
+        depth = (np.clip(views["depth"] / 8.0, 0, 1) * 255).astype(np.uint8)[..., None].repeat(3, -1)
+        Image.fromarray(panorama(depth, rig)).save(out / "panorama_depth.png")
+        eps = json.loads((bench / "R2R" / "R2R_val_unseen.json").read_text())
+        colours = [(220, 30, 30), (30, 120, 220), (30, 170, 60)]
+        paths = [(e["path"], colours[k % 3]) for k, e in enumerate([e for e in eps if e["scan"] == scan.id][:3])]
+        topdown_map(scan, labels.grid, paths=paths).save(out / "topdown.png")
+        occupancy_slices(labels.viewpoint(vid).occupancy["32x120x120"]).save(out / "occupancy_slices.png")
 
-    print("[demo] 4/4 closed-loop evaluation on val_unseen")
-    evaluate.main(["--data", str(bench), "--dataset", "r2r", "--split", "val_unseen",
-                   "--agent", "random", "shortest", "--out", str(out / "eval")])
-    print(f"[demo] done in {time.time() - t0:.0f} s. Pictures: {out}/panorama.png, topdown.png, occupancy_slices.png; "
-          f"benchmark: {bench}; dataset: {out}/dataset; metrics: {out}/eval/metrics.md")
+    stage(3, "rendering the train and val_unseen datasets (36 views, every label)")
+    for split in ("train", "val_unseen"):
+        render_dataset.main(["--data", str(bench), "--split", split, "--out", str(out / "dataset" / split),
+                             "--width", str(args.size), "--height", str(args.size), "--workers", "2"])
+
+    stage(4, "training the tiny perception model, evaluating it, exporting its VER")
+    pdir = out / "runs" / "perception"
+    train_perception.main(["--config", "tiny", "--data", str(out / "dataset" / "train"), "--out", str(pdir),
+                           f"train.steps={args.perception_steps}", "train.log_every=20", "train.ckpt_every=100"])
+    ck = pdir / "checkpoint.pt"
+    if not (pdir / "eval_val_unseen" / "metrics.md").exists():
+        eval_perception.main(["--ckpt", str(ck), "--data", str(out / "dataset" / "val_unseen"),
+                              "--out", str(pdir / "eval_val_unseen"), "--name", "tiny (demo)"])
+    for split in ("train", "val_unseen"):
+        if not (out / "features" / split).is_dir():
+            eval_perception.main(["--ckpt", str(ck), "--data", str(out / "dataset" / split),
+                                  "--out", str(out / "features" / split), "--export-features"])
+
+    stage(5, "training the navigation agent: pretraining (MLM, SAP, OG), then DAgger")
+    ndir = out / "runs" / "navigation"
+    train_nav.main(["--data", str(bench), "--features", str(out / "features" / "train"), "--out", str(ndir),
+                    "--dataset", "r2r", "reverie", "--dim", "32", "--pretrain-steps", str(args.pretrain_steps),
+                    "--pretrain-lr", "1e-3", "--steps", str(args.dagger_steps), "--lr", "3e-4", "--batch", "8"])
+
+    stage(6, "closed-loop evaluation on val_unseen")
+    ev = out / "eval"
+    evaluate.main(["--data", str(bench), "--dataset", "r2r", "--split", "val_unseen", "--agent", "ver", "random",
+                   "shortest", "--ckpt", str(ndir / "checkpoint.pt"), "--features", str(out / "features" / "val_unseen"),
+                   "--trace", "--out", str(ev)])
+
+    stage(7, "a top-down map of episodes")
+    res = {r["instr_id"]: [t[0] for t in r["trajectory"]] for r in json.loads((ev / "ver_trajectories.json").read_text())}
+    eps = [e for e in json.loads((bench / "R2R" / "R2R_val_unseen.json").read_text()) if e["scan"] == scan.id]
+    paths = []
+    for e in eps[:3]:
+        iid = f"{e['path_id']}_0"
+        paths += [(e["path"], (30, 170, 60)), (res.get(iid, e["path"][:1]), (220, 30, 30))]
+    topdown_map(scan, labels.grid, paths=paths).save(out / "episodes_topdown.png")
+
+    stage(8, "a standalone HTML scene of the viewer")
+    import viewer
+
+    viewer.main(["--data", str(bench), "--scan", scan.id, "--views", str(out / "dataset" / "val_unseen"),
+                 "--episodes", str(ev / "ver_trajectories.json"), "--port", "0", "--export-html", str(out / "scene.html")])
+
+    print((ev / "metrics.md").read_text())
+    print(f"[demo] done in {time.time() - t0:.0f} s. Everything is in {out}: metrics {ev}/metrics.md, "
+          f"pictures panorama.png topdown.png occupancy_slices.png episodes_topdown.png, viewer page scene.html, "
+          f"models runs/perception and runs/navigation, datasets dataset/, features features/", flush=True)
 
 
 if __name__ == "__main__":

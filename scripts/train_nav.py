@@ -28,7 +28,7 @@ def agent_config(env: VLNEnv, args) -> AgentConfig:
     c, z, y, x = env.observation_space["features"].shape
     return AgentConfig(dim=args.dim, feat_dim=c, volume_shape=(z, y, x), vocab_size=max(len(env.vocab), 2),
                        omega=args.neighbourhood, use_volume_state=not args.no_volume_state,
-                       use_memory=not args.no_episodic_memory, zero_visual=args.zero_visual)
+                       use_memory=not args.no_episodic_memory, zero_visual=args.zero_visual, bert=args.bert)
 
 
 def add_agent_flags(ap: argparse.ArgumentParser) -> None:
@@ -37,6 +37,8 @@ def add_agent_flags(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--no-volume-state", action="store_true")
     ap.add_argument("--no-episodic-memory", action="store_true")
     ap.add_argument("--zero-visual", action="store_true", help="replace the VER by zeros (a diagnostic)")
+    ap.add_argument("--bert", help="a local BERT folder (transformers' save_pretrained) as the text encoder; "
+                                   "needs the optional `transformers` package")
 
 
 def main(argv=None) -> dict:

@@ -89,3 +89,18 @@ def test_features_mode_reads_the_cache(benchmark_dir, tmp_path):
     obs, info = fenv.reset(options={"episode": 0})
     assert obs["features"].shape == (8, 2, 3, 3) and obs["features"][0, 0, 0, 0] == vps.index(fenv.cur)
     check_env(fenv)
+
+
+def test_without_a_vocabulary_file_the_training_words_are_used(benchmark_dir, tmp_path):
+    """Real R2R data has no vocab.txt: the env builds the vocabulary from the training instructions."""
+    import shutil
+
+    from ver_sim.env import VLNEnv
+
+    root = tmp_path / "bench"
+    shutil.copytree(benchmark_dir, root, ignore=shutil.ignore_patterns("cache", "*.ply"))
+    (root / "R2R" / "vocab.txt").unlink()
+    with pytest.warns(UserWarning, match="no vocabulary file"):
+        env = VLNEnv(root, "r2r", "val_unseen", obs_mode="graph")
+    full = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="graph")
+    assert env.vocab.words == full.vocab.words

@@ -193,3 +193,26 @@ def test_end_rule_goes_to_the_best_stop_score(env):
     env.steps = env.max_steps - 1
     assert agent.act(obs, info) == env.node_index[start] + 1          # at the limit: the best stop score
     assert agent.stop_scores[other] == pytest.approx(0.3)
+
+
+def test_a_local_bert_checkpoint_encodes_the_instruction(env, tmp_path):
+    """Where the optional `transformers` is installed: a tiny random BERT saved locally drives the agent."""
+    transformers = pytest.importorskip("transformers", reason="the optional transformers package is not installed")
+    from ver_model.train.navigation import mlm_loss
+
+    words = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]"] + sorted(env.vocab.words[2:])
+    (tmp_path / "vocab.txt").write_text("\n".join(words) + "\n")
+    tok = transformers.BertTokenizerFast(vocab_file=str(tmp_path / "vocab.txt"))
+    model = transformers.BertModel(transformers.BertConfig(vocab_size=len(words), hidden_size=16, num_hidden_layers=1,
+                                                           num_attention_heads=2, intermediate_size=32))
+    tok.save_pretrained(tmp_path / "bert")
+    model.save_pretrained(tmp_path / "bert")
+    agent = _agent(env, bert=str(tmp_path / "bert"))
+    obs, info = env.reset(options={"episode": 0})
+    ids, mask, words_pos = agent.tokens(obs)
+    assert ids[0, 0] == tok.cls_token_id and int(mask.sum()) == len(words_pos) + 2
+    d = agent.step(agent.start(obs), obs, info)
+    assert torch.isclose(d["p_hat"].sum(), torch.tensor(1.0), atol=1e-4)
+    assert torch.isfinite(mlm_loss(agent, env, 0, np.random.default_rng(0)))
+    with pytest.raises(FileNotFoundError, match="config.json"):
+        _agent(env, bert=str(tmp_path / "nowhere"))

@@ -50,6 +50,7 @@ class AgentConfig:
     zero_visual: bool = False          # diagnostic: the VER replaced by zeros (is vision used?)
     dropout: float = 0.1
     grounding: bool = True             # REVERIE object grounding head
+    bert: str | None = None            # a local BERT folder (transformers' save_pretrained) for the text encoder
     extra: dict = field(default_factory=dict)
 
 
@@ -57,25 +58,44 @@ class VERAgent(nn.Module):
     def __init__(self, cfg: AgentConfig):
         super().__init__()
         self.cfg = cfg
-        self.mask_id = cfg.vocab_size                 # [MASK] for MLM: one row past the vocabulary
-        self.text = TextEncoder(cfg.vocab_size + 1, cfg.dim, cfg.text_layers, cfg.heads, dropout=cfg.dropout)
+        if cfg.bert:
+            from .text import BertTextEncoder
+
+            self.text = BertTextEncoder(cfg.bert, cfg.dim)
+            self.mask_id, n_words = self.text.mask_id, self.text.vocab_size
+        else:
+            self.mask_id = cfg.vocab_size             # [MASK] for MLM: one row past the vocabulary
+            self.text = TextEncoder(cfg.vocab_size + 1, cfg.dim, cfg.text_layers, cfg.heads, dropout=cfg.dropout)
+            n_words = cfg.vocab_size
         self.proj = nn.Conv3d(cfg.feat_dim, cfg.dim, 1)
         self.state = VolumeStateEstimator(cfg.dim, cfg.state_layers, cfg.heads, dropout=cfg.dropout,
                                           height_groups=cfg.height_groups, volume_shape=cfg.volume_shape)
         self.cand_mlp = nn.Sequential(nn.Linear(2 * cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
         self.node_pos = nn.Linear(4, cfg.dim)          # relative position (x, y, z) / 6 m and visited flag
         self.global_head = GlobalActionHead(cfg.dim, cfg.global_layers, cfg.heads, dropout=cfg.dropout)
-        self.mlm_head = nn.Linear(cfg.dim, cfg.vocab_size)
+        self.mlm_head = nn.Linear(cfg.dim, n_words)
         self.obj_geom = nn.Linear(11, cfg.dim)        # box centre/6 m, size, sin/cos yaw, sin/cos heading, sin/cos elevation
         self.obj_mlp = nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
 
     # ---- per episode ------------------------------------------------------------------
+    def tokens(self, obs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The instruction's ids (1, L), mask (1, L) and the positions MLM may mask."""
+        if self.cfg.bert:
+            ids, mask = self.text.encode_text([obs["instruction"]])
+            words = torch.arange(1, int(mask.sum()) - 1)              # not [CLS] / [SEP]
+        else:
+            ids = torch.as_tensor(obs["instruction_tokens"])[None]
+            n = max(int((ids[0] != 0).sum()), 1)
+            ids = ids[:, :n]                                             # the padding changes nothing but the cost
+            mask = ids != 0
+            mask[:, 0] = True
+            words = torch.arange(int((ids[0] != 0).sum()))
+        return ids, mask, words
+
     def start(self, obs, ids: torch.Tensor | None = None) -> dict:
         """ids: (1, L) token ids to use instead of the observation's (MLM passes the masked ones)."""
-        if ids is None:
-            ids = torch.as_tensor(obs["instruction_tokens"])[None]
-        mask = torch.as_tensor(obs["instruction_tokens"])[None] != 0
-        mask[:, 0] = True
+        own, mask, _ = self.tokens(obs)
+        ids = own if ids is None else ids
         return {"text": self.text(ids, mask), "text_mask": mask, "memory": EpisodicMemory()}
 
     def mlm_logits(self, ep: dict) -> torch.Tensor:

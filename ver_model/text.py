@@ -2,7 +2,9 @@
 local file the user names, and a transformer encoder trained from scratch -> E (B, L, C).
 
 Words the vocabulary lacks map to [UNK]; an empty instruction is an error. A local BERT checkpoint
-(the paper initialises from LXMERT/BERT) can replace the encoder where `transformers` is installed.
+(the paper initialises from LXMERT/BERT) can replace the encoder: `BertTextEncoder(folder)` reads a
+folder written by transformers' `save_pretrained` (config.json, weights, vocabulary), with its own
+tokenizer, where the optional `transformers` package is installed; nothing is downloaded.
 """
 from __future__ import annotations
 
@@ -67,3 +69,33 @@ class TextEncoder(nn.Module):
         pos = torch.arange(ids.shape[1], device=ids.device)[None]
         x = self.tok(ids) + self.pos(pos)
         return self.norm(self.encoder(x, src_key_padding_mask=~mask))
+
+
+class BertTextEncoder(nn.Module):
+    """A local BERT checkpoint -> E (B, L, dim) through a linear projection; its tokenizer comes along."""
+
+    def __init__(self, path: str | Path, dim: int):
+        super().__init__()
+        try:
+            from transformers import AutoModel, AutoTokenizer
+        except ImportError:
+            raise ImportError("a BERT text encoder needs the optional `transformers` package (pip install transformers)") from None
+        path = Path(path)
+        if not (path / "config.json").exists():
+            raise FileNotFoundError(f"{path}: no config.json; give a local folder written by transformers' save_pretrained "
+                                    f"(nothing is downloaded)")
+        self.tokenizer = AutoTokenizer.from_pretrained(str(path), local_files_only=True)
+        self.bert = AutoModel.from_pretrained(str(path), local_files_only=True)
+        self.proj = nn.Linear(self.bert.config.hidden_size, dim)
+        self.vocab_size = len(self.tokenizer)
+        self.mask_id = self.tokenizer.mask_token_id
+
+    def encode_text(self, texts: list[str], max_len: int = 80) -> tuple[torch.Tensor, torch.Tensor]:
+        for i, t in enumerate(texts):
+            if not t or not t.strip():
+                raise ValueError(f"instruction {i} is empty")
+        tok = self.tokenizer(texts, padding=True, truncation=True, max_length=max_len, return_tensors="pt")
+        return tok["input_ids"], tok["attention_mask"].bool()
+
+    def forward(self, ids, mask):
+        return self.proj(self.bert(input_ids=ids, attention_mask=mask.long()).last_hidden_state)

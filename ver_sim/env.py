@@ -77,7 +77,7 @@ class VLNEnv(gym.Env):
         self._object_boxes: dict[str, dict[int, np.ndarray]] = {}
         self.rig = rig if rig is not None else CameraRig()
         vocab = Path(vocab) if vocab else self.root / "R2R" / "vocab.txt"
-        self.vocab = Vocab.load(vocab) if vocab.exists() else Vocab([])
+        self.vocab = Vocab.load(vocab) if vocab.exists() else self._train_vocab(vocab)
         self.bboxes = load_bboxes(self.root / "REVERIE" / "BBoxes.json") if dataset == "reverie" else None
         self._graphs: dict[str, NavGraph] = {}
         self._renderer = None
@@ -91,6 +91,20 @@ class VLNEnv(gym.Env):
         self._next = 0
         self.ep: Episode | None = None
         self._build_spaces()
+
+    def _train_vocab(self, missing: Path) -> Vocab:
+        """No vocabulary file (real R2R data): the words of the training instructions, built in memory."""
+        import warnings
+
+        texts = []
+        from .episodes import dataset_file
+
+        for d in ("r2r", "reverie"):
+            if dataset_file(self.root, d, "train").exists():
+                texts += [e.instruction for e in load_split(self.root, d, "train")]
+        warnings.warn(f"{missing}: no vocabulary file; using the {len(texts)} training instructions' words "
+                      f"(save one with ver_sim.episodes.instructions.Vocab.build(...).save(path) to fix it)", stacklevel=3)
+        return Vocab.build(texts)
 
     # ---- spaces -----------------------------------------------------------------------
     def _build_spaces(self):

@@ -88,12 +88,12 @@ def mlm_loss(agent, env, episode: int, rng: np.random.Generator, ratio: float = 
     """MLM (§3.5): mask `ratio` of the words (at least one), walk the ground-truth path with the masked
     instruction, predict the masked words from the text outputs of the global MLT over [E; G]."""
     obs, info = env.reset(options={"episode": episode})
-    ids = torch.as_tensor(obs["instruction_tokens"])[None].clone()
-    n = int((ids[0] != 0).sum())
-    pick = rng.random(n) < ratio
+    ids, _, words = agent.tokens(obs)
+    ids = ids.clone()
+    pick = rng.random(len(words)) < ratio
     if not pick.any():
-        pick[int(rng.integers(n))] = True
-    pos = torch.as_tensor(np.flatnonzero(pick))
+        pick[int(rng.integers(len(words)))] = True
+    pos = words[torch.as_tensor(np.flatnonzero(pick))]
     labels = ids[0, pos].clone()
     ids[0, pos] = agent.mask_id
     ep = agent.start(obs, ids)
