@@ -9,7 +9,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 PRE=${PRE:-300}
-STEPS=${STEPS:-100}
+STEPS=${STEPS:-120}
 BENCH=out/nbench
 CKPT=out/runs/small_deconv/checkpoint.pt
 [ -d $BENCH/R2R ] || $PY scripts/make_benchmark.py --out $BENCH --seed 1 --train-houses 8 --val-unseen-houses 2 --test-houses 1 --paths-per-house 30
@@ -18,7 +18,7 @@ for split in train val_unseen; do
 done
 train() {  # name, extra flags
   $PY scripts/train_nav.py --data $BENCH --dataset r2r reverie --features out/features/train --out out/runs/$1 \
-      --pretrain-steps $PRE --pretrain-lr 5e-4 --steps $STEPS --lr 2e-4 --batch 8 --threads 1 "${@:2}" > out/runs/$1.log 2>&1
+      --pretrain-steps $PRE --pretrain-lr 1e-3 --steps $STEPS --lr 3e-4 --batch 8 --threads 1 "${@:2}" > out/runs/$1.log 2>&1
 }
 mkdir -p out/runs
 train nav_full & train nav_no_state --no-volume-state & train nav_no_memory --no-episodic-memory & wait

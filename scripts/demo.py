@@ -122,7 +122,7 @@ def main(argv=None) -> None:
     paths = []
     for e in eps[:3]:
         iid = f"{e['path_id']}_0"
-        paths += [(e["path"], (30, 170, 60)), (res.get(iid, e["path"][:1]), (220, 30, 30))]
+        paths += [(res.get(iid, e["path"][:1]), (220, 30, 30)), (e["path"], (30, 170, 60))]   # the reference on top
     topdown_map(scan, labels.grid, paths=paths).save(out / "episodes_topdown.png")
 
     stage(8, "a standalone HTML scene of the viewer")

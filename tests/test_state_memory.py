@@ -90,3 +90,18 @@ def test_tokenizer_and_text_encoder(tmp_path):
     assert e.shape == (2, ids.shape[1], 16)
     with pytest.raises(ValueError, match="empty"):
         encode(tok, ["  "])
+
+
+def test_egocentric_frame_follows_the_simulator_heading():
+    """Heading 0 faces +y, positive turns right (clockwise seen from above): forward, right, up."""
+    import math
+
+    from ver_model.state import egocentric, egocentric_cells
+
+    pts = torch.tensor([[0.0, 1.0, 0.0], [1.0, 0.0, 0.5], [0.0, -1.0, 0.0]])
+    torch.testing.assert_close(egocentric(pts, torch.tensor(0.0)), torch.tensor([[1.0, 0, 0], [0, 1, 0.5], [-1, 0, 0]]))
+    facing_x = egocentric(pts, torch.tensor(math.pi / 2))            # facing +x: +x ahead, -y on the right
+    torch.testing.assert_close(facing_x, torch.tensor([[0.0, -1, 0], [1, 0, 0.5], [0, 1, 0]]), atol=1e-6, rtol=0)
+    cells = egocentric_cells((4, 15, 15), (-6, -6, -1.5), (6, 6, 2.0), torch.tensor([0.0, math.pi]))
+    assert cells.shape == (2, 4, 15, 15, 3)
+    torch.testing.assert_close(cells[1, ..., :2], -cells[0, ..., :2])   # turning round mirrors forward and right

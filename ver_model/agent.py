@@ -15,6 +15,10 @@ box geometry and orientation (heading, elevation) features, a departure named he
 Pretraining (§3.5): MLM predicts masked words from the text outputs of the global MLT over [E; G]
 (`mlm_logits`); SAP and OG reuse `step` on the ground-truth path (ver_model/train/navigation.py).
 
+Heading: the VER is world-aligned (DESIGN.md) while the paper's is egocentric and the instructions
+say "left" and "behind"; every volume cell and memory node therefore also gets an embedding of its
+position in the agent's egocentric frame (forward, right, up) at the current heading.
+
 Ablations (table_overalldesign): `use_volume_state=False` scores the candidates from their pooled
 pillars with an MLP instead of p3d; `use_memory=False` keeps only the local probabilities (W_g = 0).
 """
@@ -27,7 +31,7 @@ import torch
 from torch import nn
 
 from .memory import EpisodicMemory, GlobalActionHead, pillar_embeddings
-from .state import VolumeStateEstimator, candidate_cells, local_action_probs, p3d
+from .state import VolumeStateEstimator, candidate_cells, egocentric, local_action_probs, p3d
 from .text import TextEncoder
 
 
@@ -71,7 +75,8 @@ class VERAgent(nn.Module):
         self.state = VolumeStateEstimator(cfg.dim, cfg.state_layers, cfg.heads, dropout=cfg.dropout,
                                           height_groups=cfg.height_groups, volume_shape=cfg.volume_shape)
         self.cand_mlp = nn.Sequential(nn.Linear(2 * cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
-        self.node_pos = nn.Linear(4, cfg.dim)          # relative position (x, y, z) / 6 m and visited flag
+        self.node_pos = nn.Linear(4, cfg.dim)          # egocentric position (forward, right, up) / 6 m and visited flag
+        self.cand_pos = nn.Linear(3, cfg.dim)          # the no-volume-state ablation's candidate positions (egocentric)
         self.global_head = GlobalActionHead(cfg.dim, cfg.global_layers, cfg.heads, dropout=cfg.dropout)
         self.mlm_head = nn.Linear(cfg.dim, n_words)
         self.obj_geom = nn.Linear(11, cfg.dim)        # box centre/6 m, size, sin/cos yaw, sin/cos heading, sin/cos elevation
@@ -103,7 +108,7 @@ class VERAgent(nn.Module):
         _, txt = self.global_head.mlt(ep["text"], ep["text_mask"], ep["nodes_tensor"], return_text=True)
         return self.mlm_head(txt[0])
 
-    def _object_tokens(self, vol: torch.Tensor, objects: dict) -> tuple[torch.Tensor, list[int]]:
+    def _object_tokens(self, vol: torch.Tensor, objects: dict, heading: torch.Tensor) -> tuple[torch.Tensor, list[int]]:
         """Object tokens (1, Z, K, C) at every height and their objIds, from obs['objects']."""
         cfg = self.cfg
         k = int(objects["mask"].sum())
@@ -123,7 +128,7 @@ class VERAgent(nn.Module):
             tokens.append((vol[0] * m).sum((-1, -2)) / m.sum())             # (C, Z)
         feat = torch.stack(tokens, 0).permute(2, 0, 1) if k else vol.new_zeros(z, 0, c)    # (Z, K, C)
         d = box[:, :3].norm(dim=-1).clamp(min=1e-6)
-        head = torch.atan2(box[:, 0], box[:, 1])                          # the object's bearing (heading convention)
+        head = torch.atan2(box[:, 0], box[:, 1]) - heading                # the object's bearing, relative to the agent
         elev = torch.asin((box[:, 2] / d).clamp(-1, 1))
         geom = torch.cat([box[:, :3] / 6.0, box[:, 3:6], torch.sin(box[:, 6:7]), torch.cos(box[:, 6:7]),
                           torch.sin(head)[:, None], torch.cos(head)[:, None], torch.sin(elev)[:, None]], -1)
@@ -146,16 +151,17 @@ class VERAgent(nn.Module):
         rel = np.concatenate([np.zeros((1, 3), np.float32), cand["position"][:k]], 0)        # [current] + candidates
         cells = candidate_cells(torch.as_tensor(rel)[None], cfg.lo, cfg.hi, cfg.volume_shape[1:])
         valid = torch.ones(1, k + 1, dtype=torch.bool)
+        heading = torch.as_tensor(obs["heading"], dtype=torch.float32).reshape(1)
         objects = obs.get("objects") if cfg.grounding else None
         obj_tok, obj_ids, obj_logits = None, [], None
         if objects is not None and int(objects["mask"].sum()):
-            obj_tok, obj_ids = self._object_tokens(vol, objects)
+            obj_tok, obj_ids = self._object_tokens(vol, objects, heading)
         if cfg.use_volume_state:
             if obj_tok is not None:
-                logits, vol_t, obj_out = self.state(text, tmask, vol, extra=obj_tok)
+                logits, vol_t, obj_out = self.state(text, tmask, vol, extra=obj_tok, heading=heading, lo=cfg.lo, hi=cfg.hi)
                 obj_logits = self.obj_mlp(obj_out[0].sum(0))[:, 0]                          # p_o before the softmax
             else:
-                logits, vol_t = self.state(text, tmask, vol)
+                logits, vol_t = self.state(text, tmask, vol, heading=heading, lo=cfg.lo, hi=cfg.hi)
             p2d = local_action_probs(p3d(logits), cells, valid, cfg.omega)[0]                # Eq. (6)
         else:
             logits, vol_t = None, vol
@@ -164,7 +170,8 @@ class VERAgent(nn.Module):
                 obj_logits = self.obj_mlp(obj_tok[0].mean(0) + t)[:, 0]
             pil = pillar_embeddings(vol_t[0], cells[0], cfg.omega)
             t = (text * tmask[..., None]).sum(1) / tmask.sum(1, keepdim=True)
-            s = self.cand_mlp(torch.cat([pil, t.expand(len(pil), -1)], -1))[:, 0]
+            ego = egocentric(torch.as_tensor(rel), heading) / 6.0
+            s = self.cand_mlp(torch.cat([pil + self.cand_pos(ego), t.expand(len(pil), -1)], -1))[:, 0]
             p2d = s.softmax(0)
         emb = pillar_embeddings(vol_t[0], cells[0], cfg.omega)                               # Eq. (7)
         ep["memory"].update(cur, cand_ids, emb)
@@ -172,7 +179,9 @@ class VERAgent(nn.Module):
         order = mem.ids
         here = np.asarray(obs["position"], np.float32)
         pos_of = {v: obs["nodes"]["position"][i] for i, v in enumerate(node_ids)}
-        npos = torch.tensor(np.stack([np.r_[(pos_of[v] - here) / 6.0, float(v in mem.visited)] for v in order]), dtype=torch.float32)
+        off = torch.tensor(np.stack([pos_of[v] - here for v in order]), dtype=torch.float32)
+        vis = torch.tensor([[float(v in mem.visited)] for v in order])
+        npos = torch.cat([egocentric(off, heading) / 6.0, vis], -1)
         nodes = (mem.embeddings() + self.node_pos(npos))[None]
         ep["nodes_tensor"] = nodes
         nmask = torch.ones(1, len(order), dtype=torch.bool)

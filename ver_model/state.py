@@ -50,11 +50,17 @@ class VolumeStateEstimator(nn.Module):
         z, y, x = volume_shape
         self.pos = nn.Parameter(torch.zeros(1, dim, z, y, x))
         nn.init.trunc_normal_(self.pos, std=0.02)
+        self.ego_pos = nn.Sequential(nn.Linear(3, dim), nn.ReLU(inplace=True), nn.Linear(dim, dim))
         self.mlp = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(inplace=True), nn.Linear(dim, 1))
 
-    def forward(self, text, text_mask, vol, extra=None):
+    def forward(self, text, text_mask, vol, extra=None, heading=None, lo=(-6.0, -6.0, -1.5), hi=(6.0, 6.0, 2.0)):
+        """heading (B,) radians (simulator convention): each cell also gets an embedding of its position
+        in the agent's egocentric frame (forward, right, up), so that words such as "left" can be grounded
+        in the world-aligned volume (the paper's volume is egocentric, §3.1)."""
         b, c, z, y, x = vol.shape
         vol = vol + self.pos
+        if heading is not None:
+            vol = vol + self.ego_pos(egocentric_cells((z, y, x), lo, hi, heading)).permute(0, 4, 1, 2, 3)
         k = 0 if extra is None else extra.shape[2]
         if self.height_groups:          # Eq. (5): Z groups of X*Y tokens, shared weights
             g = vol.permute(0, 2, 3, 4, 1).reshape(b * z, y * x, c)
@@ -74,6 +80,26 @@ class VolumeStateEstimator(nn.Module):
         if extra is None:
             return logits, out.permute(0, 4, 1, 2, 3)
         return logits, out.permute(0, 4, 1, 2, 3), ext
+
+
+def egocentric(offsets: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+    """World-axis offsets (..., 3) -> (forward, right, up) for a simulator heading (0 faces +y, positive
+    turns right); heading broadcasts against offsets' leading dimensions."""
+    sh, ch = torch.sin(heading), torch.cos(heading)
+    fwd = offsets[..., 0] * sh + offsets[..., 1] * ch
+    right = offsets[..., 0] * ch - offsets[..., 1] * sh
+    return torch.stack([fwd, right, offsets[..., 2].expand_as(fwd)], -1)
+
+
+def egocentric_cells(shape, lo, hi, heading: torch.Tensor) -> torch.Tensor:
+    """Cell centres of a (Z, Y, X) volume in the egocentric frame, scaled by the volume's half-size:
+    (B, Z, Y, X, 3)."""
+    z, y, x = shape
+    axes = [lo[i] + (torch.arange(n, dtype=torch.float32) + 0.5) * (hi[i] - lo[i]) / n for i, n in enumerate((x, y, z))]
+    gz, gy, gx = torch.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
+    xyz = torch.stack([gx, gy, gz], -1)[None]                                    # (1, Z, Y, X, 3)
+    ego = egocentric(xyz, heading.float()[:, None, None, None])
+    return ego / torch.tensor([hi[0], hi[1], max(abs(lo[2]), hi[2])])
 
 
 def p3d(logits: torch.Tensor) -> torch.Tensor:
