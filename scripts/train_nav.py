@@ -74,8 +74,8 @@ def main(argv=None) -> dict:
         res["pretrain"] = train_nav(agent, envs, out / "pretrain", args.pretrain_steps, "pretrain", args.batch,
                                     args.pretrain_lr, args.seed, config=meta, tasks=tuple(args.tasks),
                                     check_sync=args.check_sync)
-        if not (out / "checkpoint.pt").exists():
-            agent.load_state_dict(checkpoint.load(out / "pretrain" / "checkpoint.pt", "navigation")["model"])
+        # the agent now holds the pretrained weights (trained, or loaded from OUT/pretrain on a resume);
+        # DAgger starts from them unless OUT/checkpoint.pt resumes it
     if args.steps:
         res["dagger"] = train_nav(agent, envs, out, args.steps, "dagger", args.batch, args.lr, args.seed,
                                   config=meta, check_sync=args.check_sync)

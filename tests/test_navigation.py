@@ -216,3 +216,26 @@ def test_a_local_bert_checkpoint_encodes_the_instruction(env, tmp_path):
     assert torch.isfinite(mlm_loss(agent, env, 0, np.random.default_rng(0)))
     with pytest.raises(FileNotFoundError, match="config.json"):
         _agent(env, bert=str(tmp_path / "nowhere"))
+
+
+def test_a_navigation_checkpoint_round_trips_and_resumes(env, tmp_path):
+    from ver_model.train import checkpoint
+    from ver_model.train.navigation import train_nav
+
+    env.episodes = env.episodes[:2]
+    agent = _agent(env)
+    train_nav(agent, {"r2r": env}, tmp_path / "nav", steps=2, stage="dagger", batch=1, log=lambda *_: None)
+    ck = checkpoint.load(tmp_path / "nav" / "checkpoint.pt", "navigation")
+    assert ck["step"] == 2
+    again = _agent(env)
+    again.load_state_dict(ck["model"])
+    for (k, a), b in zip(agent.state_dict().items(), again.state_dict().values()):
+        assert torch.equal(a, b), k
+    obs, info = env.reset(options={"episode": 0})
+    agent.eval(), again.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(agent.step(agent.start(obs), obs, info)["p_hat"], again.step(again.start(obs), obs, info)["p_hat"])
+    said = []
+    train_nav(again, {"r2r": env}, tmp_path / "nav", steps=3, stage="dagger", batch=1, log=said.append)
+    assert any("resumed dagger" in s and "at step 2" in s for s in said)
+    assert checkpoint.load(tmp_path / "nav" / "checkpoint.pt", "navigation")["step"] == 3
