@@ -96,7 +96,7 @@ def main(argv=None) -> None:
     train_perception.main(["--config", "tiny", "--data", str(out / "dataset" / "train"), "--out", str(pdir),
                            f"train.steps={args.perception_steps}", "train.log_every=20", "train.ckpt_every=100"])
     ck = pdir / "checkpoint.pt"
-    if not (pdir / "eval_val_unseen" / "metrics.md").exists():
+    if not (pdir / "eval_val_unseen" / "perception_metrics.md").exists():
         eval_perception.main(["--ckpt", str(ck), "--data", str(out / "dataset" / "val_unseen"),
                               "--out", str(pdir / "eval_val_unseen"), "--name", "tiny (demo)"])
     for split in ("train", "val_unseen"):
@@ -131,6 +131,7 @@ def main(argv=None) -> None:
     viewer.main(["--data", str(bench), "--scan", scan.id, "--views", str(out / "dataset" / "val_unseen"),
                  "--episodes", str(ev / "ver_trajectories.json"), "--port", "0", "--export-html", str(out / "scene.html")])
 
+    print((pdir / "eval_val_unseen" / "perception_metrics.md").read_text())
     print((ev / "metrics.md").read_text())
     print(f"[demo] done in {time.time() - t0:.0f} s. Everything is in {out}: metrics {ev}/metrics.md, "
           f"pictures panorama.png topdown.png occupancy_slices.png episodes_topdown.png, viewer page scene.html, "

@@ -347,7 +347,7 @@ class SceneViewer:
                                 np.full_like(xx, -1.3, dtype=np.float64)], -1).reshape(-1, 3) + here
                 v = (ph / max(ph.max(), 1e-9)).reshape(-1)
                 col = np.stack([255 * v, 60 * (1 - v), 255 * (1 - v)], -1).astype(np.uint8)
-                sc.add_point_cloud("/episode/p3d", pts.astype(np.float32), col, point_size=(hi[0] - lo[0]) / nx * 0.9,
+                sc.add_point_cloud("/episode/p3d", pts.astype(np.float32), col, point_size=(hi[0] - lo[0]) / nx * 0.5,
                                    point_shape="square")
             for a, b in t["edges"]:
                 sc.add_line_segments(f"/episode/memory/edges/{a}_{b}",
