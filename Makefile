@@ -24,6 +24,7 @@ bench: setup
 	$(PY) benchmarks/bench_render.py --viewpoints 8
 	$(PY) benchmarks/bench_dataset.py
 	$(PY) benchmarks/bench_cva.py --configs tiny,small
+	$(PY) benchmarks/bench_state.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache

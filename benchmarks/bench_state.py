@@ -22,7 +22,7 @@ import time
 SIZES = {"small": dict(dim=64, layers=2, heads=4), "paper": dict(dim=768, layers=4, heads=8)}
 
 
-def _child(size: str, groups: bool, reps: int) -> dict:
+def _child(size: str, groups: bool, reps: int, volume: str = "4x15x15") -> dict:
     import torch
 
     from ver_model.state import VolumeStateEstimator
@@ -30,10 +30,11 @@ def _child(size: str, groups: bool, reps: int) -> dict:
     torch.manual_seed(0)
     torch.set_num_threads(2)
     s = SIZES[size]
-    est = VolumeStateEstimator(s["dim"], s["layers"], s["heads"], dropout=0.0, height_groups=groups)
+    shape = tuple(int(v) for v in volume.split("x"))
+    est = VolumeStateEstimator(s["dim"], s["layers"], s["heads"], dropout=0.0, height_groups=groups, volume_shape=shape)
     text = torch.randn(1, 80, s["dim"])
     mask = torch.ones(1, 80, dtype=torch.bool)
-    vol = torch.randn(1, s["dim"], 4, 15, 15)
+    vol = torch.randn(1, s["dim"], *shape)
     times = []
     for _ in range(reps + 1):                       # the first is a warm-up
         t0 = time.perf_counter()
@@ -76,24 +77,26 @@ def env_rate(data: str, mode: str, features: str | None, episodes: int, seed: in
 
 def main(argv=None) -> None:
     if argv is None and len(sys.argv) > 1 and sys.argv[1] == "--child":
-        print(json.dumps(_child(sys.argv[2], sys.argv[3] == "groups", int(sys.argv[4]))))
+        print(json.dumps(_child(sys.argv[2], sys.argv[3] == "groups", int(sys.argv[4]), sys.argv[5])))
         return
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--data", default="out/nbench")
     ap.add_argument("--features", default="out/features/val_unseen")
     ap.add_argument("--episodes", type=int, default=6)
+    ap.add_argument("--volumes", default="4x15x15,8x30x30", help="Z x Y x X volumes to try (the paper's is 4x15x15)")
     args = ap.parse_args(argv)
-    print("| size | variant | fwd+bwd s | peak RSS MB |\n|---|---|---|---|")
+    print("| size | volume | variant | fwd+bwd s | peak RSS MB |\n|---|---|---|---|---|")
     res = {}
-    for size in SIZES:
+    keys = [(size, vol) for vol in args.volumes.split(",") for size in SIZES]
+    for size, vol in keys:
         for var in ("groups", "flat"):
-            r = res[(size, var)] = _run(size, var, args.reps)
-            print(f"| {size} | {var} | {r.get('time_s', float('nan')):.3f} | {r.get('peak_rss_mb', float('nan')):.0f} | {r.get('error', '')}")
-    for size in SIZES:
-        g, f = res[(size, "groups")], res[(size, "flat")]
+            r = res[(size, vol, var)] = _run(size, var, args.reps, vol)
+            print(f"| {size} | {vol} | {var} | {r.get('time_s', float('nan')):.3f} | {r.get('peak_rss_mb', float('nan')):.0f} | {r.get('error', '')}")
+    for size, vol in keys:
+        g, f = res[(size, vol, "groups")], res[(size, vol, "flat")]
         if "error" not in g and "error" not in f:
-            print(f"{size}: flat / groups time {f['time_s'] / g['time_s']:.2f}x, peak RSS {f['peak_rss_mb'] / g['peak_rss_mb']:.2f}x")
+            print(f"{size} {vol}: flat / groups time {f['time_s'] / g['time_s']:.2f}x, peak RSS {f['peak_rss_mb'] / g['peak_rss_mb']:.2f}x")
     from pathlib import Path
 
     if Path(args.data, "R2R").is_dir() and Path(args.features).is_dir():
