@@ -30,6 +30,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--agent", nargs="+", default=["random", "shortest"], choices=["random", "shortest", "ver"])
     ap.add_argument("--ckpt", help="the VER agent's checkpoint (scripts/train_nav.py), for --agent ver")
     ap.add_argument("--features", help="exported VER features, for --agent ver")
+    ap.add_argument("--perception", help="live mode for --agent ver: a perception checkpoint (rgbd observations)")
+    ap.add_argument("--level", type=int, default=0, help="live mode: the encoder level the agent reads")
+    ap.add_argument("--view-size", type=int, default=96, help="live mode: width and height of the 36 rendered views "
+                                                               "(those the perception model was trained on)")
+    ap.add_argument("--vocab", help="a local word vocabulary file (default DATA/R2R/vocab.txt)")
     ap.add_argument("--zero-visual", action="store_true", help="evaluate the VER agent with its features zeroed")
     ap.add_argument("--name", help="row name for the VER agent (default: ver)")
     ap.add_argument("--trace", action="store_true",
@@ -66,10 +71,14 @@ def _run(args) -> dict:
         raise SystemExit("give --data (closed-loop mode) or --trajectories (scoring mode)")
     from ver_sim.env import VLNEnv
 
-    if "ver" in args.agent and not (args.ckpt and args.features):
-        raise SystemExit("--agent ver needs --ckpt (scripts/train_nav.py) and --features (exported VER features)")
-    env = VLNEnv(args.data, args.dataset, args.split, obs_mode="features" if "ver" in args.agent else "graph",
-                 features=args.features)
+    if "ver" in args.agent and not (args.ckpt and (args.features or args.perception)):
+        raise SystemExit("--agent ver needs --ckpt (scripts/train_nav.py) and --features (exported VER features) "
+                         "or --perception (live mode)")
+    mode = ("features" if args.features else "rgbd") if "ver" in args.agent else "graph"
+    from ver_sim.render import CameraRig
+
+    env = VLNEnv(args.data, args.dataset, args.split, obs_mode=mode, features=args.features, vocab=args.vocab,
+                 rig=CameraRig(width=args.view_size, height=args.view_size))
     eps = load_split(args.data, args.dataset, args.split)
     bboxes = env.bboxes
     rows, all_scores = {}, {}
@@ -105,6 +114,10 @@ def _ver_agent(args, env):
         cfg.zero_visual = True
     agent = VERAgent(cfg)
     agent.load_state_dict(ck["model"])
+    if args.perception:
+        from ver_model.perception import load_perception
+
+        agent.attach_encoder(load_perception(args.perception), args.level)
     return ClosedLoopVER(agent, env, trace=args.trace)
 
 

@@ -239,3 +239,28 @@ def test_a_navigation_checkpoint_round_trips_and_resumes(env, tmp_path):
     train_nav(again, {"r2r": env}, tmp_path / "nav", steps=3, stage="dagger", batch=1, log=said.append)
     assert any("resumed dagger" in s and "at step 2" in s for s in said)
     assert checkpoint.load(tmp_path / "nav" / "checkpoint.pt", "navigation")["step"] == 3
+
+
+def test_live_mode_computes_the_ver_from_rgbd(benchmark_dir):
+    """rgbd observations + a frozen perception model give the agent the VER it would read from a cache."""
+    from ver_model.config import load_config
+    from ver_model.perception import VERPerception
+    from ver_sim.render import CameraRig
+
+    torch.manual_seed(0)
+    perception = VERPerception(load_config("tiny")).eval()
+    env = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="rgbd", rig=CameraRig(headings=4, elevations=(0.0,), width=32, height=32))
+    agent = VERAgent(AgentConfig(dim=16, feat_dim=perception.cfg.model.dim, vocab_size=len(env.vocab), state_layers=1,
+                                 global_layers=1, text_layers=1, heads=2, dropout=0.0))
+    obs, info = env.reset(options={"episode": 0})
+    with pytest.raises(ValueError, match="perception model"):
+        agent.step(agent.start(obs), obs, info)
+    agent.attach_encoder(perception, level=0)
+    assert not any(n.startswith("encoder") for n in agent.state_dict())       # not part of the agent's checkpoint
+    with torch.no_grad():
+        want = perception.encode(torch.as_tensor(obs["rgb"])[None], torch.as_tensor(obs["intrinsic_cv"])[None],
+                                 torch.as_tensor(obs["extrinsic_cv"])[None], torch.as_tensor(obs["position"])[None])[0]
+    torch.testing.assert_close(agent.ver(obs), want)
+    loss, path = rollout(agent, env, 0, "teacher", np.random.default_rng(0))
+    assert path == env.episodes[0].path and torch.isfinite(loss)
+    env.close()

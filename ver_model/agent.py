@@ -83,6 +83,28 @@ class VERAgent(nn.Module):
         self.obj_mlp = nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
 
     # ---- per episode ------------------------------------------------------------------
+    def attach_encoder(self, perception, level: int = 0) -> None:
+        """Live mode: a frozen perception model turns `rgbd` observations into the VER at `level`
+        (the same features `eval_perception.py --export-features --level` caches)."""
+        for p in perception.parameters():
+            p.requires_grad_(False)
+        self.__dict__["encoder"] = perception.eval()     # kept out of the agent's parameters and checkpoint
+        self.encoder_level = level
+
+    def ver(self, obs) -> torch.Tensor:
+        """The VER (1, C, Z, Y, X): cached (`features` mode) or computed live from `rgbd` observations."""
+        if "features" in obs:
+            return torch.as_tensor(obs["features"])[None]
+        enc = self.__dict__.get("encoder")
+        if enc is None or "rgb" not in obs:
+            raise ValueError("the agent needs obs['features'] (obs_mode='features') or, in 'rgbd' mode, a perception "
+                             "model: agent.attach_encoder(load_perception(CKPT)) (train_nav.py/evaluate.py --perception)")
+        with torch.no_grad():
+            vols = enc.encode(torch.as_tensor(obs["rgb"])[None], torch.as_tensor(obs["intrinsic_cv"])[None],
+                              torch.as_tensor(obs["extrinsic_cv"])[None],
+                              torch.as_tensor(obs["position"], dtype=torch.float32)[None], max_level=self.encoder_level)
+        return vols[self.encoder_level]
+
     def tokens(self, obs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The instruction's ids (1, L), mask (1, L) and the positions MLM may mask."""
         if self.cfg.bert:
@@ -138,7 +160,7 @@ class VERAgent(nn.Module):
         """One decision. Returns node ids and the fused probabilities p_hat over them (index of the
         current node = STOP), with the pieces the losses need."""
         cfg = self.cfg
-        feats = torch.as_tensor(obs["features"])[None]
+        feats = self.ver(obs)
         if cfg.zero_visual:
             feats = torch.zeros_like(feats)
         vol = self.proj(feats)
