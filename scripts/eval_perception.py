@@ -17,15 +17,11 @@ import torch
 from tqdm import tqdm
 
 from ver_model.data import PerceptionDataset, collate
-from ver_model.perception import VERPerception, load_perception
+from ver_model.perception import load_perception
 from ver_model.train import checkpoint
 from ver_model.train.perception import evaluate
 from ver_sim.dataset import DatasetError
 from ver_sim.io import atomic_path, atomic_write_json, atomic_write_text
-
-
-def load_model(path) -> VERPerception:
-    return load_perception(path)
 
 
 def table(res: dict, name: str) -> str:
@@ -68,7 +64,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--level", type=int, default=0, help="which encoder level to export (0 = the query grid)")
     args = ap.parse_args(argv)
     try:
-        model = load_model(args.ckpt)
+        model = load_perception(args.ckpt)
         dataset = PerceptionDataset(args.data, model.cfg.model, args.limit)
     except (checkpoint.CheckpointError, DatasetError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -187,15 +187,14 @@ class VERAgent(nn.Module):
             p2d = local_action_probs(p3d(logits), cells, valid, cfg.omega)[0]                # Eq. (6)
         else:
             logits, vol_t = None, vol
-            if obj_tok is not None:
-                t = (text * tmask[..., None]).sum(1) / tmask.sum(1, keepdim=True)
-                obj_logits = self.obj_mlp(obj_tok[0].mean(0) + t)[:, 0]
-            pil = pillar_embeddings(vol_t[0], cells[0], cfg.omega)
             t = (text * tmask[..., None]).sum(1) / tmask.sum(1, keepdim=True)
-            ego = egocentric(torch.as_tensor(rel), heading) / 6.0
-            s = self.cand_mlp(torch.cat([pil + self.cand_pos(ego), t.expand(len(pil), -1)], -1))[:, 0]
-            p2d = s.softmax(0)
+            if obj_tok is not None:
+                obj_logits = self.obj_mlp(obj_tok[0].mean(0) + t)[:, 0]
         emb = pillar_embeddings(vol_t[0], cells[0], cfg.omega)                               # Eq. (7)
+        if not cfg.use_volume_state:            # the ablation scores the candidates from their pillars
+            ego = egocentric(torch.as_tensor(rel), heading) / 6.0
+            s = self.cand_mlp(torch.cat([emb + self.cand_pos(ego), t.expand(len(emb), -1)], -1))[:, 0]
+            p2d = s.softmax(0)
         ep["memory"].update(cur, cand_ids, emb)
         mem = ep["memory"]
         order = mem.ids

@@ -24,8 +24,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ..state import centernet_focal, gaussian_heatmap
+from ..state import centernet_focal, gaussian_heatmap, p3d
 from . import checkpoint
+from .perception import init_distributed, ranks_in_sync
 from .curves import loss_curve_png
 
 
@@ -119,15 +120,6 @@ def pretrain_loss(agent, task: str, env, episode: int, rng: np.random.Generator)
     raise ValueError(f"unknown pretraining task {task!r} (mlm, sap, og)")
 
 
-def _dist():
-    import os
-
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world > 1 and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("gloo")
-    return (torch.distributed.get_rank() if world > 1 else 0), world
-
-
 def _average_gradients(model, world: int) -> None:
     """DistributedDataParallel's reduction (the mean of the ranks' gradients), done by hand because the
     agent steps through `step`, not `forward`; every parameter takes part, unused ones with zeros."""
@@ -145,7 +137,7 @@ def train_nav(agent, envs: dict, out: str | Path, steps: int, stage: str = "dagg
     REVERIE envs); stage 'dagger': 0.25 L_tf + L_sf (+ L_OG on REVERIE) per mini-batch (equ:finetune1).
     envs: {dataset: VLNEnv}; mini-batches cycle through the datasets. Resumes from OUT/checkpoint.pt.
     Under torchrun every rank draws its own episodes and the gradients are averaged."""
-    rank, world = _dist()
+    rank, world = init_distributed("gloo")              # the agent's tensors live on the CPU
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     opt = torch.optim.AdamW(agent.parameters(), lr=lr)
@@ -197,8 +189,6 @@ def train_nav(agent, envs: dict, out: str | Path, steps: int, stage: str = "dagg
         last = {"step": step, "stage": stage, "task": task, "dataset": dname, "total": float(loss.detach()), **parts,
                 "time_s": time.time() - t0, "world_size": world}
         if world > 1 and check_sync:
-            from .perception import ranks_in_sync
-
             last["ranks_in_sync"] = ranks_in_sync(agent)
             if not last["ranks_in_sync"]:
                 raise RuntimeError(f"rank {rank}: weights differ between ranks after step {step}")
@@ -259,8 +249,7 @@ class ClosedLoopVER:
         self.pred_objid = self.objects.get(choice)                 # the object grounded where the episode ends
         if self.traces is not None:                                # for the viewer's episode playback
             mem = self.ep["memory"]
-            ph = None if d.get("state_logits") is None else \
-                torch.softmax(d["state_logits"].flatten(), 0).view_as(d["state_logits"])[0].mean(0)
+            ph = None if d.get("state_logits") is None else p3d(d["state_logits"])[0].mean(0)
             self.traces[info["instr_id"]].append({
                 "viewpoint": cur, "nodes": list(d["nodes"]), "p_hat": [round(float(x), 5) for x in p],
                 "p3d_mean_z": None if ph is None else np.round(ph.numpy(), 6).tolist(),

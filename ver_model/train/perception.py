@@ -23,16 +23,18 @@ from . import checkpoint
 from .curves import loss_curve_png
 
 
-def _dist():
+def init_distributed(backend: str | None = None) -> tuple[int, int]:
+    """(rank, world size) under torchrun, initialising the process group once (default backend: nccl
+    with CUDA, else gloo); (0, 1) without it."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1 and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        torch.distributed.init_process_group(backend or ("nccl" if torch.cuda.is_available() else "gloo"))
     rank = torch.distributed.get_rank() if world > 1 else 0
     return rank, world
 
 
 def train(cfg, data: str | Path, out: str | Path, resume: bool = True, log=print) -> dict:
-    rank, world = _dist()
+    rank, world = init_distributed()
     out = Path(out)
     tc = cfg.train
     torch.manual_seed(tc.seed)
