@@ -19,6 +19,9 @@ from ver_sim.evaluation import (RandomAgent, ShortestPathAgent, load_results, ma
 from ver_sim.graph import NavGraph
 from ver_sim.io import atomic_write_text
 from ver_sim.scene.errors import SceneFormatError
+from ver_model.train.checkpoint import CheckpointError
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def main(argv=None) -> dict:
@@ -29,12 +32,17 @@ def main(argv=None) -> dict:
     ap.add_argument("--split", default="val_unseen")
     ap.add_argument("--agent", nargs="+", default=["random", "shortest"], choices=["random", "shortest", "ver"])
     ap.add_argument("--ckpt", help="the VER agent's checkpoint (scripts/train_nav.py), for --agent ver")
-    ap.add_argument("--features", help="exported VER features, for --agent ver")
+    ap.add_argument("--features", help="exported VER features, or 'oracle' (ground-truth occupancy), for --agent ver")
     ap.add_argument("--perception", help="live mode for --agent ver: a perception checkpoint (rgbd observations)")
     ap.add_argument("--level", type=int, default=0, help="live mode: the encoder level the agent reads")
     ap.add_argument("--view-size", type=int, default=96, help="live mode: width and height of the 36 rendered views "
                                                                "(those the perception model was trained on)")
-    ap.add_argument("--vocab", help="a local word vocabulary file (default DATA/R2R/vocab.txt)")
+    ap.add_argument("--vocab", help="a word vocabulary file; the VER agent uses its checkpoint's, and one that differs "
+                                    "from it is an error (baselines: default DATA/R2R/vocab.txt)")
+    ap.add_argument("--device", default="auto", help="the VER agent's device: auto, cpu or cuda[:i]")
+    ap.add_argument("--batch", type=int, default=16, help="VER agent: episodes run together")
+    ap.add_argument("--amp", action="store_true", help="bf16 mixed precision on CUDA")
+    ap.add_argument("--scans", help="comma-separated scans: only their episodes")
     ap.add_argument("--zero-visual", action="store_true", help="evaluate the VER agent with its features zeroed")
     ap.add_argument("--name", help="row name for the VER agent (default: ver)")
     ap.add_argument("--trace", action="store_true",
@@ -48,7 +56,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     try:
         return _run(args)
-    except SceneFormatError as e:
+    except (SceneFormatError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2)
 
@@ -70,31 +78,50 @@ def _run(args) -> dict:
     if not args.data:
         raise SystemExit("give --data (closed-loop mode) or --trajectories (scoring mode)")
     from ver_sim.env import VLNEnv
+    from ver_sim.episodes.instructions import Vocab
 
     if "ver" in args.agent and not (args.ckpt and (args.features or args.perception)):
-        raise SystemExit("--agent ver needs --ckpt (scripts/train_nav.py) and --features (exported VER features) "
-                         "or --perception (live mode)")
-    mode = ("features" if args.features else "rgbd") if "ver" in args.agent else "graph"
+        raise SystemExit("--agent ver needs --ckpt (scripts/train_nav.py) and --features (exported VER features, or "
+                         "'oracle') or --perception (live mode)")
+    scans = args.scans.split(",") if args.scans else None
+    eps = load_split(args.data, args.dataset, args.split)
+    if scans:
+        eps = [e for e in eps if e.scan in scans]
+    vocab, ver = args.vocab, None
+    if "ver" in args.agent:
+        ver = _ver_agent(args)
+        vocab = Vocab(list(ver[1]))
+    features = args.features
+    if features == "oracle":
+        from train_nav import oracle_features
+
+        features = oracle_features(args.data, sorted({e.scan for e in eps}), tuple(ver[0].cfg.volume_shape))
+    mode = ("features" if features else "rgbd") if "ver" in args.agent else "graph"
     from ver_sim.render import CameraRig
 
-    env = VLNEnv(args.data, args.dataset, args.split, obs_mode=mode, features=args.features, vocab=args.vocab,
-                 rig=CameraRig(width=args.view_size, height=args.view_size))
-    eps = load_split(args.data, args.dataset, args.split)
+    env = VLNEnv(args.data, args.dataset, args.split, obs_mode=mode, features=features, vocab=vocab,
+                 rig=CameraRig(width=args.view_size, height=args.view_size), episodes=eps)
     bboxes = env.bboxes
     rows, all_scores = {}, {}
     for name in args.agent:
+        traces = None
         if name == "ver":
-            agent = _ver_agent(args, env)
+            from ver_model.train.closed_loop import ClosedLoopVER
+            from ver_sim.vector_env import VectorVLNEnv
+
             name = args.name or ("ver_zero_visual" if args.zero_visual else "ver")
+            runner = ClosedLoopVER(ver[0], VectorVLNEnv(env, args.batch), trace=args.trace, amp=args.amp)
+            results = runner.run(args.limit, desc=f"{name} on {args.split}")
+            traces = runner.traces
         else:
             agent = RandomAgent(args.seed) if name == "random" else ShortestPathAgent(env)
-        results = run_closed_loop(env, agent, args.limit, desc=f"{name} on {args.split}")
+            results = run_closed_loop(env, agent, args.limit, desc=f"{name} on {args.split}")
         scores = score_results(results, eps, env._graphs, args.dataset, bboxes)
         write_outputs(out, name, results, scores, args.dataset)
-        if getattr(agent, "traces", None) is not None:
+        if traces is not None:
             from ver_sim.io import atomic_write_json
 
-            atomic_write_json(out / f"{name}_trace.json", agent.traces)
+            atomic_write_json(out / f"{name}_trace.json", traces)
         rows[name] = scores["summary"]
         all_scores[name] = scores
     table = markdown_table(rows, args.dataset)
@@ -103,22 +130,28 @@ def _run(args) -> dict:
     return all_scores
 
 
-def _ver_agent(args, env):
-    from ver_model.agent import AgentConfig, VERAgent
-    from ver_model.train import checkpoint
-    from ver_model.train.navigation import ClosedLoopVER
+def _ver_agent(args):
+    """(agent on its device, the checkpoint's vocabulary words); a --vocab that differs is an error."""
+    from ver_model.train.closed_loop import load_agent
+    from ver_model.train.navigation import resolve_device
 
-    ck = checkpoint.load(args.ckpt, "navigation")
-    cfg = AgentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in ck["config"]["agent"].items()})
-    if args.zero_visual:
-        cfg.zero_visual = True
-    agent = VERAgent(cfg)
-    agent.load_state_dict(ck["model"])
+    agent, words, _ = load_agent(args.ckpt, resolve_device(args.device), args.zero_visual)
+    if words is None:
+        raise SceneFormatError(args.ckpt, "config.vocab", "the checkpoint carries no word vocabulary",
+                               "train it again with this version of scripts/train_nav.py")
+    if args.vocab:
+        from ver_sim.episodes.instructions import Vocab
+
+        given = Vocab.load(args.vocab).words
+        if given != list(words):
+            raise SceneFormatError(args.vocab, "vocabulary", f"{len(given)} words that differ from the "
+                                   f"{len(words)} the checkpoint was trained with",
+                                   "leave out --vocab (the checkpoint's is used) or evaluate a checkpoint trained with it")
     if args.perception:
         from ver_model.perception import load_perception
 
         agent.attach_encoder(load_perception(args.perception), args.level)
-    return ClosedLoopVER(agent, env, trace=args.trace)
+    return agent, words
 
 
 if __name__ == "__main__":

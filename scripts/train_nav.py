@@ -1,28 +1,51 @@
-"""Train the VER navigation agent: offline pretraining, then DAgger in closed loop, on exported VER features.
+"""Train the VER navigation agent: offline pretraining, then DAgger in closed loop, on batches of episodes.
 
     python scripts/train_nav.py --data BENCH --features FEATURES --out runs/nav [--dataset r2r reverie]
-        [--pretrain-steps 300] [--tasks mlm sap og] [--steps 200] [--batch 8]
-        [--no-volume-state] [--no-episodic-memory] [--neighbourhood 9] [--zero-visual]
-    torchrun --nproc_per_node 2 scripts/train_nav.py ...   (gloo on CPU; gradients averaged over ranks)
+        [--pretrain-steps 300] [--tasks mlm sap og] [--steps 200] [--batch 16] [--device auto|cpu|cuda] [--amp]
+        [--no-volume-state] [--no-episodic-memory] [--neighbourhood 9] [--zero-visual] [--preset small|paper]
+    torchrun --nproc_per_node 2 scripts/train_nav.py ...   (gloo on CPU, nccl on GPUs; gradients averaged over ranks)
 
-FEATURES: a folder of <scan>.h5 from `scripts/eval_perception.py --export-features` covering the
-split's scans. Live mode: `--perception CKPT` instead renders rgbd views (`--view-size`) and computes
-the VER with the frozen perception model at every step (slower; the same modules). Pretraining (§3.5: MLM, SAP, and OG on REVERIE, one task per mini-batch at equal
-ratios) writes OUT/pretrain/; DAgger starts from it and writes OUT/. Both resume from their checkpoints.
+FEATURES: a folder of <scan>.h5 from `scripts/eval_perception.py --export-features` covering the split's
+scans, or `oracle`: the ground-truth occupancy of every viewpoint as one-hot classes (ver_sim.oracle,
+written once to BENCH/cache/oracle_<shape>/), the upper bound of perfect perception. Live mode:
+`--perception CKPT` instead renders rgbd views (`--view-size`) and computes the VER with the frozen
+perception model at every step (slower; the same modules). Pretraining (§3.5: MLM, SAP, and OG on
+REVERIE, one task per mini-batch at equal ratios) writes OUT/pretrain/; DAgger starts from it and writes
+OUT/. Both resume from their checkpoints. The checkpoint carries the agent config, the word vocabulary
+and the feature standardisation, so `evaluate.py` needs nothing else.
+
+Presets: `small` (default) is the recipe measured on this machine (benchmarks/RESULTS.md);
+`paper` sets the paper's values (§3.5: D = 768, 4-layer MLTs, pretraining batch 64 at lr 1e-4, DAgger
+batch 8 at lr 1e-5, Eq. (9) as written, sigma 3 and an unweighted focal term, raw features). Any flag
+given on the command line overrides its preset.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
+import sys
 from pathlib import Path
 
 import torch
 
 from ver_model.agent import AgentConfig, VERAgent
+from ver_model.memory import FUSIONS
 from ver_model.train import checkpoint
-from ver_model.train.navigation import train_nav
+from ver_model.train.navigation import LossConfig, OptimConfig, feature_stats, resolve_device, train_nav
+from ver_sim.dataset import DatasetError
 from ver_sim.env import VLNEnv
+from ver_sim.scene.errors import SceneFormatError
+from ver_sim.vector_env import VectorVLNEnv
+
+PRESETS = {
+    "small": dict(dim=64, layers=2, text_layers=2, heads=4, dropout=0.1, batch=16, pretrain_batch=16,
+                  lr=3e-4, pretrain_lr=1e-3, warmup=20, schedule="cosine", fusion="masked", feature_norm="cell",
+                  focal_weight=0.1, sigma=1.0),
+    "paper": dict(dim=768, layers=4, text_layers=4, heads=12, dropout=0.1, batch=8, pretrain_batch=64,
+                  lr=1e-5, pretrain_lr=1e-4, warmup=0, schedule="constant", fusion="paper", feature_norm="none",
+                  focal_weight=1.0, sigma=3.0),
+}
 
 
 def feature_shape(env: VLNEnv, perception=None, level: int = 0) -> tuple[int, int, int, int]:
@@ -36,12 +59,36 @@ def feature_shape(env: VLNEnv, perception=None, level: int = 0) -> tuple[int, in
 def agent_config(env: VLNEnv, args, perception=None) -> AgentConfig:
     c, z, y, x = feature_shape(env, perception, getattr(args, "level", 0))
     return AgentConfig(dim=args.dim, feat_dim=c, volume_shape=(z, y, x), vocab_size=max(len(env.vocab), 2),
-                       omega=args.neighbourhood, use_volume_state=not args.no_volume_state,
-                       use_memory=not args.no_episodic_memory, zero_visual=args.zero_visual, bert=args.bert)
+                       text_layers=args.text_layers, state_layers=args.layers, global_layers=args.layers,
+                       heads=args.heads, dropout=args.dropout, omega=args.neighbourhood,
+                       use_volume_state=not args.no_volume_state, use_memory=not args.no_episodic_memory,
+                       zero_visual=args.zero_visual, fusion=args.fusion, bert=args.bert)
+
+
+def oracle_features(data: str | Path, scans: list[str], shape=(4, 15, 15)) -> Path:
+    """The oracle feature cache of these scans (written where missing): DATA/cache/oracle_ZxYxX/."""
+    from ver_sim.oracle import write_oracle_features
+
+    root = Path(data)
+    out = root / "cache" / f"oracle_{'x'.join(map(str, shape))}"
+    return write_oracle_features(root, scans, out, shape, cache_dir=root / "cache")
+
+
+def split_scans(data, datasets, split, scans=None) -> list[str]:
+    from ver_sim.episodes import load_split
+
+    found = sorted({e.scan for d in datasets for e in load_split(data, d, split)})
+    return [s for s in found if s in scans] if scans else found
 
 
 def add_agent_flags(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--dim", type=int, default=64)
+    ap.add_argument("--preset", choices=sorted(PRESETS), default="small", help="defaults for the flags below")
+    ap.add_argument("--dim", type=int)
+    ap.add_argument("--layers", type=int, help="depth of the state and global MLTs (paper: 4)")
+    ap.add_argument("--text-layers", type=int)
+    ap.add_argument("--heads", type=int)
+    ap.add_argument("--dropout", type=float)
+    ap.add_argument("--fusion", choices=FUSIONS, help="Eq. (9): masked (DUET's legal set) or paper (as written)")
     ap.add_argument("--neighbourhood", type=int, default=9, help="|Omega_n|: 4, 9, 16 or 25")
     ap.add_argument("--no-volume-state", action="store_true")
     ap.add_argument("--no-episodic-memory", action="store_true")
@@ -54,62 +101,108 @@ def add_agent_flags(ap: argparse.ArgumentParser) -> None:
                                                                "(those the perception model was trained on)")
     ap.add_argument("--bert", help="a local BERT folder (transformers' save_pretrained) as the text encoder; "
                                    "needs the optional `transformers` package")
+    ap.add_argument("--device", default="auto", help="auto, cpu or cuda[:i]")
+    ap.add_argument("--amp", action="store_true", help="bf16 mixed precision on CUDA")
+    ap.add_argument("--scans", help="comma-separated scans: only their episodes (e.g. a split of the training houses)")
+
+
+def apply_preset(args) -> None:
+    for k, v in PRESETS[args.preset].items():
+        if getattr(args, k, None) is None:
+            setattr(args, k, v)
 
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True)
-    ap.add_argument("--features", help="exported VER features (or give --perception for live mode)")
+    ap.add_argument("--features", help="exported VER features, or 'oracle' (or give --perception for live mode)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--dataset", nargs="+", default=["r2r"], choices=["r2r", "reverie", "r4r"])
     ap.add_argument("--split", default="train")
     ap.add_argument("--pretrain-steps", type=int, default=0, help="offline pretraining mini-batches (0: none)")
     ap.add_argument("--tasks", nargs="+", default=["mlm", "sap", "og"], help="pretraining tasks")
-    ap.add_argument("--pretrain-lr", type=float, default=1e-3)
+    ap.add_argument("--pretrain-lr", type=float)
+    ap.add_argument("--pretrain-batch", type=int)
     ap.add_argument("--steps", type=int, default=200, help="DAgger mini-batches")
-    ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--lr", type=float, default=1e-4)
+    ap.add_argument("--batch", type=int, help="DAgger episodes per mini-batch")
+    ap.add_argument("--lr", type=float)
+    ap.add_argument("--warmup", type=int, help="linear learning-rate warm-up steps (each stage)")
+    ap.add_argument("--schedule", choices=["constant", "cosine"])
+    ap.add_argument("--focal-weight", type=float, help="weight of the volume-state heatmap focal term")
+    ap.add_argument("--sigma", type=float, help="heatmap sigma in cells (paper: 3)")
+    ap.add_argument("--feature-norm", choices=["cell", "none"], help="standardise the VER per (channel, cell)")
+    ap.add_argument("--time-limit", type=float, help="minutes per stage (stops early, checkpoint kept)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     ap.add_argument("--check-sync", action="store_true", help="under torchrun: compare the ranks' weights every step")
     add_agent_flags(ap)
     args = ap.parse_args(argv)
+    apply_preset(args)
+    try:
+        return _run(args)
+    except (SceneFormatError, DatasetError, checkpoint.CheckpointError, ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _run(args) -> dict:
     if args.threads:
         torch.set_num_threads(args.threads)
     if not (args.features or args.perception):
-        raise SystemExit("give --features (exported VER) or --perception (live mode)")
+        raise SystemExit("give --features (exported VER, or 'oracle') or --perception (live mode)")
+    device = resolve_device(args.device)
     perception = None
     if args.perception:
         from ver_model.perception import load_perception
 
         perception = load_perception(args.perception)
-    mode = "features" if args.features else "rgbd"
+    scans = args.scans.split(",") if args.scans else None
+    features = args.features
+    if features == "oracle":
+        features = oracle_features(args.data, split_scans(args.data, args.dataset, args.split, scans))
+    mode = "features" if features else "rgbd"
+    from ver_sim.episodes import load_split
     from ver_sim.render import CameraRig
 
     rig = CameraRig(width=args.view_size, height=args.view_size)
-    envs = {d: VLNEnv(args.data, d, args.split, obs_mode=mode, features=args.features, vocab=args.vocab, rig=rig)
-            for d in args.dataset}
+    envs = {}
+    for d in args.dataset:
+        eps = load_split(args.data, d, args.split)
+        if scans:
+            eps = [e for e in eps if e.scan in scans]
+        envs[d] = VLNEnv(args.data, d, args.split, obs_mode=mode, features=features, vocab=args.vocab, rig=rig,
+                         episodes=eps)
     first = envs[args.dataset[0]]
     cfg = agent_config(first, args, perception)
-    print(f"[train_nav] agent config: {json.dumps(dataclasses.asdict(cfg))} ({mode} mode)")
+    print(f"[train_nav] agent config: {json.dumps(dataclasses.asdict(cfg))} ({mode} mode, {device})")
     torch.manual_seed(args.seed)
-    agent = VERAgent(cfg)
+    agent = VERAgent(cfg).to(device)
     if perception is not None:
         agent.attach_encoder(perception, args.level)
+    if args.feature_norm == "cell" and mode == "features":
+        vps = {s: first.graph(s).viewpoints for s in sorted({e.scan for env in envs.values() for e in env.episodes})}
+        agent.set_feature_stats(*feature_stats(first._features, vps))
     out = Path(args.out)
-    meta = {"agent": dataclasses.asdict(cfg), "args": vars(args)}
+    meta = {"agent": dataclasses.asdict(cfg), "args": vars(args), "vocab": list(first.vocab.words),
+            "features": str(args.features)}
+    loss = LossConfig(focal_weight=args.focal_weight, sigma=args.sigma)
     res = {}
     if args.pretrain_steps:
-        res["pretrain"] = train_nav(agent, envs, out / "pretrain", args.pretrain_steps, "pretrain", args.batch,
-                                    args.pretrain_lr, args.seed, config=meta, tasks=tuple(args.tasks),
-                                    check_sync=args.check_sync)
+        venvs = {d: VectorVLNEnv(e, args.pretrain_batch) for d, e in envs.items()}
+        oc = OptimConfig(lr=args.pretrain_lr, warmup=args.warmup, schedule=args.schedule)
+        res["pretrain"] = train_nav(agent, venvs, out / "pretrain", args.pretrain_steps, "pretrain", oc, args.seed,
+                                    config=meta, tasks=tuple(args.tasks), loss_cfg=loss, amp=args.amp,
+                                    check_sync=args.check_sync, time_limit_min=args.time_limit)
         # the agent now holds the pretrained weights (trained, or loaded from OUT/pretrain on a resume);
         # DAgger starts from them unless OUT/checkpoint.pt resumes it
     if args.steps:
-        res["dagger"] = train_nav(agent, envs, out, args.steps, "dagger", args.batch, args.lr, args.seed,
-                                  config=meta, check_sync=args.check_sync)
+        venvs = {d: VectorVLNEnv(e, args.batch) for d, e in envs.items()}
+        oc = OptimConfig(lr=args.lr, warmup=args.warmup, schedule=args.schedule)
+        res["dagger"] = train_nav(agent, venvs, out, args.steps, "dagger", oc, args.seed, config=meta, loss_cfg=loss,
+                                  amp=args.amp, check_sync=args.check_sync, time_limit_min=args.time_limit)
     elif args.pretrain_steps:
-        checkpoint.save(out / "checkpoint.pt", kind="navigation", config=meta, model=agent.state_dict(), step=0)
+        checkpoint.save(out / "checkpoint.pt", kind="navigation", config={**meta, "loss": dataclasses.asdict(loss)},
+                        model=agent.state_dict(), step=0)
     print(f"[train_nav] {res} -> {out / 'checkpoint.pt'}")
     return res
 

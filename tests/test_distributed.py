@@ -28,7 +28,7 @@ def test_two_ranks_stay_in_sync_during_navigation_training(benchmark_dir, tmp_pa
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
                         "scripts/train_nav.py", "--data", str(benchmark_dir), "--split", "val_unseen", "--features", str(feats),
                         "--dataset", "r2r", "reverie", "--out", str(tmp_path / "nav"), "--pretrain-steps", "3", "--steps", "2",
-                        "--batch", "1", "--dim", "16", "--check-sync"],
+                        "--batch", "2", "--pretrain-batch", "2", "--dim", "16", "--device", "cpu", "--check-sync"],
                        capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0, r.stderr[-2000:]
     for stage, folder, n in (("pretrain", tmp_path / "nav" / "pretrain", 3), ("dagger", tmp_path / "nav", 2)):

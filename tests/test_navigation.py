@@ -1,4 +1,4 @@
-"""The VER navigation agent in closed loop, on synthetic VER features of the tiny benchmark."""
+"""The VER navigation agent in closed loop, batched, on synthetic and oracle VER features of the tiny benchmark."""
 import json
 import subprocess
 import sys
@@ -9,8 +9,9 @@ import pytest
 import torch
 
 from ver_model.agent import AgentConfig, VERAgent
-from ver_model.train.navigation import rollout, train_dagger
+from ver_model.train.navigation import LossConfig, action_total, mlm_loss, rollout, teacher_replay, train_nav
 from ver_sim.env import VLNEnv
+from ver_sim.vector_env import VectorVLNEnv
 
 
 def write_random_features(benchmark_dir, split, out):
@@ -35,137 +36,242 @@ def env(benchmark_dir, features):
     return VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features)
 
 
-def _agent(env, **kw):
-    torch.manual_seed(0)
-    return VERAgent(AgentConfig(dim=16, feat_dim=8, vocab_size=len(env.vocab), state_layers=1, global_layers=1,
-                                text_layers=1, heads=2, dropout=0.0, **kw))
-
-
-def test_a_decision_covers_the_memory_nodes(env):
-    agent = _agent(env)
-    obs, info = env.reset(options={"episode": 0})
-    d = agent.step(agent.start(obs), obs, info)
-    assert d["nodes"][0] == info["viewpoint"] and set(d["nodes"]) == set(info["node_ids"])
-    assert d["p_hat"].shape == (len(d["nodes"]),) and (d["p_hat"] >= 0).all()
-    assert torch.isclose(d["p2d"].sum(), torch.tensor(1.0))
-    a = agent.to_env_action(d, d["nodes"][1], env.node_index)
-    assert obs["action_mask"][a] == 1
-
-
-def test_teacher_forcing_walks_the_reference_path(env):
-    agent = _agent(env)
-    rng = np.random.default_rng(0)
-    for i in range(3):
-        loss, path = rollout(agent, env, i, "teacher", rng)
-        assert path == env.episodes[i].path and loss is not None and torch.isfinite(loss)
-
-
-@pytest.mark.parametrize("flags", [{"use_volume_state": False}, {"use_memory": False}, {"omega": 25}, {"zero_visual": True}])
-def test_ablations_run(env, flags):
-    agent = _agent(env, **flags)
-    loss, path = rollout(agent, env, 0, "sample", np.random.default_rng(0))
-    assert torch.isfinite(loss) and path[0] == env.episodes[0].start
-
-
-def test_dagger_steps_lower_the_teacher_loss(env, tmp_path):
-    agent = _agent(env)
-    rng = np.random.default_rng(0)
-    with torch.no_grad():
-        before = torch.stack([rollout(agent, env, i, "teacher", rng)[0] for i in range(2)]).mean()
-    env.episodes = env.episodes[:2]
-    train_dagger(agent, env, tmp_path / "nav", steps=8, batch=2, lr=3e-3, ckpt_every=4, log=lambda *_: None)
-    with torch.no_grad():
-        after = torch.stack([rollout(agent, env, i, "teacher", rng)[0] for i in range(2)]).mean()
-    assert after < before
-    assert json.loads((tmp_path / "nav" / "log.jsonl").read_text().splitlines()[-1])["step"] == 8
-
-
-def test_train_and_evaluate_scripts(benchmark_dir, features, tmp_path):
-    r = subprocess.run([sys.executable, "scripts/train_nav.py", "--data", str(benchmark_dir), "--split", "val_unseen",
-                        "--features", str(features), "--out", str(tmp_path / "nav"), "--steps", "1", "--batch", "1", "--dim", "16"],
-                       capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr[-2000:]
-    for extra in ([], ["--zero-visual"]):
-        r = subprocess.run([sys.executable, "scripts/evaluate.py", "--data", str(benchmark_dir), "--split", "val_unseen",
-                            "--agent", "ver", "--ckpt", str(tmp_path / "nav" / "checkpoint.pt"), "--features", str(features),
-                            "--out", str(tmp_path / "ev"), *extra], capture_output=True, text=True, timeout=600)
-        assert r.returncode == 0, r.stderr[-2000:]
-    assert (tmp_path / "ev" / "ver_metrics.json").exists() and (tmp_path / "ev" / "ver_zero_visual_metrics.json").exists()
-
-
 @pytest.fixture()
 def reverie_env(benchmark_dir, features):
     return VLNEnv(benchmark_dir, "reverie", "val_unseen", obs_mode="features", features=features)
 
 
-def test_reverie_objects_are_the_visible_ones_in_the_volume_frame(reverie_env):
-    from ver_sim.scene.scan import Scan
-
-    env = reverie_env
-    ep = env.episodes[0]
-    scan = Scan.load(env.root, ep.scan)
-    obs, info = env.reset(options={"episode": 0})
-    for _ in range(len(ep.path) - 1):                      # walk the reference path to the goal
-        obs, *_ = env.step(env.node_index[ep.path[len(env.path())]] + 1)
-    assert env.cur == ep.goal
-    o = obs["objects"]
-    k = int(o["mask"].sum())
-    ids = list(o["id"][:k])
-    assert sorted(ids) == sorted(int(i) for i in env.bboxes[f"{ep.scan}_{ep.goal}"])
-    assert int(ep.obj_id) in ids
-    for j, oid in enumerate(ids):                          # volume frame = world box minus the viewpoint position
-        np.testing.assert_allclose(o["box"][j, :3] + obs["position"], scan.objects[oid].box[:3], atol=1e-4)
-    assert (o["id"][k:] == -1).all() and env.observation_space.contains(obs)
+def _agent(env, **kw):
+    torch.manual_seed(0)
+    c = env.observation_space["features"].shape[0] if "features" in env.observation_space.spaces else 8
+    return VERAgent(AgentConfig(dim=16, feat_dim=c, vocab_size=len(env.vocab), state_layers=1, global_layers=1,
+                                text_layers=1, heads=2, dropout=0.0, **kw))
 
 
-def test_grounding_scores_the_objects_and_trains(reverie_env, tmp_path):
-    from ver_model.train.navigation import grounding_loss
+def test_a_decision_covers_the_memory_nodes(env):
+    agent = _agent(env)
+    venv = VectorVLNEnv(env, 3)
+    obs = agent.inputs(venv.reset([0, 1, 2]))
+    d = agent.step(agent.start(obs), obs)
+    B, V = obs["node_mask"].shape
+    assert d["p_hat"].shape == (B, V) and (d["p_hat"] >= 0).all()
+    torch.testing.assert_close(d["p_hat"].sum(1), torch.ones(B))
+    torch.testing.assert_close(d["p2d"].sum(1), torch.ones(B))
+    assert not (d["p_hat"] * ~d["legal"]).any()                               # nothing outside the legal nodes
+    assert d["legal"][torch.arange(B), obs["current"]].all()                  # STOP is always legal
+    for b in range(B):
+        n = len(venv.envs[b].nodes)
+        assert obs["node_mask"][b].sum() == n and not obs["node_mask"][b, n:].any()
+    slots = agent.choose(d, "sample", torch.Generator().manual_seed(0))
+    actions = agent.to_env_actions(slots, obs["current"])
+    for b in range(B):
+        assert venv.envs[b].legal_actions()[actions[b]] == 1
 
+
+def test_no_tensor_of_a_step_is_made_off_the_model_device(env, reverie_env):
+    """Every tensor the step makes lives on the model's device: with the default device set to 'meta',
+    a tensor created without device= would land there and mix with the CPU model (an error)."""
+    for e in (env, reverie_env):
+        agent = _agent(e)
+        venv = VectorVLNEnv(e, 2)
+        obs = agent.inputs(venv.reset([0, 1]))
+        with torch.device("meta"):
+            state = agent.start(obs)
+            d = agent.step(state, obs)
+            d2 = agent.step(state, obs)
+        for out in (d, d2):
+            for k, v in out.items():
+                if torch.is_tensor(v):
+                    assert v.device == agent.device, k
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device on this machine")
+def test_a_step_runs_on_cuda(env):
+    agent = _agent(env).cuda()
+    venv = VectorVLNEnv(env, 2)
+    obs = agent.inputs(venv.reset([0, 1]))
+    d = agent.step(agent.start(obs), obs)
+    assert all(v.is_cuda for v in d.values() if torch.is_tensor(v))
+
+
+@pytest.mark.parametrize("dataset", ["r2r", "reverie"])
+def test_one_batch_decides_as_its_episodes_alone(benchmark_dir, features, dataset):
+    """B = 3 and three runs of B = 1 give the same probabilities: padding and masks change nothing."""
+    e = VLNEnv(benchmark_dir, dataset, "val_unseen", obs_mode="features", features=features)
+    agent = _agent(e).eval()
+    eps = [0, 3, 5]
+    with torch.no_grad():
+        big = VectorVLNEnv(e, 3)
+        obs = agent.inputs(big.reset(eps))
+        st = agent.start(obs)
+        together = []
+        for _ in range(3):                      # three teacher-forced steps
+            d = agent.step(st, obs)
+            together.append((d["p_hat"], d["obj_logits"], obs["node_mask"]))
+            obs = agent.inputs(big.step(agent.to_env_actions(obs["teacher"].clamp(min=0), obs["current"])))
+        for b, i in enumerate(eps):
+            one = VectorVLNEnv(e, 1)
+            o = agent.inputs(one.reset([i]))
+            s1 = agent.start(o)
+            for t in range(3):
+                if not o["active"][0]:
+                    break
+                d1 = agent.step(s1, o)
+                p, objl, nm = together[t]
+                n = int(nm[b].sum())
+                torch.testing.assert_close(d1["p_hat"][0, :n], p[b, :n], atol=1e-5, rtol=1e-4)
+                if objl is not None and o["obj_mask"][0].any():
+                    k = int(o["obj_mask"][0].sum())
+                    torch.testing.assert_close(d1["obj_logits"][0, :k], objl[b, :k], atol=1e-5, rtol=1e-4)
+                o = agent.inputs(one.step(agent.to_env_actions(o["teacher"].clamp(min=0), o["current"])))
+
+
+def test_teacher_forcing_walks_the_reference_paths(env):
+    agent = _agent(env)
+    venv = VectorVLNEnv(env, 3)
+    st, obs, _ = rollout(agent, venv, [0, 1, 2], "teacher")
+    for b in range(3):
+        assert venv.envs[b].path() == env.episodes[b].path
+    assert st.decisions == sum(len(env.episodes[b].path) for b in range(3))      # one per viewpoint, STOP included
+    assert torch.isfinite(action_total(st))
+
+
+def test_sampled_rollouts_end_at_the_goal(env):
+    agent = _agent(env)
+    venv = VectorVLNEnv(env, 4)
+    rollout(agent, venv, [0, 1, 2, 3], "sample", LossConfig(stop_at_goal=True), generator=torch.Generator().manual_seed(0))
+    for e in venv.envs:
+        arrivals = [sub[-1] for sub in e.trajectory]                          # where each action ended
+        assert e.ep.goal not in arrivals[:-1]                                 # never walks on from the goal
+
+
+@pytest.mark.parametrize("flags", [{"use_volume_state": False}, {"use_memory": False}, {"omega": 25},
+                                   {"zero_visual": True}, {"fusion": "paper"}, {"height_groups": False}])
+def test_ablations_run(env, flags):
+    agent = _agent(env, **flags)
+    venv = VectorVLNEnv(env, 2)
+    st = rollout(agent, venv, [0, 1], "sample", generator=torch.Generator().manual_seed(0))[0]
+    assert torch.isfinite(action_total(st)) and venv.envs[0].path()[0] == env.episodes[0].start
+
+
+@pytest.fixture(scope="module")
+def oracle_train(benchmark_dir):
+    sys.path.insert(0, "scripts")
+    from train_nav import oracle_features, split_scans
+
+    return oracle_features(benchmark_dir, split_scans(benchmark_dir, ["r2r"], "train"))
+
+
+def test_the_agent_overfits_sixteen_episodes(benchmark_dir, oracle_train):
+    """A model and loss that can learn: teacher forcing on 16 training episodes (oracle VER) reaches at
+    least 95% agreement with the teacher, and the fused STOP separates the goal from elsewhere."""
+    from ver_model.train.navigation import feature_stats
+
+    e = VLNEnv(benchmark_dir, "r2r", "train", obs_mode="features", features=oracle_train)
+    e.episodes = e.episodes[:16]
+    torch.manual_seed(0)
+    agent = VERAgent(AgentConfig(dim=32, feat_dim=17, vocab_size=len(e.vocab), state_layers=1, global_layers=1,
+                                 text_layers=1, heads=2, dropout=0.0))
+    vps = {s: e.graph(s).viewpoints for s in {x.scan for x in e.episodes}}
+    agent.set_feature_stats(*feature_stats(e._features, vps))
+    venv = VectorVLNEnv(e, 16)
+    opt = torch.optim.AdamW(agent.parameters(), lr=3e-3)
+    lc = LossConfig(focal_weight=0.1, sigma=1.0)
+    before = teacher_replay(agent, venv, list(range(16)))["teacher_accuracy"]
+    agent.train()
+    for _ in range(100):
+        loss = action_total(rollout(agent, venv, list(range(16)), "teacher", lc)[0])
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(agent.parameters(), 10.0)
+        opt.step()
+    fit = teacher_replay(agent, venv, list(range(16)))
+    assert before < 0.6 and fit["teacher_accuracy"] >= 0.95, (before, fit)
+    assert fit["p_stop_at_goal"] > 0.5 > fit["p_stop_elsewhere"]
+
+
+def test_dagger_steps_lower_the_teacher_loss(env, tmp_path):
+    agent = _agent(env)
+    env.episodes = env.episodes[:4]
+    venv = VectorVLNEnv(env, 4)
+    with torch.no_grad():
+        before = action_total(rollout(agent, venv, [0, 1, 2, 3], "teacher")[0])
+    train_nav(agent, {"r2r": venv}, tmp_path / "nav", steps=8, lr=3e-3, ckpt_every=4, log=lambda *_: None)
+    with torch.no_grad():
+        after = action_total(rollout(agent, venv, [0, 1, 2, 3], "teacher")[0])
+    assert after < before
+    log = [json.loads(x) for x in (tmp_path / "nav" / "log.jsonl").read_text().splitlines()]
+    assert log[-1]["step"] == 8 and log[-1]["decisions"] > 0 and "acc_tf" in log[-1]
+
+
+def test_grounding_scores_the_visible_objects_and_trains(reverie_env, tmp_path):
     env = reverie_env
     agent = _agent(env)
-    rng = np.random.default_rng(0)
-    obs, info = env.reset(options={"episode": 0})
-    d = agent.step(agent.start(obs), obs, info)
-    k = int(obs["objects"]["mask"].sum())
-    assert k == 0 or (d["obj_logits"].shape == (k,) and d["obj_ids"] == list(obs["objects"]["id"][:k]))
-    with torch.no_grad():
-        before = torch.stack([rollout(agent, env, i, "teacher", rng, action_loss=False)[0] for i in range(2)]).mean()
+    venv = VectorVLNEnv(env, 2)
+    obs = agent.inputs(venv.reset([0, 1]))
+    d = agent.step(agent.start(obs), obs)
+    k = obs["obj_mask"].sum(1)
+    assert d["obj_logits"].shape == obs["obj_mask"].shape
+    assert torch.isinf(d["obj_logits"][~obs["obj_mask"]]).all() and torch.isfinite(d["obj_logits"][obs["obj_mask"]]).all()
+    assert (k > 0).any()
     env.episodes = env.episodes[:2]
-    from ver_model.train.navigation import train_nav
-
-    train_nav(agent, {"reverie": env}, tmp_path / "og", steps=6, stage="pretrain", batch=2, lr=3e-3, tasks=("og",),
+    with torch.no_grad():
+        before = rollout(agent, venv, [0, 1], "teacher", action_loss=False)[0].mean("og")
+    train_nav(agent, {"reverie": venv}, tmp_path / "og", steps=6, stage="pretrain", lr=3e-3, tasks=("og",),
               log=lambda *_: None)
     with torch.no_grad():
-        after = torch.stack([rollout(agent, env, i, "teacher", rng, action_loss=False)[0] for i in range(2)]).mean()
+        after = rollout(agent, venv, [0, 1], "teacher", action_loss=False)[0].mean("og")
     assert after < before
-    assert grounding_loss({"obj_logits": None}, "3") is None
 
 
 def test_pretraining_cycles_the_tasks_and_mlm_learns(env, reverie_env, tmp_path):
-    from ver_model.train.navigation import mlm_loss, train_nav
-
     agent = _agent(env)
-    rng = np.random.default_rng(0)
-    with torch.no_grad():
-        before = torch.stack([mlm_loss(agent, env, i, np.random.default_rng(1)) for i in range(2)]).mean()
     env.episodes = env.episodes[:2]
-    train_nav(agent, {"r2r": env, "reverie": reverie_env}, tmp_path / "pre", steps=15, stage="pretrain", batch=2,
-              lr=3e-3, log=lambda *_: None)
-    log = [json.loads(l) for l in (tmp_path / "pre" / "log.jsonl").read_text().splitlines()]
+    venv = VectorVLNEnv(env, 2)
+    with torch.no_grad():
+        before = mlm_loss(agent, venv, [0, 1], torch.Generator().manual_seed(1))[0]
+    train_nav(agent, {"r2r": venv, "reverie": VectorVLNEnv(reverie_env, 2)}, tmp_path / "pre", steps=15,
+              stage="pretrain", lr=3e-3, log=lambda *_: None)
+    log = [json.loads(x) for x in (tmp_path / "pre" / "log.jsonl").read_text().splitlines()]
     assert [(x["task"], x["dataset"]) for x in log[:5]] == [("mlm", "r2r"), ("mlm", "reverie"), ("sap", "r2r"),
                                                              ("sap", "reverie"), ("og", "reverie")]
     with torch.no_grad():
-        after = torch.stack([mlm_loss(agent, env, i, np.random.default_rng(1)) for i in range(2)]).mean()
+        after = mlm_loss(agent, venv, [0, 1], torch.Generator().manual_seed(1))[0]
     assert after < before
-    assert rng is not None
+
+
+def test_mlm_masks_words_only(env):
+    agent = _agent(env)
+    venv = VectorVLNEnv(env, 3)
+    obs = agent.inputs(venv.reset([0, 1, 2]))
+    ids, mask, words = agent.tokens(obs)
+    assert (words == (ids != 0)).all() and mask[:, 0].all()
+    loss, _ = mlm_loss(agent, venv, [0, 1, 2], torch.Generator().manual_seed(0))
+    assert torch.isfinite(loss)
+
+
+def test_batched_evaluation_refills_slots_and_matches_one_at_a_time(env):
+    """Closed loop with 2 slots over 5 episodes (finished slots take the next episode) gives the same
+    trajectories as one episode at a time."""
+    from ver_model.train.closed_loop import ClosedLoopVER
+
+    agent = _agent(env)
+    one = ClosedLoopVER(agent, VectorVLNEnv(env, 1)).run(limit=5)
+    two = ClosedLoopVER(agent, VectorVLNEnv(env, 2), trace=True)
+    res = two.run(limit=5)
+    assert [r["instr_id"] for r in res] == [e.instr_id for e in env.episodes[:5]]
+    assert res == one
+    for r in res:
+        tr = two.traces[r["instr_id"]]
+        assert tr[0]["viewpoint"] == r["trajectory"][0][0] and len(tr) <= env.max_steps
+        assert abs(sum(tr[0]["p_hat"]) - 1) < 1e-3 and len(tr[0]["p_hat"]) == len(tr[0]["nodes"])
 
 
 def test_closed_loop_reverie_names_an_object_it_sees(reverie_env):
-    from ver_model.train.navigation import ClosedLoopVER
-    from ver_sim.evaluation import run_closed_loop
+    from ver_model.train.closed_loop import ClosedLoopVER
 
     env = reverie_env
-    res = run_closed_loop(env, ClosedLoopVER(_agent(env), env), limit=4)
+    res = ClosedLoopVER(_agent(env), VectorVLNEnv(env, 2)).run(limit=4)
     for i, r in enumerate(res):
         seen = env.bboxes.get(f"{env.episodes[i].scan}_{r['trajectory'][-1][0]}", {})
         if seen:
@@ -174,32 +280,21 @@ def test_closed_loop_reverie_names_an_object_it_sees(reverie_env):
             assert r["pred_objid"] is None
 
 
-def test_end_rule_goes_to_the_best_stop_score(env):
+def test_end_rule_goes_to_the_best_stop_score():
     """DUET's end rule: at the step limit the last action goes to the visited node with the highest
-    STOP probability recorded there; before the limit the argmax is taken."""
-    from ver_model.train.navigation import ClosedLoopVER
+    STOP probability recorded there; before the limit the choice stands."""
+    from ver_model.train.closed_loop import end_rule
 
-    agent = ClosedLoopVER(_agent(env), env)
-    obs, info = env.reset(options={"episode": 0})
-    start = info["viewpoint"]
-    other = info["node_ids"][1]
-    obs, _, _, _, info = env.step(env.node_index[other] + 1)
-    third = next(v for v in info["node_ids"] if v not in (start, other))
-    agent.reset(obs, info)
-    agent.agent.step = lambda ep, o, i: {"nodes": [other, third], "current": other, "p_hat": torch.tensor([0.3, 0.7]),
-                                        "obj_logits": None}
-    agent.stop_scores = {start: 0.9}
-    assert agent.act(obs, info) == env.node_index[third] + 1          # before the limit: the argmax
-    env.steps = env.max_steps - 1
-    assert agent.act(obs, info) == env.node_index[start] + 1          # at the limit: the best stop score
-    assert agent.stop_scores[other] == pytest.approx(0.3)
+    scores = {"a": 0.9, "b": 0.3}
+    assert end_rule("c", "b", scores, steps=3, max_steps=15) == "c"
+    assert end_rule("c", "b", scores, steps=14, max_steps=15) == "a"
+    assert end_rule("b", "b", scores, steps=14, max_steps=15) == "b"          # a STOP stays a STOP
+    assert end_rule("c", "b", {"b": 0.5}, steps=14, max_steps=15) == "b"
 
 
 def test_a_local_bert_checkpoint_encodes_the_instruction(env, tmp_path):
     """Where the optional `transformers` is installed: a tiny random BERT saved locally drives the agent."""
     transformers = pytest.importorskip("transformers", reason="the optional transformers package is not installed")
-    from ver_model.train.navigation import mlm_loss
-
     words = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]"] + sorted(env.vocab.words[2:])
     (tmp_path / "vocab.txt").write_text("\n".join(words) + "\n")
     tok = transformers.BertTokenizerFast(vocab_file=str(tmp_path / "vocab.txt"))
@@ -208,35 +303,37 @@ def test_a_local_bert_checkpoint_encodes_the_instruction(env, tmp_path):
     tok.save_pretrained(tmp_path / "bert")
     model.save_pretrained(tmp_path / "bert")
     agent = _agent(env, bert=str(tmp_path / "bert"))
-    obs, info = env.reset(options={"episode": 0})
+    venv = VectorVLNEnv(env, 2)
+    obs = agent.inputs(venv.reset([0, 1]))
     ids, mask, words_pos = agent.tokens(obs)
-    assert ids[0, 0] == tok.cls_token_id and int(mask.sum()) == len(words_pos) + 2
-    d = agent.step(agent.start(obs), obs, info)
-    assert torch.isclose(d["p_hat"].sum(), torch.tensor(1.0), atol=1e-4)
-    assert torch.isfinite(mlm_loss(agent, env, 0, np.random.default_rng(0)))
+    assert (ids[:, 0] == tok.cls_token_id).all() and (mask.sum(1) == words_pos.sum(1) + 2).all()
+    d = agent.step(agent.start(obs), obs)
+    torch.testing.assert_close(d["p_hat"].sum(1), torch.ones(2), atol=1e-4, rtol=0)
+    assert torch.isfinite(mlm_loss(agent, venv, [0, 1], torch.Generator().manual_seed(0))[0])
     with pytest.raises(FileNotFoundError, match="config.json"):
         _agent(env, bert=str(tmp_path / "nowhere"))
 
 
 def test_a_navigation_checkpoint_round_trips_and_resumes(env, tmp_path):
     from ver_model.train import checkpoint
-    from ver_model.train.navigation import train_nav
+    from ver_model.train.closed_loop import load_agent
 
     env.episodes = env.episodes[:2]
     agent = _agent(env)
-    train_nav(agent, {"r2r": env}, tmp_path / "nav", steps=2, stage="dagger", batch=1, log=lambda *_: None)
-    ck = checkpoint.load(tmp_path / "nav" / "checkpoint.pt", "navigation")
-    assert ck["step"] == 2
-    again = _agent(env)
-    again.load_state_dict(ck["model"])
+    agent.set_feature_stats(torch.full((8, 4, 15, 15), 0.5), torch.full((8, 4, 15, 15), 2.0))
+    venv = VectorVLNEnv(env, 2)
+    cfg = {"agent": __import__("dataclasses").asdict(agent.cfg), "vocab": env.vocab.words}
+    train_nav(agent, {"r2r": venv}, tmp_path / "nav", steps=2, config=cfg, log=lambda *_: None)
+    again, words, ck = load_agent(tmp_path / "nav" / "checkpoint.pt")
+    assert ck["step"] == 2 and words == env.vocab.words and float(again.feat_std[0, 0, 0, 0]) == 2.0
     for (k, a), b in zip(agent.state_dict().items(), again.state_dict().values()):
         assert torch.equal(a, b), k
-    obs, info = env.reset(options={"episode": 0})
+    obs = agent.inputs(venv.reset([0, 1]))
     agent.eval(), again.eval()
     with torch.no_grad():
-        torch.testing.assert_close(agent.step(agent.start(obs), obs, info)["p_hat"], again.step(again.start(obs), obs, info)["p_hat"])
+        torch.testing.assert_close(agent.step(agent.start(obs), obs)["p_hat"], again.step(again.start(obs), obs)["p_hat"])
     said = []
-    train_nav(again, {"r2r": env}, tmp_path / "nav", steps=3, stage="dagger", batch=1, log=said.append)
+    train_nav(again, {"r2r": venv}, tmp_path / "nav", steps=3, config=cfg, log=said.append)
     assert any("resumed dagger" in s and "at step 2" in s for s in said)
     assert checkpoint.load(tmp_path / "nav" / "checkpoint.pt", "navigation")["step"] == 3
 
@@ -252,15 +349,54 @@ def test_live_mode_computes_the_ver_from_rgbd(benchmark_dir):
     env = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="rgbd", rig=CameraRig(headings=4, elevations=(0.0,), width=32, height=32))
     agent = VERAgent(AgentConfig(dim=16, feat_dim=perception.cfg.model.dim, vocab_size=len(env.vocab), state_layers=1,
                                  global_layers=1, text_layers=1, heads=2, dropout=0.0))
-    obs, info = env.reset(options={"episode": 0})
+    venv = VectorVLNEnv(env, 2)
+    obs = agent.inputs(venv.reset([0, 1]))
     with pytest.raises(ValueError, match="perception model"):
-        agent.step(agent.start(obs), obs, info)
+        agent.step(agent.start(obs), obs)
     agent.attach_encoder(perception, level=0)
     assert not any(n.startswith("encoder") for n in agent.state_dict())       # not part of the agent's checkpoint
     with torch.no_grad():
-        want = perception.encode(torch.as_tensor(obs["rgb"])[None], torch.as_tensor(obs["intrinsic_cv"])[None],
-                                 torch.as_tensor(obs["extrinsic_cv"])[None], torch.as_tensor(obs["position"])[None])[0]
+        want = perception.encode(obs["rgb"], obs["intrinsic_cv"], obs["extrinsic_cv"], obs["position"])[0]
     torch.testing.assert_close(agent.ver(obs), want)
-    loss, path = rollout(agent, env, 0, "teacher", np.random.default_rng(0))
-    assert path == env.episodes[0].path and torch.isfinite(loss)
-    env.close()
+    st = rollout(agent, venv, [0, 1], "teacher")[0]
+    assert venv.envs[0].path() == env.episodes[0].path and torch.isfinite(action_total(st))
+    venv.close()
+
+
+def test_oracle_features_are_the_ground_truth_classes(benchmark_dir, oracle_train):
+    from ver_sim.geometry import GridSpec
+    from ver_sim.labels import LabelMaker
+    from ver_sim.scene.scan import Scan
+
+    scan_id = sorted(p.stem for p in oracle_train.glob("*.h5"))[0]
+    scan = Scan.load(benchmark_dir, scan_id)
+    vid = scan.graph.viewpoints[0]
+    with h5py.File(oracle_train / f"{scan_id}.h5", "r") as f:
+        feat = f[vid][()]
+    occ = LabelMaker(scan).occupancy(scan.viewpoint_position(vid), GridSpec(shape=(4, 15, 15)))
+    assert feat.shape == (17, 4, 15, 15) and set(np.unique(feat)) <= {0.0, 1.0}
+    known = occ < 17
+    np.testing.assert_array_equal(feat.argmax(0)[known], occ[known])
+    assert (feat.sum(0)[known] == 1).all() and (feat.sum(0)[~known] == 0).all()
+    assert (occ == 2).any()                                                       # the floor is in the volume
+
+
+def test_train_and_evaluate_scripts(benchmark_dir, tmp_path):
+    """The scripts with the oracle VER: the checkpoint carries its vocabulary; another --vocab is a
+    clear error (exit 2), not a silent re-mapping of every word."""
+    r = subprocess.run([sys.executable, "scripts/train_nav.py", "--data", str(benchmark_dir), "--split", "val_unseen",
+                        "--features", "oracle", "--out", str(tmp_path / "nav"), "--steps", "1", "--batch", "2",
+                        "--dim", "16", "--device", "cpu"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for extra in ([], ["--zero-visual"]):
+        r = subprocess.run([sys.executable, "scripts/evaluate.py", "--data", str(benchmark_dir), "--split", "val_unseen",
+                            "--agent", "ver", "--ckpt", str(tmp_path / "nav" / "checkpoint.pt"), "--features", "oracle",
+                            "--batch", "4", "--out", str(tmp_path / "ev"), *extra], capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]
+    assert (tmp_path / "ev" / "ver_metrics.json").exists() and (tmp_path / "ev" / "ver_zero_visual_metrics.json").exists()
+    (tmp_path / "other.txt").write_text("walk\nleft\n")
+    r = subprocess.run([sys.executable, "scripts/evaluate.py", "--data", str(benchmark_dir), "--split", "val_unseen",
+                        "--agent", "ver", "--ckpt", str(tmp_path / "nav" / "checkpoint.pt"), "--features", "oracle",
+                        "--vocab", str(tmp_path / "other.txt"), "--out", str(tmp_path / "ev2")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2 and "differ" in r.stderr and "Traceback" not in r.stderr

@@ -1,7 +1,7 @@
 """Volume state estimation and episodic memory: the equations' shapes and identities."""
 import torch
 
-from ver_model.memory import EpisodicMemory, GlobalActionHead, pillar_embeddings
+from ver_model.memory import BatchMemory, GlobalActionHead, pillar_embeddings
 from ver_model.state import (VolumeStateEstimator, candidate_cells, centernet_focal, gaussian_heatmap,
                              local_action_probs, neighbourhood, p3d)
 
@@ -11,10 +11,16 @@ def test_height_groups_and_full_attention_give_the_same_shapes():
     text, mask = torch.randn(2, 5, 16), torch.ones(2, 5, dtype=torch.bool)
     vol = torch.randn(2, 16, 4, 15, 15)
     for groups in (True, False):
-        est = VolumeStateEstimator(16, layers=1, heads=2, height_groups=groups)
+        est = VolumeStateEstimator(16, layers=1, heads=2, height_groups=groups).eval()
         logits, feats = est(text, mask, vol)
         assert logits.shape == (2, 4, 15, 15) and feats.shape == (2, 16, 4, 15, 15)
         assert torch.allclose(p3d(logits).sum((1, 2, 3)), torch.ones(2))
+        # padded extra tokens (REVERIE objects) change nothing of the real ones
+        extra = torch.randn(2, 4, 3, 16)
+        m = torch.tensor([[True, True, False], [True, False, False]])
+        _, _, out = est(text, mask, vol, extra=extra, extra_mask=m)
+        _, _, out1 = est(text[:1], mask[:1], vol[:1], extra=extra[:1, :, :2])
+        torch.testing.assert_close(out[:1, :, :2], out1, atol=1e-5, rtol=1e-4)
 
 
 def test_neighbourhoods():
@@ -49,27 +55,71 @@ def test_heatmap_and_focal_loss():
 
 
 def test_memory_averages_a_node_seen_again_and_pools_pillars():
-    vol = torch.zeros(4, 2, 15, 15)
-    vol[:, :, 7, 7] = 9.0
-    e = pillar_embeddings(vol, torch.tensor([[7, 7], [0, 0]]), omega=9)
-    assert torch.allclose(e[0], torch.ones(4)) and torch.allclose(e[1], torch.zeros(4))
-    m = EpisodicMemory()
-    m.update("a", ["b", "c"], torch.tensor([[1.0], [2.0], [3.0]]))
-    m.update("b", ["a", "d"], torch.tensor([[4.0], [5.0], [6.0]]))
-    assert m.ids == ["a", "b", "c", "d"] and m.visited == {"a", "b"}
-    assert torch.allclose(m.embeddings()[:, 0], torch.tensor([3.0, 3.0, 3.0, 6.0]))   # a: (1+5)/2, b: (2+4)/2
+    vol = torch.zeros(1, 4, 2, 15, 15)
+    vol[0, :, :, 7, 7] = 9.0
+    e = pillar_embeddings(vol, torch.tensor([[[7, 7], [0, 0]]]), omega=9)
+    assert e.shape == (1, 2, 4)
+    assert torch.allclose(e[0, 0], torch.ones(4)) and torch.allclose(e[0, 1], torch.zeros(4))   # 9 / 9 cells; corner: 0
+    m = BatchMemory(2, 1)
+    # episode 0 sees nodes 0 (current), 1, 2; episode 1 sees 0, 1 (its third entry is padding)
+    m.update(torch.tensor([[0, 1, 2], [0, 1, -1]]), torch.tensor([[True, True, True], [True, True, False]]),
+             torch.tensor([[[1.0], [2.0], [3.0]], [[7.0], [8.0], [9.0]]]), 3)
+    # episode 0 moves to node 1 and sees 0 and 3 again/new; episode 1 has ended (its update is masked)
+    m.update(torch.tensor([[1, 0, 3], [1, 0, -1]]), torch.tensor([[True, True, True], [False, False, False]]),
+             torch.tensor([[[4.0], [5.0], [6.0]], [[0.0], [0.0], [0.0]]]), 4)
+    torch.testing.assert_close(m.embeddings(4)[..., 0], torch.tensor([[3.0, 3.0, 3.0, 6.0], [7.0, 8.0, 0.0, 0.0]]))
+    m.reset_rows(torch.tensor([False, True]))
+    assert (m.embeddings(4)[1] == 0).all() and (m.embeddings(4)[0, 0] == 3.0).all()
 
 
 def test_global_action_and_fusion():
     torch.manual_seed(0)
     head = GlobalActionHead(8, layers=1, heads=2)
-    p_g = head.global_probs(torch.randn(1, 3, 8), torch.ones(1, 3, dtype=torch.bool), torch.randn(1, 4, 8),
-                            torch.tensor([[True, True, True, False]]))
+    node_mask = torch.tensor([[True, True, True, False]])
+    p_g = head.global_probs(torch.randn(1, 3, 8), torch.ones(1, 3, dtype=torch.bool), torch.randn(1, 4, 8), node_mask)
     assert torch.allclose(p_g.sum(), torch.tensor(1.0)) and p_g[0, 3] == 0
-    fused = head.fuse(p_g, torch.tensor([[0.0, 0.6, 0.0, 0.0]]), torch.tensor([[False, True, False, False]]),
-                      torch.tensor([0.4]), torch.tensor([[True, True, True, False]]))
     w = torch.sigmoid(head.w_g)
-    assert torch.allclose(fused, w * p_g + (1 - w) * torch.tensor([[0.4, 0.6, 0.4, 0.0]]))
+    # the paper's Eq. (9): current node 0 (STOP 0.4), candidate node 1 (0.6); node 2 is a visited backtrack
+    slots, valid = torch.tensor([[0, 1]]), torch.tensor([[True, True]])
+    visited, cur = torch.tensor([[True, False, True, False]]), torch.tensor([0])
+    fused, legal = head.fuse(p_g, torch.tensor([[0.4, 0.6]]), slots, valid, node_mask, visited, cur, "paper")
+    want = w * p_g + (1 - w) * torch.tensor([[0.4, 0.6, 0.4, 0.0]])
+    torch.testing.assert_close(fused, want / want.sum())
+    assert legal.tolist() == node_mask.tolist()
+    # masked: visited node 2 is not legal; p_g over the legal nodes only, as the agent computes it
+    from ver_model.memory import legal_nodes
+
+    legal = legal_nodes(node_mask, visited, cur)
+    assert legal.tolist() == [[True, True, False, False]]
+    p_g = torch.tensor([[0.5, 0.5, 0.0, 0.0]])
+    fused, _ = head.fuse(p_g, torch.tensor([[0.4, 0.6]]), slots, valid, node_mask, visited, cur, "masked")
+    torch.testing.assert_close(fused, w * p_g + (1 - w) * torch.tensor([[0.4, 0.6, 0.0, 0.0]]))
+
+
+def test_masked_fusion_lets_a_confident_stop_reach_one_and_routes_backtracking():
+    """At the goal with p_g and p2d sure of STOP, the fused STOP is 1 in the masked form; the paper's
+    form caps it, since every node that is not a candidate receives the local STOP value."""
+    head = GlobalActionHead(8, layers=1, heads=2)
+    v = 7
+    node_mask = torch.ones(1, v, dtype=torch.bool)
+    visited = torch.zeros(1, v, dtype=torch.bool)
+    visited[0, :3] = True                                   # nodes 0-2 visited, 2 is the current one
+    cur = torch.tensor([2])
+    slots, valid = torch.tensor([[2, 1, 3]]), torch.ones(1, 3, dtype=torch.bool)     # candidates: 1 (visited), 3
+    p_g = torch.zeros(1, v)
+    p_g[0, 2] = 1.0
+    stop = torch.tensor([[1.0, 0.0, 0.0]])
+    masked, _ = head.fuse(p_g, stop, slots, valid, node_mask, visited, cur, "masked")
+    paper, _ = head.fuse(p_g, stop, slots, valid, node_mask, visited, cur, "paper")
+    assert masked[0, 2] > 0.999 and paper[0, 2] < 0.5
+    # going back (the visited candidate 1) becomes mass on the unvisited nodes that are not candidates (4, 5, 6)
+    back = torch.tensor([[0.0, 1.0, 0.0]])
+    p_g = torch.full((1, v), 0.0)
+    p_g[0, 3] = 1.0
+    fused, legal = head.fuse(p_g, back, slots, valid, node_mask, visited, cur, "masked")
+    w = torch.sigmoid(head.w_g)
+    torch.testing.assert_close(fused[0, 4:], (1 - w) * torch.full((3,), 1 / 3))
+    assert fused[0, 1] == 0 and not legal[0, 1]
 
 
 def test_tokenizer_and_text_encoder(tmp_path):

@@ -24,17 +24,17 @@ def traced_episodes(benchmark_dir, tmp_path_factory):
 
     from tests.test_navigation import write_random_features
     from ver_model.agent import AgentConfig, VERAgent
-    from ver_model.train.navigation import ClosedLoopVER
+    from ver_model.train.closed_loop import ClosedLoopVER
     from ver_sim.env import VLNEnv
-    from ver_sim.evaluation import run_closed_loop
+    from ver_sim.vector_env import VectorVLNEnv
 
     out = tmp_path_factory.mktemp("traced")
     feats = write_random_features(benchmark_dir, "val_unseen", out / "feats")
     env = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=feats)
     torch.manual_seed(0)
     agent = ClosedLoopVER(VERAgent(AgentConfig(dim=16, feat_dim=8, vocab_size=len(env.vocab), state_layers=1,
-                                               global_layers=1, text_layers=1, heads=2)), env, trace=True)
-    res = run_closed_loop(env, agent, limit=2)
+                                               global_layers=1, text_layers=1, heads=2)), VectorVLNEnv(env, 2), trace=True)
+    res = agent.run(limit=2)
     (out / "ver_trajectories.json").write_text(json.dumps(res))
     (out / "ver_trace.json").write_text(json.dumps(agent.traces))
     return out / "ver_trajectories.json", env.episodes[0].scan

@@ -1,11 +1,13 @@
 """VERAgent: instruction + VER -> volume state -> local actions, episodic memory -> global actions, fused.
 
-Per step (§3.3 "State Transition and Memory Update"): (1) the VER of the current viewpoint
-(the frozen encoder's features, from the env's `features` mode); (2) volume state estimation
-(state.py, Eq. 3-5) and the local action probabilities over [STOP] + candidates (Eq. 6); (3) the
-pillar embeddings of the current viewpoint and its candidates enter the episodic memory (Eq. 7);
-(4) global action probabilities over the memory nodes (Eq. 8), fused with the local ones (Eq. 9).
-The action is a memory node: the current node means STOP, any other a jump (the env walks it).
+One code path for a batch of B episodes (B = 1 is one episode). Per step (§3.3 "State Transition and
+Memory Update"): (1) the VER of each current viewpoint (the frozen encoder's features, from the env's
+`features` mode, or computed live from `rgbd`); (2) volume state estimation (state.py, Eq. 3-5) and
+the local action probabilities over [STOP] + candidates (Eq. 6); (3) the pillar embeddings of the
+current viewpoint and its candidates enter the episodic memory (Eq. 7); (4) global action
+probabilities over the memory nodes (Eq. 8), fused with the local ones (Eq. 9). The action is a node
+slot: the current node means STOP, any other a jump (the env walks it). Inputs are the padded, masked
+batch of `ver_sim.vector_env` turned into tensors on the agent's device by `inputs()`.
 
 REVERIE object grounding (supplementary "Object Prediction"): one token per candidate object joins
 every height group of the state MLT, O~ = sum over z of its outputs, p_o = softmax(MLP(O~)). The paper's
@@ -19,6 +21,11 @@ Heading: the VER is world-aligned (DESIGN.md) while the paper's is egocentric an
 say "left" and "behind"; every volume cell and memory node therefore also gets an embedding of its
 position in the agent's egocentric frame (forward, right, up) at the current heading.
 
+Feature normalisation: the exported VER of a viewpoint-centred, world-aligned volume carries a strong
+per-cell constant (issue 10: 0.1-9% of its variance differs between viewpoints), so the agent can
+standardise every (channel, cell) with the training split's mean and standard deviation
+(`set_feature_stats`; buffers saved with the weights). Identity until stats are set.
+
 Ablations (table_overalldesign): `use_volume_state=False` scores the candidates from their pooled
 pillars with an MLP instead of p3d; `use_memory=False` keeps only the local probabilities (W_g = 0).
 """
@@ -30,8 +37,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from .memory import EpisodicMemory, GlobalActionHead, pillar_embeddings
-from .state import VolumeStateEstimator, candidate_cells, egocentric, local_action_probs, p3d
+from .memory import FUSIONS, BatchMemory, GlobalActionHead, legal_nodes, pillar_embeddings, slot_mask
+from .state import VolumeStateEstimator, candidate_cells, egocentric, local_action_probs
 from .text import TextEncoder
 
 
@@ -54,8 +61,20 @@ class AgentConfig:
     zero_visual: bool = False          # diagnostic: the VER replaced by zeros (is vision used?)
     dropout: float = 0.1
     grounding: bool = True             # REVERIE object grounding head
+    fusion: str = "masked"             # Eq. (9): "masked" (DUET's legal set) or "paper" (see memory.py)
     bert: str | None = None            # a local BERT folder (transformers' save_pretrained) for the text encoder
     extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"AgentConfig.fusion must be one of {FUSIONS}, got {self.fusion!r}")
+        self.volume_shape, self.lo, self.hi = tuple(self.volume_shape), tuple(self.lo), tuple(self.hi)
+
+
+# keys of a vector-env batch the agent reads, and their dtypes on the device
+_FLOAT = ("features", "position", "heading", "cand_pos", "node_pos", "obj_box", "intrinsic_cv", "extrinsic_cv")
+_LONG = ("current", "cand_node", "tokens", "teacher", "obj_id", "obj_target")
+_BOOL = ("active", "cand_mask", "node_visited", "node_mask", "obj_mask")
 
 
 class VERAgent(nn.Module):
@@ -71,6 +90,8 @@ class VERAgent(nn.Module):
             self.mask_id = cfg.vocab_size             # [MASK] for MLM: one row past the vocabulary
             self.text = TextEncoder(cfg.vocab_size + 1, cfg.dim, cfg.text_layers, cfg.heads, dropout=cfg.dropout)
             n_words = cfg.vocab_size
+        self.register_buffer("feat_mean", torch.zeros(cfg.feat_dim, *cfg.volume_shape))
+        self.register_buffer("feat_std", torch.ones(cfg.feat_dim, *cfg.volume_shape))
         self.proj = nn.Conv3d(cfg.feat_dim, cfg.dim, 1)
         self.state = VolumeStateEstimator(cfg.dim, cfg.state_layers, cfg.heads, dropout=cfg.dropout,
                                           height_groups=cfg.height_groups, volume_shape=cfg.volume_shape)
@@ -82,144 +103,201 @@ class VERAgent(nn.Module):
         self.obj_geom = nn.Linear(11, cfg.dim)        # box centre/6 m, size, sin/cos yaw, sin/cos heading, sin/cos elevation
         self.obj_mlp = nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
 
-    # ---- per episode ------------------------------------------------------------------
+    @property
+    def device(self) -> torch.device:
+        return self.feat_mean.device
+
+    def set_feature_stats(self, mean: np.ndarray | torch.Tensor, std: np.ndarray | torch.Tensor) -> None:
+        """Per (channel, cell) standardisation of the VER: mean, std (C, Z, Y, X)."""
+        self.feat_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+        self.feat_std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp(min=1e-3))
+
+    # ---- inputs -----------------------------------------------------------------------
+    def inputs(self, batch: dict) -> dict:
+        """A vector-env batch (numpy) -> tensors on the agent's device (pinned copies on CUDA)."""
+        dev, pin = self.device, self.device.type == "cuda"
+        out = {"instruction": batch["instruction"]}
+        for k, v in batch.items():
+            if k == "instruction":
+                continue
+            t = torch.from_numpy(np.ascontiguousarray(v))
+            if k in _FLOAT:
+                t = t.float()
+            elif k in _LONG:
+                t = t.long()
+            elif k in _BOOL:
+                t = t.bool()
+            if pin:
+                t = t.pin_memory()
+            out[k] = t.to(dev, non_blocking=pin)
+        return out
+
+    # ---- live mode --------------------------------------------------------------------
     def attach_encoder(self, perception, level: int = 0) -> None:
         """Live mode: a frozen perception model turns `rgbd` observations into the VER at `level`
         (the same features `eval_perception.py --export-features --level` caches)."""
         for p in perception.parameters():
             p.requires_grad_(False)
-        self.__dict__["encoder"] = perception.eval()     # kept out of the agent's parameters and checkpoint
+        self.__dict__["encoder"] = perception.eval().to(self.device)   # kept out of the agent's parameters and checkpoint
         self.encoder_level = level
 
-    def ver(self, obs) -> torch.Tensor:
-        """The VER (1, C, Z, Y, X): cached (`features` mode) or computed live from `rgbd` observations."""
+    def ver(self, obs: dict) -> torch.Tensor:
+        """The VER (B, C, Z, Y, X): cached (`features` mode) or computed live from `rgbd` observations."""
         if "features" in obs:
-            return torch.as_tensor(obs["features"])[None]
+            return obs["features"]
         enc = self.__dict__.get("encoder")
         if enc is None or "rgb" not in obs:
             raise ValueError("the agent needs obs['features'] (obs_mode='features') or, in 'rgbd' mode, a perception "
                              "model: agent.attach_encoder(load_perception(CKPT)) (train_nav.py/evaluate.py --perception)")
         with torch.no_grad():
-            vols = enc.encode(torch.as_tensor(obs["rgb"])[None], torch.as_tensor(obs["intrinsic_cv"])[None],
-                              torch.as_tensor(obs["extrinsic_cv"])[None],
-                              torch.as_tensor(obs["position"], dtype=torch.float32)[None], max_level=self.encoder_level)
+            vols = enc.encode(obs["rgb"], obs["intrinsic_cv"], obs["extrinsic_cv"], obs["position"],
+                              max_level=self.encoder_level)
         return vols[self.encoder_level]
 
-    def tokens(self, obs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The instruction's ids (1, L), mask (1, L) and the positions MLM may mask."""
+    # ---- per episode ------------------------------------------------------------------
+    def tokens(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The instructions' ids (B, L), mask (B, L) and `words` (B, L) bool: the positions MLM may mask."""
         if self.cfg.bert:
-            ids, mask = self.text.encode_text([obs["instruction"]])
-            words = torch.arange(1, int(mask.sum()) - 1)              # not [CLS] / [SEP]
-        else:
-            ids = torch.as_tensor(obs["instruction_tokens"])[None]
-            n = max(int((ids[0] != 0).sum()), 1)
-            ids = ids[:, :n]                                             # the padding changes nothing but the cost
-            mask = ids != 0
-            mask[:, 0] = True
-            words = torch.arange(int((ids[0] != 0).sum()))
+            ids, mask = self.text.encode_text([t or "." for t in obs["instruction"]])
+            ids, mask = ids.to(self.device), mask.to(self.device)
+            words = mask.clone()
+            words[:, 0] = False                                                 # [CLS]
+            words[torch.arange(len(ids), device=ids.device), mask.sum(1) - 1] = False   # [SEP]
+            return ids, mask, words
+        ids = obs["tokens"]
+        words = ids != 0
+        mask = words.clone()
+        mask[:, 0] = True                         # an idle slot's empty row still attends to something
         return ids, mask, words
 
-    def start(self, obs, ids: torch.Tensor | None = None) -> dict:
-        """ids: (1, L) token ids to use instead of the observation's (MLM passes the masked ones)."""
+    def start(self, obs: dict, ids: torch.Tensor | None = None) -> dict:
+        """The episode state of a batch: encoded instructions and an empty memory. ids (B, L): token ids
+        to use instead of the observation's (MLM passes the masked ones)."""
         own, mask, _ = self.tokens(obs)
         ids = own if ids is None else ids
-        return {"text": self.text(ids, mask), "text_mask": mask, "memory": EpisodicMemory()}
+        b = ids.shape[0]
+        return {"text": self.text(ids, mask), "text_mask": mask,
+                "memory": BatchMemory(b, self.cfg.dim, device=self.device)}
 
-    def mlm_logits(self, ep: dict) -> torch.Tensor:
-        """MLM (§3.5): word logits (L, vocab) from the global MLT over [E; G] at the episode's last step."""
-        _, txt = self.global_head.mlt(ep["text"], ep["text_mask"], ep["nodes_tensor"], return_text=True)
-        return self.mlm_head(txt[0])
+    def restart_rows(self, state: dict, obs: dict, rows: torch.Tensor) -> None:
+        """Slots `rows` (B,) bool start new episodes (closed-loop evaluation that refills finished slots):
+        their instructions are encoded afresh and their memory is emptied."""
+        fresh = self.start(obs)
+        old_t, new_t = state["text"], fresh["text"]
+        n = max(old_t.shape[1], new_t.shape[1])
+        pad = lambda t, v=0: nn.functional.pad(t, (0, 0, 0, n - t.shape[1]) if t.dim() == 3 else (0, n - t.shape[1]), value=v)  # noqa: E731
+        r3 = rows[:, None, None]
+        state["text"] = torch.where(r3, pad(new_t), pad(old_t))
+        state["text_mask"] = torch.where(rows[:, None], pad(fresh["text_mask"], False), pad(state["text_mask"], False))
+        state["memory"].reset_rows(rows)
 
-    def _object_tokens(self, vol: torch.Tensor, objects: dict, heading: torch.Tensor) -> tuple[torch.Tensor, list[int]]:
-        """Object tokens (1, Z, K, C) at every height and their objIds, from obs['objects']."""
+    def node_tokens(self, state: dict, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """Memory node tokens G (B, V, C): the node embeddings (Eq. 7) plus each node's egocentric position
+        and visited flag; and the node mask (B, V)."""
+        nm = obs["node_mask"]
+        heading = obs["heading"]
+        off = obs["node_pos"] - obs["position"][:, None]
+        npos = torch.cat([egocentric(off, heading[:, None]) / 6.0, obs["node_visited"][..., None].float()], -1)
+        return state["memory"].embeddings(nm.shape[1]) + self.node_pos(npos), nm
+
+    def mlm_logits(self, state: dict, obs: dict) -> torch.Tensor:
+        """MLM (§3.5): word logits (B, L, vocab) from the text outputs of the global MLT over [E; G]."""
+        nodes, nm = self.node_tokens(state, obs)
+        _, txt = self.global_head.mlt(state["text"], state["text_mask"], nodes, nm, return_text=True)
+        return self.mlm_head(txt)
+
+    def _object_tokens(self, vol: torch.Tensor, box: torch.Tensor, mask: torch.Tensor, heading: torch.Tensor):
+        """Object tokens (B, Z, K, C) at every height from the VER vol (B, C, Z, Y, X) pooled over each
+        object's footprint (at least its centre's cell), box (B, K, 7) in the volume frame, mask (B, K)."""
         cfg = self.cfg
-        k = int(objects["mask"].sum())
-        box = torch.as_tensor(objects["box"][:k], dtype=torch.float32)
-        _, c, z, ny, nx = vol.shape
+        b, c, z, ny, nx = vol.shape
         lo, hi = cfg.lo, cfg.hi
-        cy = lo[1] + (torch.arange(ny) + 0.5) * (hi[1] - lo[1]) / ny
-        cx = lo[0] + (torch.arange(nx) + 0.5) * (hi[0] - lo[0]) / nx
-        tokens = []
-        for b in box:
-            half = torch.maximum(b[3:5].abs() / 2, torch.tensor([(hi[0] - lo[0]) / nx / 2, (hi[1] - lo[1]) / ny / 2]))
-            inx = (cx - b[0]).abs() <= half[0]
-            iny = (cy - b[1]).abs() <= half[1]
-            cell = candidate_cells(b[None, None, :2], lo, hi, (ny, nx))[0, 0]
-            m = iny[:, None] & inx[None, :]
-            m[cell[0], cell[1]] = True                                     # at least the centre's cell
-            tokens.append((vol[0] * m).sum((-1, -2)) / m.sum())             # (C, Z)
-        feat = torch.stack(tokens, 0).permute(2, 0, 1) if k else vol.new_zeros(z, 0, c)    # (Z, K, C)
-        d = box[:, :3].norm(dim=-1).clamp(min=1e-6)
-        head = torch.atan2(box[:, 0], box[:, 1]) - heading                # the object's bearing, relative to the agent
-        elev = torch.asin((box[:, 2] / d).clamp(-1, 1))
-        geom = torch.cat([box[:, :3] / 6.0, box[:, 3:6], torch.sin(box[:, 6:7]), torch.cos(box[:, 6:7]),
-                          torch.sin(head)[:, None], torch.cos(head)[:, None], torch.sin(elev)[:, None]], -1)
-        return (feat + self.obj_geom(geom)[None])[None], [int(i) for i in objects["id"][:k]]
+        dev = vol.device
+        cy = lo[1] + (torch.arange(ny, device=dev) + 0.5) * (hi[1] - lo[1]) / ny
+        cx = lo[0] + (torch.arange(nx, device=dev) + 0.5) * (hi[0] - lo[0]) / nx
+        half_x = torch.clamp(box[..., 3].abs() / 2, min=(hi[0] - lo[0]) / nx / 2)
+        half_y = torch.clamp(box[..., 4].abs() / 2, min=(hi[1] - lo[1]) / ny / 2)
+        inx = (cx[None, None] - box[..., :1]).abs() <= half_x[..., None]               # (B, K, X)
+        iny = (cy[None, None] - box[..., 1:2]).abs() <= half_y[..., None]              # (B, K, Y)
+        m = (iny[..., :, None] & inx[..., None, :]).flatten(2)                          # (B, K, Y*X)
+        cell = candidate_cells(box[..., :2], lo, hi, (ny, nx))
+        m = m.scatter(2, (cell[..., 0] * nx + cell[..., 1])[..., None], True).float() * mask[..., None]
+        feat = torch.einsum("bczn,bkn->bzkc", vol.flatten(3), m) / m.sum(-1).clamp(min=1)[:, None, :, None]
+        d = box[..., :3].norm(dim=-1).clamp(min=1e-6)
+        bearing = torch.atan2(box[..., 0], box[..., 1]) - heading[:, None]             # relative to the agent
+        elev = torch.asin((box[..., 2] / d).clamp(-1, 1))
+        geom = torch.cat([box[..., :3] / 6.0, box[..., 3:6], torch.sin(box[..., 6:7]), torch.cos(box[..., 6:7]),
+                          torch.sin(bearing)[..., None], torch.cos(bearing)[..., None], torch.sin(elev)[..., None]], -1)
+        return feat + self.obj_geom(geom)[:, None]
 
-    def step(self, ep: dict, obs, info) -> dict:
-        """One decision. Returns node ids and the fused probabilities p_hat over them (index of the
-        current node = STOP), with the pieces the losses need."""
+    def step(self, state: dict, obs: dict) -> dict:
+        """One decision for the batch. Returns, over node slots (B, V): the fused probabilities `p_hat`
+        (zero outside `legal`; the current slot = STOP), the global `p_g`; over [STOP] + candidates
+        (B, N+1): `p2d`, their `cells` (B, N+1, 2), `slots` and `valid`; `state_logits` (B, Z, Y, X)
+        (Eq. 4 before the softmax); `obj_logits` (B, K) (-inf for padding) on REVERIE."""
         cfg = self.cfg
         feats = self.ver(obs)
+        feats = (feats - self.feat_mean) / self.feat_std
         if cfg.zero_visual:
             feats = torch.zeros_like(feats)
         vol = self.proj(feats)
-        text, tmask = ep["text"], ep["text_mask"]
-        node_ids = info["node_ids"]
-        cur = info["viewpoint"]
-        cand = obs["candidates"]
-        k = int(cand["mask"].sum())
-        cand_ids = [node_ids[i] for i in cand["node"][:k]]
-        rel = np.concatenate([np.zeros((1, 3), np.float32), cand["position"][:k]], 0)        # [current] + candidates
-        cells = candidate_cells(torch.as_tensor(rel)[None], cfg.lo, cfg.hi, cfg.volume_shape[1:])
-        valid = torch.ones(1, k + 1, dtype=torch.bool)
-        heading = torch.as_tensor(obs["heading"], dtype=torch.float32).reshape(1)
-        objects = obs.get("objects") if cfg.grounding else None
-        obj_tok, obj_ids, obj_logits = None, [], None
-        if objects is not None and int(objects["mask"].sum()):
-            obj_tok, obj_ids = self._object_tokens(vol, objects, heading)
+        text, tmask = state["text"], state["text_mask"]
+        b = vol.shape[0]
+        active, current, heading = obs["active"], obs["current"], obs["heading"]
+        zeros = torch.zeros(b, 1, 3, device=vol.device)
+        rel = torch.cat([zeros, obs["cand_pos"]], 1)                                      # [current] + candidates
+        cells = candidate_cells(rel, cfg.lo, cfg.hi, cfg.volume_shape[1:])
+        valid = torch.cat([torch.ones(b, 1, dtype=torch.bool, device=vol.device), obs["cand_mask"]], 1)
+        slots = torch.cat([current[:, None], obs["cand_node"]], 1)
+        obj_tok = obj_mask = obj_logits = None
+        if cfg.grounding and "obj_box" in obs:
+            obj_mask = obs["obj_mask"]
+            obj_tok = self._object_tokens(vol, obs["obj_box"], obj_mask, heading)
+        t_mean = (text * tmask[..., None]).sum(1) / tmask.sum(1, keepdim=True)
         if cfg.use_volume_state:
+            res = self.state(text, tmask, vol, extra=obj_tok, heading=heading, lo=cfg.lo, hi=cfg.hi, extra_mask=obj_mask)
+            logits, vol_t = res[0], res[1]
             if obj_tok is not None:
-                logits, vol_t, obj_out = self.state(text, tmask, vol, extra=obj_tok, heading=heading, lo=cfg.lo, hi=cfg.hi)
-                obj_logits = self.obj_mlp(obj_out[0].sum(0))[:, 0]                          # p_o before the softmax
-            else:
-                logits, vol_t = self.state(text, tmask, vol, heading=heading, lo=cfg.lo, hi=cfg.hi)
-            p2d = local_action_probs(p3d(logits), cells, valid, cfg.omega)[0]                # Eq. (6)
+                obj_logits = self.obj_mlp(res[2].sum(1))[..., 0]                             # O~ = sum over z
+            p2d = local_action_probs(logits.float().flatten(1).softmax(-1).view_as(logits), cells, valid, cfg.omega)  # Eq. (4), (6)
         else:
             logits, vol_t = None, vol
-            t = (text * tmask[..., None]).sum(1) / tmask.sum(1, keepdim=True)
             if obj_tok is not None:
-                obj_logits = self.obj_mlp(obj_tok[0].mean(0) + t)[:, 0]
-        emb = pillar_embeddings(vol_t[0], cells[0], cfg.omega)                               # Eq. (7)
+                obj_logits = self.obj_mlp(obj_tok.mean(1) + t_mean[:, None])[..., 0]
+        emb = pillar_embeddings(vol_t, cells, cfg.omega)                                  # Eq. (7)
         if not cfg.use_volume_state:            # the ablation scores the candidates from their pillars
-            ego = egocentric(torch.as_tensor(rel), heading) / 6.0
-            s = self.cand_mlp(torch.cat([emb + self.cand_pos(ego), t.expand(len(emb), -1)], -1))[:, 0]
-            p2d = s.softmax(0)
-        ep["memory"].update(cur, cand_ids, emb)
-        mem = ep["memory"]
-        order = mem.ids
-        here = np.asarray(obs["position"], np.float32)
-        pos_of = {v: obs["nodes"]["position"][i] for i, v in enumerate(node_ids)}
-        off = torch.tensor(np.stack([pos_of[v] - here for v in order]), dtype=torch.float32)
-        vis = torch.tensor([[float(v in mem.visited)] for v in order])
-        npos = torch.cat([egocentric(off, heading) / 6.0, vis], -1)
-        nodes = (mem.embeddings() + self.node_pos(npos))[None]
-        ep["nodes_tensor"] = nodes
-        nmask = torch.ones(1, len(order), dtype=torch.bool)
-        idx = {v: i for i, v in enumerate(order)}
-        local_on_nodes = torch.zeros(1, len(order))
-        is_cand = torch.zeros(1, len(order), dtype=torch.bool)
-        for j, v in enumerate([cur] + cand_ids):
-            local_on_nodes[0, idx[v]] = p2d[j]
-            is_cand[0, idx[v]] = True
+            ego = egocentric(rel, heading[:, None]) / 6.0
+            s = self.cand_mlp(torch.cat([emb + self.cand_pos(ego), t_mean[:, None].expand(-1, emb.shape[1], -1)], -1))[..., 0]
+            p2d = s.float().masked_fill(~valid, float("-inf")).softmax(-1)
+        if obj_logits is not None:
+            obj_logits = obj_logits.float().masked_fill(~obj_mask, float("-inf"))
+        mem = state["memory"]
+        nm = obs["node_mask"]
+        mem.update(slots, valid & active[:, None], emb, nm.shape[1])
+        visited = obs["node_visited"]
         if cfg.use_memory:
-            p_g = self.global_head.global_probs(text, tmask, nodes, nmask)                    # Eq. (8)
-            p_hat = self.global_head.fuse(p_g, local_on_nodes, is_cand, p2d[:1], nmask)[0]     # Eq. (9)
-        else:
-            p_g, p_hat = None, local_on_nodes[0]
-        return {"nodes": order, "p_hat": p_hat, "p_g": p_g, "p2d": p2d, "state_logits": logits, "cells": cells[0],
-                "local_ids": [cur] + cand_ids, "current": cur, "obj_logits": obj_logits, "obj_ids": obj_ids}
+            nodes, _ = self.node_tokens(state, obs)
+            legal = legal_nodes(nm, visited, current, cfg.fusion)
+            p_g = self.global_head.global_probs(text, tmask, nodes, nm, legal)            # Eq. (8)
+            p_hat, legal = self.global_head.fuse(p_g, p2d, slots, valid, nm, visited, current, cfg.fusion)  # Eq. (9)
+        else:                                   # local actions only: [STOP] + candidates on their node slots
+            p_g = None
+            legal = slot_mask(nm.shape[1], slots, valid)
+            p_hat = torch.zeros(nm.shape, device=vol.device).scatter_add(1, slots.clamp(min=0), p2d * valid)
+        return {"p_hat": p_hat, "legal": legal, "p_g": p_g, "p2d": p2d, "state_logits": logits, "cells": cells,
+                "slots": slots, "valid": valid, "obj_logits": obj_logits}
 
     @staticmethod
-    def to_env_action(decision: dict, choice: str, node_index: dict) -> int:
-        return 0 if choice == decision["current"] else node_index[choice] + 1
+    def choose(decision: dict, mode: str = "argmax", generator: torch.Generator | None = None) -> torch.Tensor:
+        """Node slots (B,) from p_hat: argmax, or a sample."""
+        p = decision["p_hat"]
+        if mode == "argmax":
+            return p.argmax(-1)
+        if mode == "sample":
+            return torch.multinomial(p.float().clamp(min=0) + 1e-12 * decision["legal"], 1, generator=generator)[:, 0]
+        raise ValueError(f"mode must be 'argmax' or 'sample', got {mode!r}")
+
+    @staticmethod
+    def to_env_actions(slots: torch.Tensor, current: torch.Tensor) -> np.ndarray:
+        """Node slots (B,) -> env actions (B,) numpy: 0 (STOP) at the current slot, else slot + 1."""
+        return torch.where(slots == current, 0, slots + 1).cpu().numpy()

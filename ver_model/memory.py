@@ -1,10 +1,19 @@
 """Episodic memory (§3.3): a topological graph of the observed viewpoints, the global action
-probabilities over it (Eq. 8) and the fusion with the local ones (Eq. 9).
+probabilities over it (Eq. 8) and the fusion with the local ones (Eq. 9), for a batch of episodes.
 
 Node embeddings (Eq. 7): the pillar features F~3d over Omega_n and all heights, average-pooled; a node
-seen again averages its embeddings. Global action (Eq. 8): MLT over [E; G], MLP, softmax over the
-nodes. Fusion (Eq. 9): p_hat = W_g p_g + (1 - W_g) [p_backtrack; p2d], where the local STOP
-probability is used as the backtracking mass of the nodes that are not current candidates.
+seen again averages its embeddings. The memory of B episodes is one padded tensor: node slot k of
+episode b is the env's observed node k (ver_sim.vector_env), so the graph's edges and visited flags
+live in the env and the memory holds the running means.
+Global action (Eq. 8): MLT over [E; G], MLP, softmax over the legal nodes.
+Fusion (Eq. 9), two forms (`fusion`):
+- "paper": p_hat = W_g p_g + (1 - W_g) [p_backtrack; p2d], every node that is not a current candidate
+  taking the local STOP probability as its backtracking mass, visited nodes legal, then normalised.
+  Copying p_stop onto every other node caps the fused STOP near 1 / (number of nodes) (issue 10).
+- "masked" (default; DUET's graph action space): visited nodes other than the current one (STOP) are
+  not legal; the local mass of visited candidates (going back) is the backtracking mass, shared by
+  the unvisited nodes that are not candidates; both p_g and the local distribution sum to one over
+  the legal nodes, so p_hat does too and a confident STOP can reach 1.
 """
 from __future__ import annotations
 
@@ -13,55 +22,84 @@ from torch import nn
 
 from .state import MLT, neighbourhood
 
+FUSIONS = ("masked", "paper")
+
 
 def pillar_embeddings(vol: torch.Tensor, cells: torch.Tensor, omega: int = 9) -> torch.Tensor:
-    """Eq. (7): vol F~3d (C, Z, Y, X), cells (N, 2) (iy, ix) -> (N, C): the mean over Omega_n x all heights."""
-    c, z, ny, nx = vol.shape
-    feats, count = torch.zeros(cells.shape[0], c, dtype=vol.dtype, device=vol.device), torch.zeros(cells.shape[0], 1, device=vol.device)
+    """Eq. (7): vol F~3d (B, C, Z, Y, X), cells (B, N, 2) (iy, ix) -> (B, N, C): the mean over
+    Omega_n x all heights (cells of Omega outside the volume are left out)."""
+    b, c, z, ny, nx = vol.shape
+    col = vol.mean(2).flatten(2)                                          # (B, C, Y*X): mean over z
+    feats = vol.new_zeros(b, c, cells.shape[1])
+    count = vol.new_zeros(b, 1, cells.shape[1])
     for dy, dx in neighbourhood(omega):
-        iy, ix = cells[:, 0] + dy, cells[:, 1] + dx
-        inside = (iy >= 0) & (iy < ny) & (ix >= 0) & (ix < nx)
-        iyc, ixc = iy.clamp(0, ny - 1), ix.clamp(0, nx - 1)
-        col = vol[:, :, iyc, ixc].mean(1).T                                   # (N, C): mean over z
-        feats = feats + col * inside[:, None]
-        count = count + inside[:, None]
-    return feats / count.clamp(min=1)
+        iy, ix = cells[..., 0] + dy, cells[..., 1] + dx
+        inside = ((iy >= 0) & (iy < ny) & (ix >= 0) & (ix < nx)).to(vol.dtype)[:, None]
+        idx = (iy.clamp(0, ny - 1) * nx + ix.clamp(0, nx - 1))[:, None].expand(-1, c, -1)
+        feats = feats + torch.gather(col, 2, idx) * inside
+        count = count + inside
+    return (feats / count.clamp(min=1)).transpose(1, 2)
 
 
-class EpisodicMemory:
-    """The graph of one episode: node ids, embeddings (running means), visited flags, edges."""
+class BatchMemory:
+    """The node embeddings of B episodes as running means: sums (B, V, C) and counts (B, V). Updates
+    are out of place, so gradients flow back through the memory to the steps that wrote it."""
 
-    def __init__(self):
-        self.ids: list[str] = []
-        self.index: dict[str, int] = {}
-        self.emb: list[torch.Tensor] = []
-        self.count: list[int] = []
-        self.visited: set[str] = set()
-        self.edges: set[tuple[str, str]] = set()
+    def __init__(self, batch: int, dim: int, device=None, dtype=torch.float32):
+        self.sum = torch.zeros(batch, 0, dim, device=device, dtype=dtype)
+        self.count = torch.zeros(batch, 0, device=device, dtype=dtype)
 
-    def update(self, current: str, neighbours: list[str], embeddings: torch.Tensor) -> None:
-        """embeddings (1 + len(neighbours), C) of [current] + neighbours from this step's VER."""
-        self.visited.add(current)
-        for vid, e in zip([current] + list(neighbours), embeddings):
-            if vid not in self.index:
-                self.index[vid] = len(self.ids)
-                self.ids.append(vid)
-                self.emb.append(e)
-                self.count.append(1)
-            else:                                       # seen again: average the embeddings
-                k = self.index[vid]
-                self.emb[k] = (self.emb[k] * self.count[k] + e) / (self.count[k] + 1)
-                self.count[k] += 1
-        for nb in neighbours:
-            self.edges.add(tuple(sorted((current, nb))))
+    def _grow(self, v: int) -> None:
+        have = self.sum.shape[1]
+        if v > have:
+            self.sum = nn.functional.pad(self.sum, (0, 0, 0, v - have))
+            self.count = nn.functional.pad(self.count, (0, v - have))
 
-    def embeddings(self) -> torch.Tensor:
-        return torch.stack(self.emb)
+    def update(self, slots: torch.Tensor, valid: torch.Tensor, emb: torch.Tensor, n_nodes: int) -> None:
+        """slots (B, N) node slots of [current] + candidates (anything where invalid), valid (B, N) bool
+        (False for padding and for episodes that have ended), emb (B, N, C)."""
+        self._grow(n_nodes)
+        w = valid.to(emb.dtype)
+        idx = slots.clamp(min=0)
+        add = torch.zeros_like(self.sum).scatter_add(1, idx[..., None].expand_as(emb), emb * w[..., None])
+        cnt = torch.zeros_like(self.count).scatter_add(1, idx, w)
+        self.sum = self.sum + add.to(self.sum.dtype)
+        self.count = self.count + cnt
+
+    def embeddings(self, n_nodes: int) -> torch.Tensor:
+        """(B, n_nodes, C): the mean of every embedding a node received (zeros for one never seen)."""
+        self._grow(n_nodes)
+        return self.sum[:, :n_nodes] / self.count[:, :n_nodes, None].clamp(min=1)
+
+    def reset_rows(self, rows: torch.Tensor) -> None:
+        """Forget the episodes in `rows` (B,) bool (a slot that starts a new episode)."""
+        keep = (~rows).to(self.sum.dtype)
+        self.sum = self.sum * keep[:, None, None]
+        self.count = self.count * keep[:, None]
+
+
+def slot_mask(n_nodes: int, slots: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """(B, n_nodes) bool: True at the node slots (B, N) whose entry is valid. Padding writes into a spare
+    column (a scatter with repeated indices would let a padded False overwrite a real True)."""
+    idx = torch.where(valid, slots, torch.full_like(slots, n_nodes))
+    out = torch.zeros(slots.shape[0], n_nodes + 1, dtype=torch.bool, device=slots.device)
+    return out.scatter(1, idx, True)[:, :n_nodes]
+
+
+def legal_nodes(node_mask: torch.Tensor, visited: torch.Tensor, current: torch.Tensor, fusion: str = "masked"):
+    """(B, V) bool: the nodes an action may name. "masked": the unvisited nodes and the current one
+    (STOP); "paper": every observed node."""
+    if fusion == "paper":
+        return node_mask
+    if fusion != "masked":
+        raise ValueError(f"fusion must be one of {FUSIONS}, got {fusion!r}")
+    is_cur = torch.zeros_like(node_mask)
+    is_cur[torch.arange(len(current), device=current.device), current] = True
+    return node_mask & (~visited | is_cur)
 
 
 class GlobalActionHead(nn.Module):
-    """Eq. (8) and (9). text (B, L, C), text_mask (B, L), nodes (B, V, C), node_mask (B, V)
-    -> p_g (B, V) and the fused p_hat (B, V) given the local probabilities mapped onto the nodes."""
+    """Eq. (8) and (9). text (B, L, C), text_mask (B, L), nodes (B, V, C), legal (B, V) bool."""
 
     def __init__(self, dim: int, layers: int = 4, heads: int = 8, ffn: int | None = None, dropout: float = 0.1):
         super().__init__()
@@ -69,15 +107,36 @@ class GlobalActionHead(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(inplace=True), nn.Linear(dim, 1))
         self.w_g = nn.Parameter(torch.zeros(()))                  # W_g = sigmoid(w_g): learnable, starts at 0.5
 
-    def global_probs(self, text, text_mask, nodes, node_mask):
-        logits = self.mlp(self.mlt(text, text_mask, nodes))[..., 0]
-        return logits.masked_fill(~node_mask, float("-inf")).softmax(-1)
+    def global_probs(self, text, text_mask, nodes, node_mask, legal=None):
+        """Eq. (8): p_g (B, V), zero outside `legal` (default: every real node). The MLT attends to every
+        real node (node_mask), visited ones included."""
+        legal = node_mask if legal is None else legal
+        logits = self.mlp(self.mlt(text, text_mask, nodes, node_mask))[..., 0].float()
+        return logits.masked_fill(~legal, float("-inf")).softmax(-1)
 
-    def fuse(self, p_g: torch.Tensor, p2d_on_nodes: torch.Tensor, is_candidate: torch.Tensor, p_stop: torch.Tensor,
-             node_mask: torch.Tensor) -> torch.Tensor:
-        """Eq. (9): p_hat = W_g p_g + (1 - W_g) [p_backtrack; p2d]. p2d_on_nodes (B, V) holds the local
-        probabilities of the candidate nodes; the other nodes take the local STOP probability p_stop (B,)
-        as their backtracking mass."""
-        w = torch.sigmoid(self.w_g)
-        local = torch.where(is_candidate, p2d_on_nodes, p_stop[:, None].expand_as(p2d_on_nodes)) * node_mask
-        return w * p_g + (1 - w) * local
+    def fuse(self, p_g: torch.Tensor, p2d: torch.Tensor, slots: torch.Tensor, valid: torch.Tensor,
+             node_mask: torch.Tensor, visited: torch.Tensor, current: torch.Tensor, fusion: str = "masked"):
+        """Eq. (9). p_g (B, V); p2d (B, N+1) local probabilities of [STOP] + candidates; slots (B, N+1)
+        their node slots (slots[:, 0] = current), valid (B, N+1); node_mask, visited (B, V) bool;
+        current (B,). -> (p_hat (B, V) summing to one over the legal nodes, legal (B, V) bool)."""
+        b, v = node_mask.shape
+        legal = legal_nodes(node_mask, visited, current, fusion)
+        is_cur = torch.zeros_like(node_mask)
+        is_cur[torch.arange(b, device=p2d.device), current] = True
+        idx = slots.clamp(min=0)
+        is_cand = slot_mask(v, slots, valid) & node_mask
+        p2d = p2d.float() * valid
+        w = torch.sigmoid(self.w_g).float()
+        if fusion == "paper":
+            local = torch.zeros(b, v, device=p2d.device).scatter_add(1, idx, p2d)
+            local = torch.where(is_cand, local, p2d[:, :1].expand(-1, v)) * legal
+        else:
+            cand_visited = torch.gather(visited & ~is_cur, 1, idx) & valid
+            back = (p2d * cand_visited).sum(1, keepdim=True)          # local mass of going back
+            local = torch.zeros(b, v, device=p2d.device).scatter_add(1, idx, p2d * ~cand_visited)
+            far = legal & ~is_cand                                     # legal nodes that are not candidates
+            n_far = far.sum(1, keepdim=True)
+            local = torch.where(far, back / n_far.clamp(min=1), local) * legal
+            local = local / local.sum(1, keepdim=True).clamp(min=1e-12)
+        p_hat = (w * p_g + (1 - w) * local) * legal
+        return p_hat / p_hat.sum(1, keepdim=True).clamp(min=1e-12), legal

@@ -26,10 +26,12 @@ class MLT(nn.Module):
         self.encoder = nn.TransformerEncoder(layer, layers)
         self.token_type = nn.Embedding(2, dim)           # text vs. volume tokens
 
-    def forward(self, text, text_mask, tokens, return_text: bool = False):
+    def forward(self, text, text_mask, tokens, token_mask=None, return_text: bool = False):
+        """token_mask (B, N) bool, True = a real token (default: all)."""
         b, n, _ = tokens.shape
         x = torch.cat([text + self.token_type.weight[0], tokens + self.token_type.weight[1]], 1)
-        pad = torch.cat([~text_mask, torch.zeros(b, n, dtype=torch.bool, device=tokens.device)], 1)
+        tok_pad = torch.zeros(b, n, dtype=torch.bool, device=tokens.device) if token_mask is None else ~token_mask
+        pad = torch.cat([~text_mask, tok_pad], 1)
         y = self.encoder(x, src_key_padding_mask=pad)
         l = text.shape[1]
         return (y[:, l:], y[:, :l]) if return_text else y[:, l:]
@@ -40,7 +42,8 @@ class VolumeStateEstimator(nn.Module):
     -> logits (B, Z, Y, X) (p3d = softmax over all cells), F~3d (B, C, Z, Y, X).
 
     `extra` (B, Z, K, C): tokens that join each height group (REVERIE's object tokens, supplementary
-    "Object Grounding"); their outputs (B, Z, K, C) come back third."""
+    "Object Grounding"), `extra_mask` (B, K) bool their padding (True = real); their outputs (B, Z, K, C)
+    come back third."""
 
     def __init__(self, dim: int, layers: int = 4, heads: int = 8, ffn: int | None = None, dropout: float = 0.1,
                  height_groups: bool = True, volume_shape: tuple[int, int, int] = (4, 15, 15)):
@@ -53,7 +56,8 @@ class VolumeStateEstimator(nn.Module):
         self.ego_pos = nn.Sequential(nn.Linear(3, dim), nn.ReLU(inplace=True), nn.Linear(dim, dim))
         self.mlp = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(inplace=True), nn.Linear(dim, 1))
 
-    def forward(self, text, text_mask, vol, extra=None, heading=None, lo=(-6.0, -6.0, -1.5), hi=(6.0, 6.0, 2.0)):
+    def forward(self, text, text_mask, vol, extra=None, heading=None, lo=(-6.0, -6.0, -1.5), hi=(6.0, 6.0, 2.0),
+                extra_mask=None):
         """heading (B,) radians (simulator convention): each cell also gets an embedding of its position
         in the agent's egocentric frame (forward, right, up), so that words such as "left" can be grounded
         in the world-aligned volume (the paper's volume is egocentric, §3.1)."""
@@ -62,19 +66,26 @@ class VolumeStateEstimator(nn.Module):
         if heading is not None:
             vol = vol + self.ego_pos(egocentric_cells((z, y, x), lo, hi, heading)).permute(0, 4, 1, 2, 3)
         k = 0 if extra is None else extra.shape[2]
+        ones = torch.ones(b, y * x, dtype=torch.bool, device=vol.device)
         if self.height_groups:          # Eq. (5): Z groups of X*Y tokens, shared weights
             g = vol.permute(0, 2, 3, 4, 1).reshape(b * z, y * x, c)
+            gm = None
             if k:
                 g = torch.cat([g, extra.reshape(b * z, k, c)], 1)
+                if extra_mask is not None:
+                    gm = torch.cat([ones, extra_mask], 1).repeat_interleave(z, 0)
             t = text.repeat_interleave(z, 0)
             m = text_mask.repeat_interleave(z, 0)
-            res = self.mlt(t, m, g)
+            res = self.mlt(t, m, g, gm)
             out, ext = res[:, : y * x].reshape(b, z, y, x, c), res[:, y * x:].reshape(b, z, k, c)
         else:                           # Eq. (3): one MLT over all X*Y*Z tokens
             g = vol.flatten(2).transpose(1, 2)
+            gm = None
             if k:
                 g = torch.cat([g, extra.reshape(b, z * k, c)], 1)
-            res = self.mlt(text, text_mask, g)
+                if extra_mask is not None:
+                    gm = torch.cat([ones.repeat(1, z), extra_mask.repeat(1, z)], 1)
+            res = self.mlt(text, text_mask, g, gm)
             out, ext = res[:, : z * y * x].reshape(b, z, y, x, c), res[:, z * y * x:].reshape(b, z, k, c)
         logits = self.mlp(out)[..., 0]                                    # Eq. (4), before the softmax
         if extra is None:
@@ -95,11 +106,13 @@ def egocentric_cells(shape, lo, hi, heading: torch.Tensor) -> torch.Tensor:
     """Cell centres of a (Z, Y, X) volume in the egocentric frame, scaled by the volume's half-size:
     (B, Z, Y, X, 3)."""
     z, y, x = shape
-    axes = [lo[i] + (torch.arange(n, dtype=torch.float32) + 0.5) * (hi[i] - lo[i]) / n for i, n in enumerate((x, y, z))]
+    dev = heading.device
+    axes = [lo[i] + (torch.arange(n, dtype=torch.float32, device=dev) + 0.5) * (hi[i] - lo[i]) / n
+            for i, n in enumerate((x, y, z))]
     gz, gy, gx = torch.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
     xyz = torch.stack([gx, gy, gz], -1)[None]                                    # (1, Z, Y, X, 3)
     ego = egocentric(xyz, heading.float()[:, None, None, None])
-    return ego / torch.tensor([hi[0], hi[1], max(abs(lo[2]), hi[2])])
+    return ego / torch.tensor([hi[0], hi[1], max(abs(lo[2]), hi[2])], device=dev)
 
 
 def p3d(logits: torch.Tensor) -> torch.Tensor:
@@ -150,12 +163,15 @@ def gaussian_heatmap(cell: torch.Tensor, shape: tuple[int, int, int], sigma: flo
     return h[:, None].expand(-1, z, -1, -1)
 
 
-def centernet_focal(pred: torch.Tensor, gt: torch.Tensor, alpha: float = 2.0, beta: float = 4.0) -> torch.Tensor:
-    """CenterNet `_neg_loss`: pred and gt (B, ...) in [0, 1]; gt == 1 at the peaks."""
-    pred = pred.clamp(1e-4, 1 - 1e-4)
+def centernet_focal(pred: torch.Tensor, gt: torch.Tensor, alpha: float = 2.0, beta: float = 4.0,
+                    per_sample: bool = False) -> torch.Tensor:
+    """CenterNet `_neg_loss`: pred and gt (B, ...) in [0, 1]; gt == 1 at the peaks. The batch's sum over
+    its peaks (CenterNet), or with `per_sample` each sample normalised by its own peaks: (B,)."""
+    pred = pred.float().clamp(1e-4, 1 - 1e-4)
     pos = gt.eq(1).float()
     neg = 1 - pos
-    pos_loss = (torch.log(pred) * (1 - pred) ** alpha * pos).sum()
-    neg_loss = (torch.log(1 - pred) * pred ** alpha * (1 - gt) ** beta * neg).sum()
-    n = pos.sum()
+    dims = tuple(range(1, pred.dim())) if per_sample else tuple(range(pred.dim()))
+    pos_loss = (torch.log(pred) * (1 - pred) ** alpha * pos).sum(dims)
+    neg_loss = (torch.log(1 - pred) * pred ** alpha * (1 - gt) ** beta * neg).sum(dims)
+    n = pos.sum(dims)
     return -(pos_loss + neg_loss) / n.clamp(min=1)

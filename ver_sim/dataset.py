@@ -142,6 +142,7 @@ class FeatureCache:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         self._files: dict[str, h5py.File] = {}
+        self._memo: dict[tuple[str, str], np.ndarray] = {}
         first = self._open_any()
         self.shape = tuple(first.shape)
         self.dtype = np.float32
@@ -172,8 +173,15 @@ class FeatureCache:
         return g[next(iter(g.keys()))]
 
     def get(self, scan: str, vid: str) -> np.ndarray:
+        """(C, Z, Y, X) float32; read once, then served from memory (a split's features are tens of MB)."""
+        hit = self._memo.get((scan, vid))
+        if hit is not None:
+            return hit
         f, prefix = self._file(scan)
         key = prefix + vid
         if key not in f:
             raise DatasetError(f"{f.filename}: no features for viewpoint {vid} of scan {scan}")
-        return f[key][()].astype(np.float32)
+        arr = f[key][()].astype(np.float32)
+        arr.setflags(write=False)
+        self._memo[(scan, vid)] = arr
+        return arr

@@ -61,7 +61,7 @@ class VLNEnv(gym.Env):
 
     def __init__(self, data: str | Path, dataset: str = "r2r", split: str = "val_unseen", obs_mode: str = "rgbd",
                  rig=None, features: str | Path | None = None, max_steps: int = 15, max_nodes: int = 100,
-                 max_candidates: int = 16, max_instruction_tokens: int = 80, vocab: str | Path | None = None,
+                 max_candidates: int = 16, max_instruction_tokens: int = 80, vocab: str | Path | Vocab | None = None,
                  episodes: list[Episode] | None = None, max_objects: int = 32):
         from .render import CameraRig
 
@@ -76,8 +76,11 @@ class VLNEnv(gym.Env):
         self.max_objects = max_objects
         self._object_boxes: dict[str, dict[int, np.ndarray]] = {}
         self.rig = rig if rig is not None else CameraRig()
-        vocab = Path(vocab) if vocab else self.root / "R2R" / "vocab.txt"
-        self.vocab = Vocab.load(vocab) if vocab.exists() else self._train_vocab(vocab)
+        if isinstance(vocab, Vocab):                 # e.g. the vocabulary a checkpoint carries
+            self.vocab = vocab
+        else:
+            vocab = Path(vocab) if vocab else self.root / "R2R" / "vocab.txt"
+            self.vocab = Vocab.load(vocab) if vocab.exists() else self._train_vocab(vocab)
         self.bboxes = load_bboxes(self.root / "REVERIE" / "BBoxes.json") if dataset == "reverie" else None
         self._graphs: dict[str, NavGraph] = {}
         self._renderer = None

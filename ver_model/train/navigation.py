@@ -1,147 +1,258 @@
-"""Navigation training: offline pretraining (§3.5: MLM, SAP and, for REVERIE, OG, one task per
-mini-batch at equal ratios) and finetuning in closed loop with DAgger over the env's `features` mode
-(supplementary `equ:finetune1`: 0.25 L_tf + L_sf + L_OG, teacher and student forcing alternated in
-every batch).
+"""Navigation training on batches of episodes: offline pretraining (§3.5: MLM, SAP and, for REVERIE,
+OG, one task per mini-batch at equal ratios) and finetuning in closed loop with DAgger over the env's
+`features` mode (supplementary `equ:finetune1`: 0.25 L_tf + L_sf + L_OG). A mini-batch is B episodes
+rolled out together (ver_sim.vector_env); B = 1 is the same code.
 
 Pretraining samples instruction-path pairs offline (the benchmark's ground-truth paths) and runs the
 agent along the path: SAP is the action loss at every step of that path (the ground-truth history is
 the memory), MLM masks 15% of the words and predicts them from the text outputs of the global MLT
-over [E; G] at the end of the path, OG is the object-grounding cross-entropy at the path's last
-viewpoint (where the target object is visible).
+over [E; G] at the end of the path, OG is the object-grounding cross-entropy wherever the target object
+is visible (REVERIE's goal viewpoints, as DUET supervises it).
 
-The teacher action is the next viewpoint on the shortest path from where the agent is to the goal
-(STOP at the goal). Per step the loss is the NLL of the fused action p_hat (Eq. 9) at the teacher
-node, the cross-entropy of the global p_g (§3.5), and CenterNet's focal loss of the volume state
-against a Gaussian heatmap (sigma = 3 cells) around the teacher's cell (§3.5).
+The teacher is DUET's: STOP at the goal, else the observed, unvisited node with the least d(cur, j) +
+d(j, goal) (ver_sim.vector_env.teacher_node). Per decision the action loss is the NLL of the fused
+p_hat (Eq. 9) at the teacher's node, plus the cross-entropy of the global p_g (§3.5), plus
+`focal_weight` x CenterNet's focal loss of the volume state against a Gaussian heatmap (`sigma` cells)
+around the teacher's cell when the teacher is local (STOP or a candidate) (§3.5); the mean over the
+batch's decisions. OG is its own term. Sampled rollouts end at the goal, as DUET ends them.
 """
 from __future__ import annotations
 
 import json
+import math
 import time
+from contextlib import nullcontext
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from ..state import centernet_focal, gaussian_heatmap, p3d
+from ..state import centernet_focal, gaussian_heatmap
 from . import checkpoint
-from .perception import init_distributed, ranks_in_sync
 from .curves import loss_curve_png
+from .perception import init_distributed, ranks_in_sync
 
 
-def teacher_action(env) -> str:
-    cur, goal = env.cur, env.ep.goal
-    return cur if cur == goal else env.g.shortest_path(cur, goal)[1]
+@dataclass
+class LossConfig:
+    focal_weight: float = 1.0          # the volume-state heatmap term (paper: 1, unweighted)
+    sigma: float = 3.0                 # Gaussian heatmap sigma in cells (paper: 3.0)
+    global_weight: float = 1.0         # the CE of p_g (paper: §3.5)
+    stop_at_goal: bool = True          # sampled rollouts end at the goal (DUET)
+    mlm_ratio: float = 0.15
 
 
-def grounding_loss(d: dict, target) -> torch.Tensor | None:
-    """OG: cross-entropy of p_o at the target objId, when the target is among the candidate objects."""
-    if d.get("obj_logits") is None or target is None or int(target) not in d["obj_ids"]:
-        return None
-    j = d["obj_ids"].index(int(target))
-    return torch.nn.functional.cross_entropy(d["obj_logits"][None], torch.tensor([j]))
+def resolve_device(name: str = "auto") -> torch.device:
+    """--device auto|cpu|cuda[:i]: auto takes CUDA where there is one (LOCAL_RANK's GPU under torchrun)."""
+    import os
+
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise SystemExit("--device cuda: this torch build sees no CUDA device (use --device cpu or auto)")
+        if name == "cuda" and "LOCAL_RANK" in os.environ:
+            name = f"cuda:{int(os.environ['LOCAL_RANK'])}"
+        dev = torch.device(name)
+        torch.cuda.set_device(dev)
+        return dev
+    if name != "cpu":
+        raise SystemExit(f"--device must be auto, cpu or cuda[:i], got {name!r}")
+    return torch.device("cpu")
 
 
-def rollout(agent, env, episode: int, feedback: str, rng: np.random.Generator, train: bool = True,
-            action_loss: bool = True, og: bool = True):
-    """One episode. feedback: teacher (follow the teacher), sample (student, sampled), argmax (student, greedy).
-    Returns (mean loss or None, the env's flattened path)."""
-    obs, info = env.reset(options={"episode": episode})
-    ep = agent.start(obs)
-    losses = []
-    target = getattr(env.ep, "obj_id", None) if og else None
-    for _ in range(env.max_steps):
-        d = agent.step(ep, obs, info)
-        p = d["p_hat"] / d["p_hat"].sum().clamp(min=1e-12)
-        if train and target is not None:
-            lo = grounding_loss(d, target)
-            if lo is not None:
-                losses.append(lo)
-        if train and action_loss:
-            t = teacher_action(env)
-            j = d["nodes"].index(t)
-            loss = -torch.log(p[j].clamp(min=1e-8))
-            if d["p_g"] is not None:
-                loss = loss + -torch.log(d["p_g"][0, j].clamp(min=1e-8))
-            if d["state_logits"] is not None:
-                cell = d["cells"][d["local_ids"].index(t)][None]
-                heat = gaussian_heatmap(cell, tuple(d["state_logits"].shape[1:]), sigma=3.0)
-                loss = loss + centernet_focal(torch.sigmoid(d["state_logits"]), heat)
-            losses.append(loss)
+def autocast(device: torch.device, amp: bool):
+    """bf16 autocast on CUDA when `amp`; nothing on the CPU."""
+    if amp and device.type == "cuda":
+        return torch.autocast("cuda", dtype=torch.bfloat16)
+    return nullcontext()
+
+
+class Stats:
+    """Running sums of a rollout's decisions: loss terms and teacher agreement."""
+
+    def __init__(self, device):
+        self.terms: dict[str, list[torch.Tensor]] = {}
+        self.hits = 0
+        self.decisions = 0
+        self.stop_at_goal: list[float] = []
+        self.stop_elsewhere: list[float] = []
+
+    def add(self, name: str, values: torch.Tensor) -> None:
+        if values.numel():
+            self.terms.setdefault(name, []).append(values.float())
+
+    def mean(self, name: str) -> torch.Tensor | None:
+        v = self.terms.get(name)
+        return torch.cat(v).mean() if v else None
+
+
+def _step_losses(d: dict, obs: dict, stats: Stats, loss_cfg: LossConfig, action_loss: bool, og: bool) -> None:
+    active, teacher, current = obs["active"], obs["teacher"], obs["current"]
+    rows = torch.nonzero(active & (teacher >= 0)).flatten()
+    if not len(rows):
+        return
+    t = teacher[rows]
+    p_hat = d["p_hat"][rows]
+    pick = p_hat.gather(1, t[:, None])[:, 0]
+    with torch.no_grad():
+        stats.hits += int((p_hat.argmax(1) == t).sum())
+        stats.decisions += len(rows)
+        stop = p_hat.gather(1, current[rows][:, None])[:, 0]
+        at_goal = t == current[rows]
+        stats.stop_at_goal += stop[at_goal].tolist()
+        stats.stop_elsewhere += stop[~at_goal].tolist()
+    if action_loss:
+        legal = d["legal"][rows].gather(1, t[:, None])[:, 0]            # a teacher outside the legal set: no term
+        stats.add("nav", -torch.log(pick[legal].clamp(min=1e-8)))
+        if d["p_g"] is not None and loss_cfg.global_weight:
+            pg = d["p_g"][rows].gather(1, t[:, None])[:, 0]
+            stats.add("global", -torch.log(pg[legal].clamp(min=1e-8)) * loss_cfg.global_weight)
+        if d["state_logits"] is not None and loss_cfg.focal_weight:
+            hit = (d["slots"][rows] == t[:, None]) & d["valid"][rows]        # the teacher among [STOP] + candidates
+            local = hit.any(1)
+            if local.any():
+                j = hit.float().argmax(1)
+                cell = d["cells"][rows].gather(1, j[:, None, None].expand(-1, 1, 2))[:, 0]
+                logits = d["state_logits"][rows][local]
+                heat = gaussian_heatmap(cell[local], tuple(logits.shape[1:]), sigma=loss_cfg.sigma)
+                stats.add("focal", centernet_focal(torch.sigmoid(logits.float()), heat, per_sample=True)
+                          * loss_cfg.focal_weight)
+    if og and d["obj_logits"] is not None and "obj_target" in obs:
+        tgt = obs["obj_target"]
+        orows = torch.nonzero(active & (tgt >= 0)).flatten()
+        if len(orows):
+            stats.add("og", torch.nn.functional.cross_entropy(d["obj_logits"][orows], tgt[orows], reduction="none"))
+
+
+def rollout(agent, venv, episodes, feedback: str, loss_cfg: LossConfig | None = None, train: bool = True,
+            action_loss: bool = True, og: bool = True, generator: torch.Generator | None = None,
+            ids: torch.Tensor | None = None, amp: bool = False):
+    """Roll out len(episodes) episodes together. feedback: teacher (follow the teacher), sample (student,
+    sampled; ends at the goal), argmax (student, greedy). -> (Stats, the final batch tensors, state)."""
+    loss_cfg = loss_cfg or LossConfig()
+    batch = venv.reset(episodes)
+    obs = agent.inputs(batch)
+    stats = Stats(agent.device)
+    with autocast(agent.device, amp):
+        state = agent.start(obs, ids)
+    for _ in range(venv.max_steps):
+        if not obs["active"].any():
+            break
+        with autocast(agent.device, amp):
+            d = agent.step(state, obs)
+        if train:
+            _step_losses(d, obs, stats, loss_cfg, action_loss, og)
         if feedback == "teacher":
-            choice = teacher_action(env)
-        elif feedback == "sample":
-            q = p.detach().numpy().astype(np.float64)
-            choice = d["nodes"][int(rng.choice(len(q), p=q / q.sum()))]
+            choice = obs["teacher"].clamp(min=0)
+        elif feedback in ("sample", "argmax"):
+            with torch.no_grad():
+                choice = agent.choose(d, feedback, generator)
+            if feedback == "sample" and loss_cfg.stop_at_goal:
+                choice = torch.where(obs["teacher"] == obs["current"], obs["current"], choice)
         else:
-            choice = d["nodes"][int(torch.argmax(p))]
-        if choice == d["current"]:
-            break
-        obs, _, term, trunc, info = env.step(agent.to_env_action(d, choice, env.node_index))
-        if trunc:
-            break
-    loss = torch.stack(losses).mean() if losses else None
-    return loss, env.path()
+            raise ValueError(f"feedback must be teacher, sample or argmax, got {feedback!r}")
+        batch = venv.step(agent.to_env_actions(choice, obs["current"]))
+        obs = agent.inputs(batch)
+    return stats, obs, state
 
 
-def mlm_loss(agent, env, episode: int, rng: np.random.Generator, ratio: float = 0.15) -> torch.Tensor:
-    """MLM (§3.5): mask `ratio` of the words (at least one), walk the ground-truth path with the masked
-    instruction, predict the masked words from the text outputs of the global MLT over [E; G]."""
-    obs, info = env.reset(options={"episode": episode})
+def mlm_loss(agent, venv, episodes, generator: torch.Generator, loss_cfg: LossConfig | None = None,
+             amp: bool = False) -> tuple[torch.Tensor, Stats]:
+    """MLM (§3.5): mask `mlm_ratio` of each instruction's words (at least one), walk the ground-truth
+    paths with the masked instructions, predict the masked words from the text outputs of the global
+    MLT over [E; G] at each path's end."""
+    loss_cfg = loss_cfg or LossConfig()
+    obs = agent.inputs(venv.reset(episodes))
     ids, _, words = agent.tokens(obs)
-    ids = ids.clone()
-    pick = rng.random(len(words)) < ratio
-    if not pick.any():
-        pick[int(rng.integers(len(words)))] = True
-    pos = words[torch.as_tensor(np.flatnonzero(pick))]
-    labels = ids[0, pos].clone()
-    ids[0, pos] = agent.mask_id
-    ep = agent.start(obs, ids)
-    for _ in range(env.max_steps):
-        d = agent.step(ep, obs, info)
-        t = teacher_action(env)
-        if t == d["current"]:
-            break
-        obs, _, _, trunc, info = env.step(agent.to_env_action(d, t, env.node_index))
-        if trunc:
-            break
-    return torch.nn.functional.cross_entropy(agent.mlm_logits(ep)[pos], labels)
+    words = words & obs["active"][:, None]
+    r = torch.rand(ids.shape, generator=generator, device="cpu").to(ids.device)
+    pick = words & (r < loss_cfg.mlm_ratio)
+    none = words.any(1) & ~pick.any(1)                         # at least one masked word per instruction
+    first = (r + (~words) * 2).argmin(1)
+    pick[none, first[none]] = True
+    labels = torch.where(pick, ids, torch.full_like(ids, -100))
+    masked = torch.where(pick, torch.full_like(ids, agent.mask_id), ids)
+    stats, obs, state = rollout(agent, venv, episodes, "teacher", loss_cfg, train=False, ids=masked, amp=amp)
+    with autocast(agent.device, amp):
+        logits = agent.mlm_logits(state, obs)
+    return torch.nn.functional.cross_entropy(logits.float().flatten(0, 1), labels.flatten(), ignore_index=-100), stats
 
 
-def pretrain_loss(agent, task: str, env, episode: int, rng: np.random.Generator):
-    """One sample of a pretraining task: mlm, sap (the action loss along the ground-truth path) or og."""
+def pretrain_loss(agent, task: str, venv, episodes, generator, loss_cfg: LossConfig, amp: bool = False):
+    """One mini-batch of a pretraining task: mlm, sap (the action loss along the ground-truth path) or og.
+    -> (loss or None, Stats)."""
     if task == "mlm":
-        return mlm_loss(agent, env, episode, rng)
+        return mlm_loss(agent, venv, episodes, generator, loss_cfg, amp)
     if task == "sap":
-        return rollout(agent, env, episode, "teacher", rng, og=False)[0]
+        st = rollout(agent, venv, episodes, "teacher", loss_cfg, og=False, amp=amp)[0]
+        return action_total(st), st
     if task == "og":
-        return rollout(agent, env, episode, "teacher", rng, action_loss=False)[0]
+        st = rollout(agent, venv, episodes, "teacher", loss_cfg, action_loss=False, amp=amp)[0]
+        return st.mean("og"), st
     raise ValueError(f"unknown pretraining task {task!r} (mlm, sap, og)")
+
+
+def action_total(st: Stats) -> torch.Tensor | None:
+    """The action loss of a rollout: the mean over its decisions of NLL(p_hat) + CE(p_g) + focal."""
+    parts = [st.mean(k) for k in ("nav", "global", "focal")]
+    parts = [p for p in parts if p is not None]
+    return sum(parts) if parts else None
 
 
 def _average_gradients(model, world: int) -> None:
     """DistributedDataParallel's reduction (the mean of the ranks' gradients), done by hand because the
     agent steps through `step`, not `forward`; every parameter takes part, unused ones with zeros."""
     for p in model.parameters():
+        if not p.requires_grad:
+            continue
         if p.grad is None:
             p.grad = torch.zeros_like(p)
         torch.distributed.all_reduce(p.grad)
         p.grad /= world
 
 
-def train_nav(agent, envs: dict, out: str | Path, steps: int, stage: str = "dagger", batch: int = 8,
-              lr: float = 1e-4, seed: int = 0, ckpt_every: int = 50, config: dict | None = None,
-              tasks: tuple[str, ...] = ("mlm", "sap", "og"), check_sync: bool = False, log=print) -> dict:
+@dataclass
+class OptimConfig:
+    lr: float = 1e-4
+    warmup: int = 0                    # linear warm-up steps
+    schedule: str = "constant"         # constant | cosine (to `min_lr_ratio` x lr at the last step)
+    min_lr_ratio: float = 0.1
+    weight_decay: float = 0.01
+    clip: float = 10.0
+
+
+def lr_at(step: int, steps: int, oc: OptimConfig) -> float:
+    if oc.warmup and step < oc.warmup:
+        return oc.lr * (step + 1) / oc.warmup
+    if oc.schedule == "cosine":
+        f = (step - oc.warmup) / max(1, steps - oc.warmup)
+        return oc.lr * (oc.min_lr_ratio + (1 - oc.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(f, 1.0))))
+    if oc.schedule != "constant":
+        raise ValueError(f"schedule must be constant or cosine, got {oc.schedule!r}")
+    return oc.lr
+
+
+def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dagger", lr: float | OptimConfig = 1e-4,
+              seed: int = 0, ckpt_every: int = 50, config: dict | None = None,
+              tasks: tuple[str, ...] = ("mlm", "sap", "og"), loss_cfg: LossConfig | None = None, amp: bool = False,
+              check_sync: bool = False, time_limit_min: float | None = None, log=print) -> dict:
     """stage 'pretrain': one task per mini-batch, cycling through `tasks` (equal ratios; og only on
-    REVERIE envs); stage 'dagger': 0.25 L_tf + L_sf (+ L_OG on REVERIE) per mini-batch (equ:finetune1).
-    envs: {dataset: VLNEnv}; mini-batches cycle through the datasets. Resumes from OUT/checkpoint.pt.
-    Under torchrun every rank draws its own episodes and the gradients are averaged."""
-    rank, world = init_distributed("gloo")              # the agent's tensors live on the CPU
+    REVERIE); stage 'dagger': 0.25 L_tf + L_sf + L_OG per mini-batch (equ:finetune1). venvs:
+    {dataset: VectorVLNEnv}; a mini-batch is num_envs episodes of one dataset, cycling through them.
+    Resumes from OUT/checkpoint.pt. Under torchrun every rank draws its own episodes and the gradients
+    are averaged (gloo on CPU, nccl on CUDA)."""
+    device = agent.device
+    rank, world = init_distributed("nccl" if device.type == "cuda" else "gloo")
+    oc = lr if isinstance(lr, OptimConfig) else OptimConfig(lr=lr)
+    loss_cfg = loss_cfg or LossConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    opt = torch.optim.AdamW(agent.parameters(), lr=lr)
+    opt = torch.optim.AdamW([p for p in agent.parameters() if p.requires_grad], lr=oc.lr, weight_decay=oc.weight_decay)
     rng = np.random.default_rng([seed, rank])
+    gen = torch.Generator().manual_seed(seed * 1000 + rank)
     torch.manual_seed(seed)
     ck_path = out / "checkpoint.pt"
     step = 0
@@ -151,7 +262,7 @@ def train_nav(agent, envs: dict, out: str | Path, steps: int, stage: str = "dagg
         opt.load_state_dict(ck["optimizer"])
         step = ck["step"]
         log(f"[train_nav] resumed {stage} from {ck_path} at step {step}")
-    names = sorted(envs)
+    names = sorted(venvs)
     if stage == "pretrain":
         plan = [(t, d) for t in tasks for d in names if t != "og" or d == "reverie"]
     elif stage == "dagger":
@@ -160,33 +271,50 @@ def train_nav(agent, envs: dict, out: str | Path, steps: int, stage: str = "dagg
         raise ValueError(f"stage must be 'pretrain' or 'dagger', got {stage!r}")
     if not plan:
         raise ValueError(f"no pretraining task applies to datasets {names} (tasks {tasks})")
+    meta = {**(config or {}), "loss": asdict(loss_cfg), "optim": asdict(oc)}
     log_f = open(out / "log.jsonl", "a") if rank == 0 else None
     bar = tqdm(total=steps, initial=step, desc=stage, unit="step", disable=rank != 0)
     t0 = time.time()
     agent.train()
     last = {}
     while step < steps:
+        if time_limit_min and time.time() - t0 > time_limit_min * 60:
+            log(f"[train_nav] {stage}: time limit {time_limit_min} min reached at step {step}")
+            break
         task, dname = plan[step % len(plan)]
-        env = envs[dname]
-        idx = rng.integers(len(env.episodes), size=batch)
+        venv = venvs[dname]
+        idx = rng.integers(len(venv.episodes), size=venv.num_envs).tolist()
+        for g in opt.param_groups:
+            g["lr"] = lr_at(step, steps, oc)
+        decisions = 0
         if task == "dagger":
-            l_tf = torch.stack([rollout(agent, env, int(i), "teacher", rng)[0] for i in idx]).mean()
-            l_sf = torch.stack([rollout(agent, env, int(i), "sample", rng)[0] for i in idx]).mean()
-            loss = 0.25 * l_tf + l_sf                                    # equ:finetune1 (L_OG inside both)
-            parts = {"tf": float(l_tf.detach()), "sf": float(l_sf.detach())}
+            tf = rollout(agent, venv, idx, "teacher", loss_cfg, generator=gen, amp=amp)[0]
+            sf = rollout(agent, venv, idx, "sample", loss_cfg, generator=gen, amp=amp)[0]
+            tf_a, sf_a = action_total(tf), action_total(sf)
+            ogs = [x for x in (tf.mean("og"), sf.mean("og")) if x is not None]
+            og_l = sum(ogs) / len(ogs) if ogs else None
+            terms = [x for x in (None if tf_a is None else 0.25 * tf_a, sf_a, og_l) if x is not None]
+            loss = sum(terms) if terms else None                                 # equ:finetune1
+            parts = {"tf": _f(tf_a), "sf": _f(sf_a), "og": _f(og_l), "acc_tf": tf.hits / max(tf.decisions, 1)}
+            decisions = tf.decisions + sf.decisions
         else:
-            got = [pretrain_loss(agent, task, env, int(i), rng) for i in idx]
-            got = [g for g in got if g is not None]
-            loss = torch.stack(got).mean() if got else sum(p.sum() * 0 for p in agent.parameters())
-            parts = {task: float(loss.detach())}
+            loss, st = pretrain_loss(agent, task, venv, idx, gen, loss_cfg, amp)
+            parts = {task: _f(loss)}
+            if task == "sap":
+                parts["acc"] = st.hits / max(st.decisions, 1)
+                parts.update({k: _f(st.mean(k)) for k in ("nav", "global", "focal")})
+            decisions = st.decisions
+        if loss is None:                                  # nothing to learn from (og with no visible target)
+            loss = sum(p.sum() * 0 for p in agent.parameters() if p.requires_grad)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if world > 1:
             _average_gradients(agent, world)
-        torch.nn.utils.clip_grad_norm_(agent.parameters(), 10.0)
+        gnorm = torch.nn.utils.clip_grad_norm_(agent.parameters(), oc.clip)
         opt.step()
         step += 1
         last = {"step": step, "stage": stage, "task": task, "dataset": dname, "total": float(loss.detach()), **parts,
+                "grad_norm": float(gnorm), "lr": opt.param_groups[0]["lr"], "decisions": decisions,
                 "time_s": time.time() - t0, "world_size": world}
         if world > 1 and check_sync:
             last["ranks_in_sync"] = ranks_in_sync(agent)
@@ -198,60 +326,51 @@ def train_nav(agent, envs: dict, out: str | Path, steps: int, stage: str = "dagg
         bar.update(1)
         bar.set_postfix(loss=f"{last['total']:.3f}", task=task)
         if rank == 0 and (step % ckpt_every == 0 or step == steps):
-            checkpoint.save(ck_path, kind="navigation", config=config or {}, model=agent.state_dict(),
+            checkpoint.save(ck_path, kind="navigation", config=meta, model=agent.state_dict(),
                             optimizer=opt.state_dict(), step=step)
     bar.close()
     if rank == 0:
         log_f.close()
-        checkpoint.save(ck_path, kind="navigation", config=config or {}, model=agent.state_dict(),
+        checkpoint.save(ck_path, kind="navigation", config=meta, model=agent.state_dict(),
                         optimizer=opt.state_dict(), step=step)
         loss_curve_png(out / "log.jsonl", out / "loss_curve.png")
     return last
 
 
-def train_dagger(agent, env, out: str | Path, steps: int, batch: int = 8, lr: float = 1e-4, seed: int = 0,
-                 ckpt_every: int = 50, config: dict | None = None, log=print) -> dict:
-    """DAgger on one env (see train_nav)."""
-    return train_nav(agent, {env.dataset: env}, out, steps, "dagger", batch, lr, seed, ckpt_every, config, log=log)
+def _f(x) -> float | None:
+    return None if x is None else float(x.detach() if torch.is_tensor(x) else x)
 
 
-class ClosedLoopVER:
-    """The trained agent behind the evaluation interface (reset/act) of ver_sim.evaluation.
+@torch.no_grad()
+def teacher_replay(agent, venv, episodes: list[int], amp: bool = False) -> dict:
+    """Teacher-forced replays: how often p_hat's argmax is the teacher's action, and the mean STOP
+    probability at the goal and elsewhere (the diagnosis of a model that does not fit)."""
+    agent.eval()
+    hits = decisions = 0
+    at_goal, elsewhere = [], []
+    for i in range(0, len(episodes), venv.num_envs):
+        st = rollout(agent, venv, episodes[i:i + venv.num_envs], "teacher", train=True, action_loss=False, og=False, amp=amp)[0]
+        hits, decisions = hits + st.hits, decisions + st.decisions
+        at_goal += st.stop_at_goal
+        elsewhere += st.stop_elsewhere
+    return {"teacher_accuracy": hits / max(decisions, 1), "decisions": decisions,
+            "p_stop_at_goal": float(np.mean(at_goal)) if at_goal else float("nan"),
+            "p_stop_elsewhere": float(np.mean(elsewhere)) if elsewhere else float("nan"),
+            "w_g": float(torch.sigmoid(agent.global_head.w_g))}
 
-    As DUET, when the step limit comes before a STOP, the last action goes to the visited node with
-    the highest stop probability seen there (the episode then ends at that node)."""
 
-    def __init__(self, agent, env, trace: bool = False):
-        self.agent, self.env = agent.eval(), env
-        self.traces: dict[str, list[dict]] | None = {} if trace else None
-
-    def reset(self, obs, info):
-        with torch.no_grad():
-            self.ep = self.agent.start(obs)
-        if self.traces is not None:
-            self.traces[info["instr_id"]] = []
-        self.stop_scores: dict[str, float] = {}
-        self.objects: dict[str, str] = {}          # REVERIE: the grounded objId at each visited node
-        self.pred_objid = None
-
-    @torch.no_grad()
-    def act(self, obs, info) -> int:
-        d = self.agent.step(self.ep, obs, info)
-        cur = d["current"]
-        p = d["p_hat"] / d["p_hat"].sum().clamp(min=1e-12)
-        stop_p = float(p[d["nodes"].index(cur)])
-        self.stop_scores[cur] = max(self.stop_scores.get(cur, 0.0), stop_p)
-        if d["obj_logits"] is not None:
-            self.objects[cur] = str(d["obj_ids"][int(torch.argmax(d["obj_logits"]))])
-        choice = d["nodes"][int(torch.argmax(p))]
-        if choice != cur and self.env.steps >= self.env.max_steps - 1:
-            choice = max(self.stop_scores, key=self.stop_scores.get)
-        self.pred_objid = self.objects.get(choice)                 # the object grounded where the episode ends
-        if self.traces is not None:                                # for the viewer's episode playback
-            mem = self.ep["memory"]
-            ph = None if d.get("state_logits") is None else p3d(d["state_logits"])[0].mean(0)
-            self.traces[info["instr_id"]].append({
-                "viewpoint": cur, "nodes": list(d["nodes"]), "p_hat": [round(float(x), 5) for x in p],
-                "p3d_mean_z": None if ph is None else np.round(ph.numpy(), 6).tolist(),
-                "visited": sorted(mem.visited), "edges": sorted(mem.edges), "choice": choice})
-        return self.agent.to_env_action(d, choice, self.env.node_index)
+def feature_stats(cache, scans_viewpoints: dict[str, list[str]]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and standard deviation (C, Z, Y, X) of a feature cache over the given viewpoints."""
+    s = s2 = None
+    n = 0
+    for scan, vids in scans_viewpoints.items():
+        for v in vids:
+            f = cache.get(scan, v).astype(np.float64)
+            s = f if s is None else s + f
+            s2 = f * f if s2 is None else s2 + f * f
+            n += 1
+    if not n:
+        raise ValueError("feature_stats: no viewpoints")
+    mean = s / n
+    std = np.sqrt(np.maximum(s2 / n - mean * mean, 0.0))
+    return mean.astype(np.float32), std.astype(np.float32)

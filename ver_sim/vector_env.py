@@ -1,0 +1,187 @@
+"""B navigation episodes side by side: the batch a batched agent reads, one code path for B = 1 and B = 32.
+
+    venv = VectorVLNEnv(VLNEnv(data, "r2r", "train", obs_mode="features", features=DIR), num_envs=32)
+    batch = venv.reset([0, 1, ..., 31])          # episode indices (fewer than num_envs leaves slots idle)
+    batch = venv.step(actions)                   # (B,) env actions; an idle or finished slot's is ignored
+
+Every slot is a shallow copy of one `VLNEnv` (`copy.copy`): episodes, graphs, vocabulary and feature
+cache are shared, the episode state (position, observed nodes, trajectory) is the slot's own. A slot
+whose episode ends (STOP or the step limit) stays finished until `reset_slot` gives it a new episode,
+so a closed-loop evaluation keeps B episodes running and a training rollout runs B to their end.
+
+The batch is a dict of numpy arrays with a leading B axis, padded and masked (nothing here imports
+torch). Node tables are the slots' own observed-node tables (`VLNEnv.nodes`, in the order first
+observed), cut to the longest in the batch: node slot k of row b is `envs[b].nodes[k]`, env action
+k + 1. Keys:
+  active (B,) bool: the slot runs an episode that has not ended
+  current (B,) int64: the current viewpoint's node slot (its action is STOP)
+  position (B, 3), heading (B,)
+  cand_node (B, N) int64 (-1 = padding), cand_pos (B, N, 3) volume frame, cand_mask (B, N) bool
+  node_pos (B, V, 3) world, node_visited (B, V) bool, node_mask (B, V) bool
+  tokens (B, L) int64 (0 = padding), instruction: list of B strings
+  teacher (B,) int64: the expert's node slot (see `teacher_node`); -1 for an idle slot
+  features (B, C, Z, Y, X) float32 (obs_mode 'features'); rgb, intrinsic_cv, extrinsic_cv (obs_mode 'rgbd')
+  obj_id (B, K) int64 (-1 = padding), obj_box (B, K, 7), obj_mask (B, K) bool (REVERIE)
+  obj_target (B,) int64: the slot of the episode's target object among the visible ones, -1 if not visible
+"""
+from __future__ import annotations
+
+import copy
+from typing import Sequence
+
+import numpy as np
+
+from .env import VLNEnv
+
+
+def teacher_node(env: VLNEnv, exclude_visited: bool = True) -> int:
+    """The expert's action as a node slot, DUET's global teacher: STOP (the current slot) at the goal,
+    else the observed node j (unvisited if `exclude_visited`) minimising d(cur, j) + d(j, goal); ties go
+    to a neighbour of the current viewpoint, then to the node nearer the goal."""
+    cur, goal = env.cur, env.ep.goal
+    if cur == goal:
+        return env.node_index[cur]
+    D = env.g.distances
+    near = set(env.g.graph.neighbors(cur))
+    best, key = -1, None
+    for j, v in enumerate(env.nodes):
+        if v == cur or (exclude_visited and v in env.visited):
+            continue
+        k = (round(D[cur][v] + D[v][goal], 6), v not in near, D[v][goal])
+        if key is None or k < key:
+            best, key = j, k
+    if best < 0:        # every observed node visited: the next viewpoint of the shortest path
+        best = env.node_index[env.g.shortest_path(cur, goal)[1]]
+    return best
+
+
+class VectorVLNEnv:
+    def __init__(self, env: VLNEnv, num_envs: int, exclude_visited: bool = True):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        self.single = env
+        self.num_envs = num_envs
+        self.exclude_visited = exclude_visited
+        self.envs = [copy.copy(env) for _ in range(num_envs)]
+        self.active = np.zeros(num_envs, bool)
+        self.episode = np.full(num_envs, -1, np.int64)
+        self._obs: list[dict | None] = [None] * num_envs
+        self.infos: list[dict | None] = [None] * num_envs
+
+    @property
+    def episodes(self):
+        return self.single.episodes
+
+    @property
+    def max_steps(self) -> int:
+        return self.single.max_steps
+
+    # ---- episodes ---------------------------------------------------------------------
+    def reset(self, episodes: Sequence[int]) -> dict:
+        """Start the given episodes in slots 0..len-1; the other slots go idle. -> the batch."""
+        if len(episodes) > self.num_envs:
+            raise ValueError(f"{len(episodes)} episodes for {self.num_envs} slots")
+        self.active[:] = False
+        self.episode[:] = -1
+        for i, e in enumerate(episodes):
+            self._start(i, int(e))
+        return self.batch()
+
+    def reset_slot(self, i: int, episode: int) -> None:
+        """Give slot i a new episode (its batch row changes at the next `batch()`)."""
+        self._start(i, int(episode))
+
+    def _start(self, i: int, episode: int) -> None:
+        obs, info = self.envs[i].reset(options={"episode": episode})
+        self._obs[i], self.infos[i] = obs, info
+        self.active[i] = True
+        self.episode[i] = episode
+
+    def step(self, actions: Sequence[int], collate: bool = True) -> dict | None:
+        """Env actions (B,) for the active slots (0 = STOP, k = node slot k - 1); idle slots ignore theirs.
+        A slot whose episode ends goes inactive; its final info (with 'metrics') stays in `infos`.
+        -> the batch (None with collate=False: call `batch()` after refilling slots)."""
+        for i in np.flatnonzero(self.active):
+            obs, _, term, trunc, info = self.envs[i].step(int(actions[i]))
+            self._obs[i], self.infos[i] = obs, info
+            if term or trunc:
+                self.active[i] = False
+        return self.batch() if collate else None
+
+    def stop(self, i: int) -> None:
+        """End slot i's episode where it is (DUET ends training rollouts at the goal)."""
+        if self.active[i]:
+            obs, _, _, _, info = self.envs[i].step(0)
+            self._obs[i], self.infos[i] = obs, info
+            self.active[i] = False
+
+    # ---- the batch --------------------------------------------------------------------
+    def batch(self) -> dict:
+        rows = [i for i in range(self.num_envs) if self._obs[i] is not None]
+        if not rows:
+            raise RuntimeError("call reset() before batch()")
+        B = self.num_envs
+        obs0 = self._obs[rows[0]]
+        nc = max(1, max(int(self._obs[i]["candidates"]["mask"].sum()) for i in rows))
+        nv = max(len(self.envs[i].nodes) for i in rows)
+        nl = max(1, max(int(np.count_nonzero(self._obs[i]["instruction_tokens"])) for i in rows))
+        out = {
+            "active": self.active.copy(),
+            "current": np.zeros(B, np.int64), "position": np.zeros((B, 3), np.float32), "heading": np.zeros(B, np.float32),
+            "cand_node": np.full((B, nc), -1, np.int64), "cand_pos": np.zeros((B, nc, 3), np.float32),
+            "cand_mask": np.zeros((B, nc), bool),
+            "node_pos": np.zeros((B, nv, 3), np.float32), "node_visited": np.zeros((B, nv), bool),
+            "node_mask": np.zeros((B, nv), bool),
+            "tokens": np.zeros((B, nl), np.int64), "instruction": [""] * B, "teacher": np.full(B, -1, np.int64),
+        }
+        feats = "features" in obs0
+        if feats:
+            out["features"] = np.zeros((B, *obs0["features"].shape), np.float32)
+        if "rgb" in obs0:
+            for k in ("rgb", "intrinsic_cv", "extrinsic_cv"):
+                out[k] = np.zeros((B, *obs0[k].shape), obs0[k].dtype)
+        objects = "objects" in obs0
+        if objects:
+            nk = max(1, max(int(self._obs[i]["objects"]["mask"].sum()) for i in rows))
+            out.update({"obj_id": np.full((B, nk), -1, np.int64), "obj_box": np.zeros((B, nk, 7), np.float32),
+                        "obj_mask": np.zeros((B, nk), bool), "obj_target": np.full(B, -1, np.int64)})
+        for i in rows:
+            o, env = self._obs[i], self.envs[i]
+            out["current"][i] = env.node_index[env.cur]
+            out["position"][i] = o["position"]
+            out["heading"][i] = o["heading"][0]
+            c = o["candidates"]
+            k = int(c["mask"].sum())
+            out["cand_node"][i, :k] = c["node"][:k]
+            out["cand_pos"][i, :k] = c["position"][:k]
+            out["cand_mask"][i, :k] = True
+            n = len(env.nodes)
+            out["node_pos"][i, :n] = o["nodes"]["position"][:n]
+            out["node_visited"][i, :n] = o["nodes"]["visited"][:n].astype(bool)
+            out["node_mask"][i, :n] = True
+            t = o["instruction_tokens"]
+            out["tokens"][i, : min(nl, len(t))] = t[:nl]
+            out["instruction"][i] = o["instruction"]
+            if self.active[i]:
+                out["teacher"][i] = teacher_node(env, self.exclude_visited)
+            if feats:
+                out["features"][i] = o["features"]
+            if "rgb" in out:
+                for key in ("rgb", "intrinsic_cv", "extrinsic_cv"):
+                    out[key][i] = o[key]
+            if objects:
+                ob = o["objects"]
+                k = int(ob["mask"].sum())
+                out["obj_id"][i, :k] = ob["id"][:k]
+                out["obj_box"][i, :k] = ob["box"][:k]
+                out["obj_mask"][i, :k] = True
+                target = getattr(env.ep, "obj_id", None)
+                if target is not None:
+                    hit = np.flatnonzero(ob["id"][:k] == int(target))
+                    if len(hit):
+                        out["obj_target"][i] = hit[0]
+        return out
+
+    def close(self) -> None:
+        for e in self.envs:
+            e.close()
