@@ -43,14 +43,19 @@ def _child(kind: str, views: int, feat: int, dim: int, size: int) -> dict:
         if kind == "cva":
             uv, mask = project(ref, K, volume_frame_extrinsics(E, torch.zeros(1, 3)), (feat * 8, feat * 8))
             layer = CrossViewAttention(dim, heads=8, points=6)
+            base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
             t0 = time.perf_counter()
             out = layer(q, None, feats, uv, mask)
         else:
             layer = torch.nn.MultiheadAttention(dim, 8, batch_first=True)
             kv = feats.permute(0, 1, 3, 4, 2).reshape(1, -1, dim)
+            base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
             t0 = time.perf_counter()
             out = layer(q, kv, kv, need_weights=False)[0]
         out.sum().backward()
+        dt = time.perf_counter() - t0
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        return {"time_s": dt, "peak_rss_mb": peak, "layer_peak_mb": peak - base}
     else:
         from ver_model.config import load_config
         from ver_model.perception import VERPerception
@@ -96,7 +101,9 @@ def main(argv=None) -> None:
         print(f"  dense {dense}")
         if "error" not in cva and "error" not in dense:
             print(f"  dense / CVA: time {dense['time_s'] / cva['time_s']:.1f}x, peak memory {dense['peak_rss_mb'] / cva['peak_rss_mb']:.2f}x "
-                  "(peak resident memory of the whole process, interpreter and torch included)")
+                  "(peak resident memory of the whole process, interpreter and torch included), "
+                  f"the layer's own peak (above the process before it) {dense['layer_peak_mb']:.0f} MB vs "
+                  f"{cva['layer_peak_mb']:.0f} MB = {dense['layer_peak_mb'] / max(cva['layer_peak_mb'], 1):.2f}x")
     for name in filter(None, args.configs.split(",")):
         print(f"forward of {name} ({args.views} views at {args.size}x{args.size}, batch 1): {run(name, args.views, args.feat, args.dim, args.size)}")
 

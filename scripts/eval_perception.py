@@ -1,9 +1,12 @@
 """Evaluate a trained perception checkpoint, or export its VER features for the navigation agent.
 
-    python scripts/eval_perception.py --ckpt runs/small/checkpoint.pt --data DATASET --out OUT
-        -> OUT/perception_metrics.json and .md: IoU and mIoU per level, mAP and mAR at IoU 0.5, layout 3D IoU
+    python scripts/eval_perception.py --ckpt runs/small/checkpoint.pt --data DATASET --out OUT [--zero-images]
+        -> OUT/perception_metrics.json and .md: IoU, mIoU and per-class IoU per level, mAP and mAR at IoU
+           0.25 and 0.5, layout 3D IoU; with --zero-images also the same model with every view's images
+           zeroed, in the same table (does the model read its images?)
     python scripts/eval_perception.py --ckpt C --data DATASET --out FEATURES --export-features [--level 0]
-        -> FEATURES/<scan>.h5 with one VER (C, Z, Y, X) per viewpoint (the env's `features` mode reads it)
+        -> FEATURES/<scan>.h5 with one VER (C, Z, Y, X) per viewpoint (the env's `features` mode reads it),
+           and the share of their variance that differs between viewpoints
 """
 from __future__ import annotations
 
@@ -24,33 +27,57 @@ from ver_sim.dataset import DatasetError
 from ver_sim.io import atomic_path, atomic_write_json, atomic_write_text
 
 
-def table(res: dict, name: str) -> str:
+def table(results: dict[str, dict]) -> str:
+    """One markdown document: IoU / mIoU per level, per-class IoU per level, detection and layout;
+    a row per evaluated variant (the model, the model with its images zeroed)."""
+    from ver_sim.categories import CLASS_NAMES
+
+    first = next(iter(results.values()))
     lines = ["| model | level | IoU | mIoU |", "|---|---|---|---|"]
-    for key, m in res["levels"].items():
-        lines.append(f"| {name} | {key} | {m['iou']:.2f} | {m['miou']:.2f} |")
-    lines += ["", "| model | mAP@0.5 | mAR@0.5 | layout 3D IoU |", "|---|---|---|---|",
-              f"| {name} | {res['map']:.2f} | {res['mar']:.2f} | {res['layout_iou']:.2f} |"]
+    for name, res in results.items():
+        for key, m in res["levels"].items():
+            lines.append(f"| {name} | {key} | {m['iou']:.2f} | {m['miou']:.2f} |")
+    names = CLASS_NAMES[1:]
+    lines += ["", "Per-class IoU (%):", "", "| model | level | " + " | ".join(names) + " |",
+              "|---|---|" + "---|" * len(names)]
+    for name, res in results.items():
+        for key, m in res["levels"].items():
+            cells = ["-" if v is None else f"{v:.1f}" for v in m["per_class_iou"]]
+            lines.append(f"| {name} | {key} | " + " | ".join(cells) + " |")
+    lines += ["", "| model | mAP@0.25 | mAR@0.25 | mAP@0.5 | mAR@0.5 | layout 3D IoU |", "|---|---|---|---|---|---|"]
+    for name, res in results.items():
+        lines.append(f"| {name} | {res['map@0.25']:.2f} | {res['mar@0.25']:.2f} | {res['map@0.5']:.2f} | "
+                     f"{res['mar@0.5']:.2f} | {res['layout_iou']:.2f} |")
+    lines.append(f"\n{first['samples']} viewpoints.")
     return "\n".join(lines) + "\n"
 
 
 @torch.no_grad()
-def export_features(model, dataset, out: Path, level: int) -> int:
+def export_features(model, dataset, out: Path, level: int, device=None) -> dict:
+    """FEATURES/<scan>.h5, one (C, Z, Y, X) VER per viewpoint; -> count and the viewpoint variance share."""
+    from ver_model.data import to_device
+    from ver_model.perception_metrics import viewpoint_variance_share
+
     out.mkdir(parents=True, exist_ok=True)
+    dev = next(model.parameters()).device if device is None else device
     by_file: dict[Path, list[int]] = {}
     for i, (f, _) in enumerate(dataset.items):
         by_file.setdefault(f, []).append(i)
-    n = 0
+    n, sample = 0, []
     for f, idx in by_file.items():
         with atomic_path(out / f.name) as tmp:
             with h5py.File(tmp, "w") as h:
                 h.attrs["level"] = level
                 for i in tqdm(idx, desc=f"features {f.stem}", unit="vp"):
-                    item = dataset[i]
-                    b = collate([item])
-                    vol = model.encode(b["rgb"], b["intrinsic_cv"], b["extrinsic_cv"], b["position"], max_level=level)[level][0]
-                    h.create_dataset(dataset.items[i][1], data=vol.numpy().astype(np.float32))
+                    b = to_device(collate([dataset[i]]), dev)
+                    vol = model.encode(b["rgb"], b["intrinsic_cv"], b["extrinsic_cv"], b["position"], max_level=level,
+                                       depth=b.get("depth"))[level][0]
+                    arr = vol.float().cpu().numpy().astype(np.float32)
+                    h.create_dataset(dataset.items[i][1], data=arr)
+                    if len(sample) < 400:
+                        sample.append(arr)
                     n += 1
-    return n
+    return {"exported": n, "viewpoint_variance_share": viewpoint_variance_share(np.stack(sample))}
 
 
 def main(argv=None) -> dict:
@@ -62,24 +89,34 @@ def main(argv=None) -> dict:
     ap.add_argument("--name", default=None, help="the row name in the table (default: the config name)")
     ap.add_argument("--export-features", action="store_true")
     ap.add_argument("--level", type=int, default=0, help="which encoder level to export (0 = the query grid)")
+    ap.add_argument("--zero-images", action="store_true", help="also evaluate with every view's images zeroed")
+    ap.add_argument("--device", default="auto", help="auto, cpu or cuda[:i]")
+    ap.add_argument("--amp", action="store_true", help="bf16 mixed precision on CUDA")
     args = ap.parse_args(argv)
+    from ver_model.train.device import resolve_device
+
     try:
-        model = load_perception(args.ckpt)
+        dev = resolve_device(args.device)
+        model = load_perception(args.ckpt).to(dev)
         dataset = PerceptionDataset(args.data, model.cfg.model, args.limit)
     except (checkpoint.CheckpointError, DatasetError) as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2)
     out = Path(args.out)
     if args.export_features:
-        n = export_features(model, dataset, out, args.level)
-        print(f"exported {n} VER features (level {args.level}) to {out}")
-        return {"exported": n}
-    res = evaluate(model, dataset)
+        res = export_features(model, dataset, out, args.level, dev)
+        atomic_write_json(out / "export.json", {**res, "ckpt": str(args.ckpt), "level": args.level})
+        print(f"exported {res['exported']} VER features (level {args.level}) to {out}; "
+              f"{100 * res['viewpoint_variance_share']:.1f}% of their variance differs between viewpoints")
+        return res
     name = args.name or model.cfg.name
-    atomic_write_json(out / "perception_metrics.json", res, indent=1)
-    atomic_write_text(out / "perception_metrics.md", table(res, name))
-    print(table(res, name))
-    return res
+    results = {name: evaluate(model, dataset, device=dev, amp=args.amp)}
+    if args.zero_images:
+        results[f"{name}, images zeroed"] = evaluate(model, dataset, device=dev, zero_images=True, amp=args.amp)
+    atomic_write_json(out / "perception_metrics.json", results if args.zero_images else results[name], indent=1)
+    atomic_write_text(out / "perception_metrics.md", table(results))
+    print(table(results))
+    return results if args.zero_images else results[name]
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
     python scripts/train_perception.py --config small --data OUT_OF_RENDER_DATASET --out runs/small [key=value ...]
     torchrun --nproc_per_node 2 scripts/train_perception.py --config tiny --data DS --out runs/ddp
+    [--device auto|cpu|cuda] (train.amp=true: bf16 autocast on CUDA; train.workers=N: DataLoader workers)
 
 Overrides are `key=value` (e.g. model.upsample=trilinear train.steps=500). Resumes from
 OUT/checkpoint.pt when it exists (pass --fresh to start over).
@@ -23,11 +24,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--data", required=True, help="folder of <scan>.h5 files from scripts/render_dataset.py")
     ap.add_argument("--out", required=True)
     ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    ap.add_argument("--device", default="auto", help="auto, cpu or cuda[:i] (torchrun: each rank its LOCAL_RANK GPU)")
     ap.add_argument("overrides", nargs="*", help="key=value")
     args = ap.parse_args(argv)
     try:
         cfg = load_config(args.config, args.overrides)
-        return train(cfg, args.data, args.out, resume=not args.fresh)
+        return train(cfg, args.data, args.out, resume=not args.fresh, device=args.device)
     except (DatasetError, CheckpointError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2)

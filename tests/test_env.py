@@ -66,7 +66,13 @@ def test_illegal_actions_raise_clear_errors(genv):
         genv.step(cur)
     with pytest.raises(InvalidAction, match="no observed node"):
         genv.step(genv.max_nodes)
+    with pytest.raises(InvalidAction, match="not an integer"):
+        genv.step(1.9)                                   # not silently read as 1
     assert obs["action_mask"][0] == 1 and obs["action_mask"][cur] == 0
+    genv.step(np.float32(2.0))                            # an integral number is fine
+    genv.step(0)
+    with pytest.raises(RuntimeError, match="has ended"):
+        genv.step(2)                                     # no moving after STOP
 
 
 def test_the_step_limit_truncates(genv):
@@ -76,6 +82,8 @@ def test_the_step_limit_truncates(genv):
         obs, r, term, trunc, info = genv.step(a)
         assert not term
     assert trunc and "metrics" in info
+    with pytest.raises(RuntimeError, match="has ended"):
+        genv.step(0)
 
 
 def test_features_mode_reads_the_cache(benchmark_dir, tmp_path):

@@ -191,3 +191,107 @@ def test_vit_backbone_loads_a_local_timm_file_and_refuses_others(tmp_path):
         ViTBackbone(32, str(tmp_path / "other.pth"))
     with pytest.raises(ValueError, match="nothing is downloaded"):
         ViTBackbone(32, None)
+
+
+def _two_scenes(cfg):
+    """Two viewpoints with the same rig whose labels differ only as their pictures do: a red scene with a
+    wall on the -y side, a blue one with the wall on the +y side (no position can tell them apart)."""
+    b = _batch(cfg)
+    rgb = torch.zeros(2, 4, 24, 32, 3, dtype=torch.uint8)
+    rgb[0, ..., 0] = 220
+    rgb[1, ..., 2] = 220
+    occ = []
+    for t in b["occupancy"]:
+        z, y = t.shape[1], t.shape[2]
+        a, c = torch.zeros_like(t), torch.zeros_like(t)
+        a[:, :, : y // 4], c[:, :, -(y // 4):] = 1, 1
+        occ.append(torch.cat([a, c]))
+    two = lambda x: torch.cat([x, x])                    # noqa: E731
+    return {**b, "rgb": rgb, "intrinsic_cv": two(b["intrinsic_cv"]), "extrinsic_cv": two(b["extrinsic_cv"]),
+            "position": two(b["position"]), "occupancy": occ, "targets": b["targets"] * 2,
+            "layout": two(b["layout"]), "layout_valid": two(b["layout_valid"]), "ids": ["red", "blue"]}
+
+
+def test_a_model_that_learns_from_its_images_loses_more_with_them_zeroed():
+    from ver_model.data import to_device
+
+    cfg = load_config("tiny", ["loss.tasks=[occupancy]"])
+    torch.manual_seed(0)
+    model = VERPerception(cfg)
+    batch = _two_scenes(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    for _ in range(150):           # it first fits the per-cell prior, then separates the scenes by their pictures
+        loss, _ = model.loss(model(batch), batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.eval()
+    with torch.no_grad():
+        seen = model.loss(model(batch), batch)[0]
+        blind = to_device(batch, "cpu", zero_images=True)
+        zeroed = model.loss(model(blind), blind)[0]
+    assert not blind["rgb"].any() and batch["rgb"].any()
+    assert zeroed > 1.5 * seen, (float(seen), float(zeroed))
+
+
+def test_detection_and_layout_are_supervised_at_every_level_and_the_weights_apply_once():
+    from ver_model.losses import detection_loss, layout_loss
+
+    cfg = load_config("tiny", ["model.levels=2"])
+    torch.manual_seed(0)
+    model = VERPerception(cfg)
+    batch = _batch(cfg)
+    out = model(batch)
+    assert model.box_levels == [0, 1, 2] and len(out["det_boxes_levels"]) == 3
+    assert out["det_boxes"] is out["det_boxes_levels"][-1]                       # the finest is the one evaluated
+    _, parts = model.loss(out, batch)
+    lc = cfg.loss
+    want = sum(detection_loss(lg, bx, batch["targets"], lc, (1.0, 1.0, 1.0))[0]
+               for lg, bx in zip(out["det_logits_levels"], out["det_boxes_levels"])) / 3
+    assert parts["detection"] == pytest.approx(float(want), rel=1e-5)
+    lay = sum(layout_loss(x, batch["layout"], batch["layout_valid"], lc)[0] for x in out["layout_levels"]) / 3
+    occ = parts["occupancy"]
+    assert parts["total"] == pytest.approx(2.0 * occ + 0.25 * float(want) + 0.25 * float(lay), rel=1e-5)
+    assert cfg.loss.effective() == ((2.0, 0.25, 0.25), (1.0, 1.0, 1.0))
+    released = load_config("tiny", ["loss.released_weights=true"]).loss.effective()
+    assert released == ((1.0, 1.0, 0.25), (2.0, 0.25, 0.0))
+    one = VERPerception(load_config("tiny", ["model.levels=2", "model.det_all_levels=false", "model.det_level=1"]))
+    assert one.box_levels == [1] and len(one(batch)["det_boxes_levels"]) == 1
+
+
+def test_class_frequency_weights_follow_monoscene():
+    from ver_model.losses import class_frequency_weights, softmax_focal
+
+    w = class_frequency_weights([1e6, 1e4, 100, 0])
+    raw = 1 / np.log(np.array([1e6, 1e4, 100]) + 0.001)
+    np.testing.assert_allclose(w[:3].numpy(), raw / raw.mean(), rtol=1e-5)
+    assert w[3] == 1.0 and w[2] > w[1] > w[0]                                    # rarer classes weigh more
+    logits = torch.randn(1, 3, 4, 4)
+    target = torch.tensor([[[0, 0, 1, 2]] * 4])
+    flat = softmax_focal(logits, target, 2.0, torch.ones(3))
+    torch.testing.assert_close(flat, softmax_focal(logits, target, 2.0))
+
+
+def test_no_tensor_of_a_perception_forward_is_made_off_the_model_device():
+    """With the default device set to 'meta', a tensor created in the forward without device= would
+    land there and meet the CPU model: an error."""
+    cfg = load_config("tiny", ["model.depth_input=true"])
+    model = VERPerception(cfg)
+    batch = _batch(cfg)
+    batch["depth"] = torch.rand(1, 4, 24, 32) * 4
+    with torch.device("meta"):
+        out = model(batch)
+        loss, _ = model.loss(out, batch)
+    assert loss.device.type == "cpu" and all(v.device.type == "cpu" for v in out["occupancy"])
+    with pytest.raises(ValueError, match="depth"):
+        model({k: v for k, v in batch.items() if k != "depth"})
+
+
+def test_viewpoint_variance_share():
+    from ver_model.perception_metrics import viewpoint_variance_share
+
+    rng = np.random.default_rng(0)
+    const = np.broadcast_to(rng.normal(size=(1, 4, 2, 3, 3)), (10, 4, 2, 3, 3))
+    assert viewpoint_variance_share(const) == pytest.approx(0.0, abs=1e-12)      # a per-cell constant
+    noise = rng.normal(size=(2000, 4, 2, 3, 3))
+    assert viewpoint_variance_share(noise) == pytest.approx(1.0, abs=0.02)        # nothing per cell

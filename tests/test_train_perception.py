@@ -37,14 +37,20 @@ def test_train_resume_evaluate_export(tiny_dataset, benchmark_dir, tmp_path):
     r = _run("scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(run),
              "train.steps=5", "model.dim=32")
     assert r.returncode == 2 and "another model config" in r.stderr and "Traceback" not in r.stderr
-    r = _run("scripts/eval_perception.py", "--ckpt", str(run / "checkpoint.pt"), "--data", str(tiny_dataset), "--out", str(tmp_path / "ev"))
+    r = _run("scripts/eval_perception.py", "--ckpt", str(run / "checkpoint.pt"), "--data", str(tiny_dataset), "--out", str(tmp_path / "ev"),
+             "--zero-images", "--device", "cpu")
     assert r.returncode == 0, r.stderr
-    m = json.loads((tmp_path / "ev" / "perception_metrics.json").read_text())
-    assert set(m["levels"]) == {"4x15x15", "8x30x30"} and {"map", "mar", "layout_iou"} <= set(m)
+    both = json.loads((tmp_path / "ev" / "perception_metrics.json").read_text())
+    m, z = both["tiny"], both["tiny, images zeroed"]
+    assert set(m["levels"]) == {"4x15x15", "8x30x30"} and {"map@0.25", "map@0.5", "mar@0.5", "layout_iou"} <= set(m)
+    assert z["zero_images"] and not m["zero_images"] and len(m["levels"]["4x15x15"]["per_class_iou"]) == 16
+    md = (tmp_path / "ev" / "perception_metrics.md").read_text()
+    assert "tiny, images zeroed" in md and "Per-class IoU" in md and "| wall |" in md
     feats = tmp_path / "feats"
     r = _run("scripts/eval_perception.py", "--ckpt", str(run / "checkpoint.pt"), "--data", str(tiny_dataset), "--out", str(feats),
              "--export-features")
     assert r.returncode == 0, r.stderr
+    assert 0.0 <= json.loads((feats / "export.json").read_text())["viewpoint_variance_share"] <= 1.0
     env = gymnasium.make("VER/VLN-v0", data=benchmark_dir, split="val_unseen", obs_mode="features", features=feats).unwrapped
     assert env.observation_space["features"].shape == (16, 4, 15, 15)
 

@@ -72,7 +72,7 @@ class AgentConfig:
 
 
 # keys of a vector-env batch the agent reads, and their dtypes on the device
-_FLOAT = ("features", "position", "heading", "cand_pos", "node_pos", "obj_box", "intrinsic_cv", "extrinsic_cv")
+_FLOAT = ("features", "position", "heading", "cand_pos", "node_pos", "obj_box", "intrinsic_cv", "extrinsic_cv", "depth")
 _LONG = ("current", "cand_node", "tokens", "teacher", "obj_id", "obj_target")
 _BOOL = ("active", "cand_mask", "node_visited", "node_mask", "obj_mask")
 
@@ -151,7 +151,7 @@ class VERAgent(nn.Module):
                              "model: agent.attach_encoder(load_perception(CKPT)) (train_nav.py/evaluate.py --perception)")
         with torch.no_grad():
             vols = enc.encode(obs["rgb"], obs["intrinsic_cv"], obs["extrinsic_cv"], obs["position"],
-                              max_level=self.encoder_level)
+                              max_level=self.encoder_level, depth=obs.get("depth"))
         return vols[self.encoder_level]
 
     # ---- per episode ------------------------------------------------------------------

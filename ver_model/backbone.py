@@ -35,8 +35,12 @@ class CNNBackbone(nn.Module):
         self.stride = stride
 
     def forward(self, img: torch.Tensor) -> torch.Tensor:
-        x = (img.float() - self.mean) / self.std
-        return self.proj(self.body(x))
+        """img (B*V, 3 or 4, H, W): RGB in [0, 255] (and depth in metres as a 4th channel, scaled by 1/3)."""
+        x = img.float()
+        rgb = (x[:, :3] - self.mean) / self.std
+        if x.shape[1] > 3:
+            rgb = torch.cat([rgb, x[:, 3:] / 3.0], 1)
+        return self.proj(self.body(rgb))
 
 
 class ViTBackbone(nn.Module):
@@ -97,7 +101,9 @@ _TIMM = {
 
 def build_backbone(cfg) -> nn.Module:
     if cfg.backbone == "cnn":
-        return CNNBackbone(cfg.dim, cfg.backbone_stride)
+        return CNNBackbone(cfg.dim, cfg.backbone_stride, depth_input=cfg.depth_input)
+    if cfg.depth_input:
+        raise ValueError("model.depth_input needs backbone=cnn (the ViT-B/16 takes RGB)")
     if cfg.backbone == "vit":
         return ViTBackbone(cfg.dim, cfg.backbone_weights)
     raise ValueError(f"model.backbone must be cnn or vit, got {cfg.backbone!r}")

@@ -34,6 +34,13 @@ class ModelConfig:
     backbone: str = "cnn"                        # cnn (from scratch) | vit (ViT-B/16 from a local file)
     backbone_weights: str | None = None          # a local file the user names (vit); nothing is downloaded
     backbone_stride: int = 8
+    depth_input: bool = False                    # the rendered depth as a 4th input channel (a departure: the
+                                                 # paper's encoder sees RGB; `small` uses it for CPU training)
+    heading_stride: int = 1                      # read every k-th heading of the rendered rig (2: 6 of 12 headings,
+                                                 # 18 of 36 views; live mode renders CameraRig(headings=12 // k))
+    det_all_levels: bool = True                  # paper: detection and layout supervised at every level,
+                                                 # evaluated at the finest; False: at `det_level` only
+    det_level: int = 1                           # the one level when det_all_levels is False
     det_queries: int = 100
     decoder_layers: int = 6
     dropout: float = 0.1
@@ -45,17 +52,37 @@ class LossConfig:
     tasks: tuple[str, ...] = ("occupancy", "detection", "layout")  # drop one for table_jointlearning
     focal_gamma: float = 2.0
     focal_alpha: float = 0.25
-    det_cls: float = 2.0                         # within detection: focal class, L1 and GIoU terms
-    det_l1: float = 0.25
-    det_giou: float = 0.25
+    # within detection and layout: the paper balances the tasks with the weight vector alone, so these are 1;
+    # `released_weights` uses the released code's instead (occupancy 1, detection 1 with focal 2.0, L1 0.25,
+    # GIoU 0.0: BEVFormer's defaults, reference/perception.md §0)
+    det_cls: float = 1.0
+    det_l1: float = 1.0
+    det_giou: float = 1.0
     layout_l1: float = 1.0
     layout_giou: float = 1.0
+    released_weights: bool = False
+    match_cls: float = 2.0                       # Hungarian matching costs (BEVFormer: focal 2.0, L1 0.25, IoU 0)
+    match_l1: float = 0.25
+    match_giou: float = 0.0
     level_weights: str = "equal"                 # equal | surroundocc (0.5^(M-i), coarse to fine)
+    class_weights: str = "none"                  # none | frequency: 1 / log(count + 0.001) over the training
+                                                 # labels (MonoScene / SurroundOcc), normalised to mean 1
+    scal: bool = False                           # MonoScene's geo_scal + sem_scal terms (scene-class affinity)
+
+    def effective(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """(task weights, detection cls/L1/GIoU weights) after `released_weights`."""
+        if self.released_weights:
+            return (1.0, 1.0, self.task_weights[2]), (2.0, 0.25, 0.0)
+        return tuple(self.task_weights), (self.det_cls, self.det_l1, self.det_giou)
 
 
 @dataclass
 class TrainConfig:
     lr: float = 1e-4                             # paper: AdamW 1e-4
+    warmup: int = 0                              # linear warm-up steps (the released code: 30 epochs)
+    schedule: str = "constant"                   # constant | cosine (the released code: cosine)
+    min_lr_ratio: float = 0.1
+    amp: bool = False                            # bf16 autocast on CUDA
     weight_decay: float = 0.01
     batch_size: int = 1
     steps: int = 1000

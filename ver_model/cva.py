@@ -4,7 +4,9 @@ Supplementary "Environment Encoder", Eq. (CVA) and (DA), after BEVFormer's spati
 (reference/perception.md §1): each query's reference point(s) are projected into every view with
 `intrinsic_cv` and `extrinsic_cv`; a query attends only to the views it hits; per head it samples S
 learned offsets around its reference point with bilinear interpolation (`grid_sample`) and mixes
-them with learned softmax weights; the result is the mean over the views hit. Pure PyTorch.
+them with learned softmax weights; the result is the mean over the views hit. Pure PyTorch; in
+training the per-view samples are recomputed in the backward pass rather than stored (the copy that
+made this layer need more memory than a fused dense-attention kernel, benchmarks/RESULTS.md).
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ import math
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.utils.checkpoint import checkpoint
 
 
 def volume_frame_extrinsics(extrinsic: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
@@ -83,32 +86,52 @@ class CrossViewAttention(nn.Module):
         b, n, c = query.shape
         v, fh, fw = feats.shape[1], feats.shape[3], feats.shape[4]
         hd, d = self.heads, c // self.heads
+        ap = self.anchors * self.points
         q = query if query_pos is None else query + query_pos
         value = self.value_proj(feats.permute(0, 1, 3, 4, 2))                        # (B, V, h, w, C)
         value = value.view(b, v, fh, fw, hd, d).permute(0, 1, 4, 5, 2, 3).reshape(b * v * hd, d, fh, fw)
+        # offsets and weights depend on the query alone: computed once per query, not once per view it hits
+        norm = torch.tensor([fw, fh], dtype=q.dtype, device=q.device)
+        off = self.sampling_offsets(q).view(b, n, hd, self.anchors, self.points, 2) / norm
+        att = self.attention_weights(q).view(b, n, hd, ap).softmax(-1)
         hit = mask.any(-1)                                                           # (B, V, N)
         slots = query.new_zeros(b, n, c)
         count = hit.sum(1)                                                           # (B, N)
-        norm = torch.tensor([fw, fh], dtype=q.dtype, device=q.device)
         # queries are re-batched per view: only the hit ones are sampled (the views they do not hit cost nothing)
         lens = hit.sum(-1)                                                           # (B, V)
         max_len = int(lens.max()) if hit.numel() else 0
-        for start in range(0, max_len, self.chunk):
-            stop = min(max_len, start + self.chunk)
-            order = torch.argsort((~hit).to(torch.int8), dim=-1, stable=True)[..., start:stop]   # hit queries first
+        order_all = torch.argsort((~hit).to(torch.int8), dim=-1, stable=True)       # hit queries first
+        recompute = torch.is_grad_enabled() and self.training
+        chunk = self.chunk if not recompute else max(1, self.chunk // 4)
+        for start in range(0, max_len, chunk):
+            stop = min(max_len, start + chunk)
+            order = order_all[..., start:stop]
             valid = torch.arange(start, stop, device=q.device)[None, None] < lens[..., None]     # (B, V, L)
-            qg = torch.gather(q[:, None].expand(b, v, n, c), 2, order[..., None].expand(-1, -1, -1, c))
-            ref = torch.gather(uv, 2, order[..., None, None].expand(-1, -1, -1, self.anchors, 2))
-            L = order.shape[-1]
-            off = self.sampling_offsets(qg).view(b, v, L, hd, self.anchors, self.points, 2) / norm
-            loc = ref[:, :, :, None, :, None, :] + off                               # (B, V, L, heads, A, P, 2)
-            att = self.attention_weights(qg).view(b, v, L, hd, self.anchors * self.points).softmax(-1)
-            grid = (2 * loc - 1).permute(0, 1, 3, 2, 4, 5, 6).reshape(b * v * hd, L, self.anchors * self.points, 2)
-            smp = F.grid_sample(value, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # (BVh, d, L, AP)
-            att = att.permute(0, 1, 3, 2, 4).reshape(b * v * hd, L, self.anchors * self.points)
-            out = torch.einsum("ndlp,nlp->nld", smp, att).view(b, v, hd, L, d).permute(0, 1, 3, 2, 4).reshape(b, v, L, c)
-            out = out * valid[..., None]
-            slots.scatter_add_(1, order.reshape(b, v * L)[..., None].expand(-1, -1, c), out.reshape(b, v * L, c))
+            args = (value, uv, off, att, order, valid)
+            # the per-view samples (B*V*heads, d, L, A*P) are the largest tensor of the layer: in training they
+            # are recomputed in the backward pass instead of kept (activation checkpointing of this block)
+            out = checkpoint(self._sample, *args, use_reentrant=False) if recompute else self._sample(*args)
+            slots = slots.scatter_add(1, order.reshape(b, v * order.shape[-1])[..., None].expand(-1, -1, c),
+                                      out.reshape(b, -1, c))
         slots = slots / count.clamp(min=1)[..., None]
         upd = self.dropout(self.output_proj(slots)) * (count > 0)[..., None]
         return query + upd
+
+    def _sample(self, value, uv, off, att, order, valid):
+        """The deformable samples of the queries `order` (B, V, L) in their views, weighted and summed over
+        the points: (B, V, L, C), zero where not `valid`."""
+        b, v, L = order.shape
+        hd, ap = self.heads, self.anchors * self.points
+        d = value.shape[1]
+        ref = torch.gather(uv, 2, order[..., None, None].expand(-1, -1, -1, self.anchors, 2))        # (B, V, L, A, 2)
+        idx = order.reshape(b, v * L)
+        o = torch.gather(off.flatten(2), 1, idx[..., None].expand(-1, -1, off[0, 0].numel()))
+        o = o.view(b, v, L, hd, self.anchors, self.points, 2)
+        w = torch.gather(att.flatten(2), 1, idx[..., None].expand(-1, -1, hd * ap)).view(b, v, L, hd, ap)
+        loc = ref[:, :, :, None, :, None, :] + o                                     # (B, V, L, heads, A, P, 2)
+        grid = (2 * loc - 1).permute(0, 1, 3, 2, 4, 5, 6).reshape(b * v * hd, L, ap, 2)
+        smp = F.grid_sample(value, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # (BVh, d, L, AP)
+        w = w.permute(0, 1, 3, 2, 4).reshape(b * v * hd, 1, L, ap)
+        # a multiply and a sum over the points: einsum would run this as B*V*heads*L matrix products of (d, P) x (P, 1)
+        out = (smp * w).sum(-1).view(b, v, hd, d, L).permute(0, 1, 4, 2, 3).reshape(b, v, L, hd * d)
+        return out * valid[..., None]

@@ -1,6 +1,7 @@
 """Rendered HDF5 datasets as torch samples for the perception model."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import h5py
@@ -22,18 +23,30 @@ class PerceptionDataset(Dataset):
     """Every viewpoint of every complete `<scan>.h5` in a folder (or a list of files)."""
 
     def __init__(self, path: str | Path | list, model_cfg, limit: int | None = None):
+        self.depth = bool(getattr(model_cfg, "depth_input", False))
         files = sorted(Path(path).glob("*.h5")) if not isinstance(path, list) else [Path(p) for p in path]
         if not files:
             raise DatasetError(f"{path}: no .h5 dataset files (render them with scripts/render_dataset.py)")
         self.keys = occupancy_keys(model_cfg)
         self.items = []
+        stride = int(getattr(model_cfg, "heading_stride", 1))
+        self.views = None
         for f in files:
             with h5py.File(f, "r") as h:
                 if not h.attrs.get("complete", False):
                     raise DatasetError(f"{f}: incomplete (no completion mark): rerun scripts/render_dataset.py")
+                if stride > 1:
+                    rig = json.loads(h.attrs["config"])["rig"]
+                    n_h, n_e = int(rig["headings"]), len(rig["elevations"])
+                    if n_h % stride:
+                        raise DatasetError(f"{f}: model.heading_stride {stride} does not divide the rig's {n_h} headings")
+                    views = [e * n_h + k for e in range(n_e) for k in range(0, n_h, stride)]
+                    if self.views is not None and views != self.views:
+                        raise DatasetError(f"{f}: its rig differs from the other files' ({rig})")
+                    self.views = views
                 vids = list(h.keys())
                 g = h[vids[0]]
-                for k in ("rgb", "intrinsic_cv", "extrinsic_cv", "boxes", "box_classes", "layout"):
+                for k in ("rgb", "intrinsic_cv", "extrinsic_cv", "boxes", "box_classes", "layout") + (("depth",) if self.depth else ()):
                     if k not in g:
                         raise DatasetError(f"{f}: viewpoint {vids[0]} lacks {k!r}: render it again with scripts/render_dataset.py")
                 for k in self.keys:
@@ -59,10 +72,12 @@ class PerceptionDataset(Dataset):
         g = self._file(f)[vid]
         cls = g["box_classes"][()].astype(np.int64) - OBJECT_CLASSES[0]
         layout = g["layout"][()].astype(np.float32)
-        return {
-            "rgb": torch.from_numpy(g["rgb"][()]),
-            "intrinsic_cv": torch.from_numpy(g["intrinsic_cv"][()].astype(np.float32)),
-            "extrinsic_cv": torch.from_numpy(g["extrinsic_cv"][()].astype(np.float32)),
+        sel = slice(None) if self.views is None else self.views
+        extra = {"depth": torch.from_numpy(g["depth"][()][sel].astype(np.float32))} if self.depth else {}
+        return {**extra,
+            "rgb": torch.from_numpy(np.ascontiguousarray(g["rgb"][()][sel])),
+            "intrinsic_cv": torch.from_numpy(g["intrinsic_cv"][()][sel].astype(np.float32)),
+            "extrinsic_cv": torch.from_numpy(g["extrinsic_cv"][()][sel].astype(np.float32)),
             "position": torch.from_numpy(np.asarray(g.attrs["position"], np.float32)),
             "occupancy": [torch.from_numpy(g[f"occupancy/{k}"][()].astype(np.int64)) for k in self.keys],
             "boxes": torch.from_numpy(g["boxes"][()].astype(np.float32)),
@@ -74,7 +89,8 @@ class PerceptionDataset(Dataset):
 
 
 def collate(items: list[dict]) -> dict:
-    return {
+    extra = {"depth": torch.stack([x["depth"] for x in items])} if "depth" in items[0] else {}
+    return {**extra,
         "rgb": torch.stack([x["rgb"] for x in items]),
         "intrinsic_cv": torch.stack([x["intrinsic_cv"] for x in items]),
         "extrinsic_cv": torch.stack([x["extrinsic_cv"] for x in items]),
@@ -85,3 +101,34 @@ def collate(items: list[dict]) -> dict:
         "layout_valid": torch.tensor([x["layout_valid"] for x in items]),
         "ids": [x["id"] for x in items],
     }
+
+
+def to_device(batch: dict, device, zero_images: bool = False) -> dict:
+    """A collated batch on `device` (non-blocking from pinned memory); zero_images replaces every view's
+    RGB (and depth) by zeros: the diagnostic that shows whether the model reads its images."""
+    nb = torch.device(device).type == "cuda"
+    mv = lambda t: t.to(device, non_blocking=nb)      # noqa: E731
+    out = {k: (mv(v) if torch.is_tensor(v) else v) for k, v in batch.items()}
+    out["occupancy"] = [mv(t) for t in batch["occupancy"]]
+    out["targets"] = [(mv(c), mv(b)) for c, b in batch["targets"]]
+    if zero_images:
+        out["rgb"] = torch.zeros_like(out["rgb"])
+        if "depth" in out:
+            out["depth"] = torch.zeros_like(out["depth"])
+    return out
+
+
+def label_counts(dataset: PerceptionDataset, level: int = -1, limit: int | None = 200) -> np.ndarray:
+    """Voxel counts per class (NUM_CLASSES,) of the occupancy labels at `level`, over (up to `limit`,
+    evenly spaced) samples of the dataset: the class-frequency weights' statistics."""
+    from ver_sim.categories import IGNORE, NUM_CLASSES
+
+    n = len(dataset)
+    idx = range(n) if not limit or n <= limit else np.linspace(0, n - 1, limit).astype(int)
+    key = dataset.keys[level]
+    counts = np.zeros(NUM_CLASSES, np.int64)
+    for i in idx:
+        f, vid = dataset.items[i]
+        lab = dataset._file(f)[vid][f"occupancy/{key}"][()]
+        counts += np.bincount(lab[lab != IGNORE].ravel(), minlength=NUM_CLASSES)[:NUM_CLASSES]
+    return counts

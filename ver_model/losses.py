@@ -1,6 +1,9 @@
-"""Losses: softmax focal for occupancy, sigmoid focal + L1 + GIoU for detection, L1 + GIoU for layout.
+"""Losses: softmax focal for occupancy (optionally class-weighted, optionally with MonoScene's
+scene-class affinity terms), sigmoid focal + L1 + GIoU for detection, L1 + GIoU for layout.
 
-The task weights [2.0, 0.25, 0.25] (occupancy, detection, layout) are the paper's (§3.1).
+The task weights [2.0, 0.25, 0.25] (occupancy, detection, layout) are the paper's (§3.1); they are
+applied once, in VERPerception.loss (the detection terms inside are weighted 1 unless the released
+code's weights are asked for).
 """
 from __future__ import annotations
 
@@ -13,16 +16,44 @@ from ver_sim.geometry import box3d_iou_pairs
 from .matcher import box_params, hungarian_match
 
 
-def softmax_focal(logits: torch.Tensor, target: torch.Tensor, gamma: float = 2.0) -> torch.Tensor:
-    """logits (B, K, ...), target (B, ...) long with IGNORE -> mean focal loss over the valid voxels."""
+def softmax_focal(logits: torch.Tensor, target: torch.Tensor, gamma: float = 2.0,
+                  class_weights: torch.Tensor | None = None) -> torch.Tensor:
+    """logits (B, K, ...), target (B, ...) long with IGNORE -> focal loss over the valid voxels: the mean,
+    or with class_weights (K,) the weighted mean (each voxel weighted by its target class's weight)."""
     valid = target != IGNORE
     if not valid.any():
         return logits.sum() * 0
-    logp = F.log_softmax(logits, 1)
+    logp = F.log_softmax(logits.float(), 1)
     t = torch.where(valid, target, torch.zeros_like(target))
     lp = logp.gather(1, t[:, None])[:, 0]
     loss = -((1 - lp.exp()) ** gamma) * lp
-    return loss[valid].mean()
+    if class_weights is None:
+        return loss[valid].mean()
+    w = class_weights[t] * valid
+    return (loss * w).sum() / w.sum().clamp(min=1e-6)
+
+
+def scal_losses(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """MonoScene's scene-class affinity: geo_scal (precision, recall and specificity of "occupied" as
+    BCE towards 1) + sem_scal (the same per class present). logits (B, K, ...), target (B, ...)."""
+    valid = target != IGNORE
+    p = F.softmax(logits.float(), 1)
+    t = torch.where(valid, target, torch.zeros_like(target))
+    v = valid.float()
+
+    def prs(prob, gt):
+        inter = (prob * gt * v).sum()
+        prec = inter / (prob * v).sum().clamp(min=1e-6)
+        rec = inter / (gt * v).sum().clamp(min=1e-6)
+        spec = ((1 - prob) * (1 - gt) * v).sum() / ((1 - gt) * v).sum().clamp(min=1e-6)
+        one = torch.ones_like(prec)
+        return sum(F.binary_cross_entropy(x.clamp(1e-6, 1 - 1e-6), one) for x in (prec, rec, spec))
+
+    occ = (t != 0).float()
+    geo = prs(1 - p[:, 0], occ)
+    present = [k for k in torch.unique(t[valid]).tolist() if k != 0]
+    sem = sum(prs(p[:, k], (t == k).float()) for k in present) / max(len(present), 1)
+    return geo + sem
 
 
 def sigmoid_focal(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0) -> torch.Tensor:
@@ -35,16 +66,36 @@ def sigmoid_focal(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.2
     return (a_t * loss).sum()
 
 
-def occupancy_loss(logits_per_level, targets_per_level, gamma: float, level_weights: str = "equal"):
+def occupancy_loss(logits_per_level, targets_per_level, gamma: float, level_weights: str = "equal",
+                   class_weights: torch.Tensor | None = None, scal: bool = False):
+    """The focal loss (and, with `scal`, MonoScene's affinity terms) at each level, averaged with
+    `level_weights` (equal, or SurroundOcc's 0.5^(M-i) from coarse to fine)."""
     n = len(logits_per_level)
     w = [1.0] * n if level_weights == "equal" else [0.5 ** (n - 1 - i) for i in range(n)]
-    total = sum(wi * softmax_focal(l, t, gamma) for wi, l, t in zip(w, logits_per_level, targets_per_level))
+    total = 0
+    for wi, l, t in zip(w, logits_per_level, targets_per_level):
+        term = softmax_focal(l, t, gamma, class_weights)
+        if scal:
+            term = term + scal_losses(l, t)
+        total = total + wi * term
     return total / sum(w)
 
 
-def detection_loss(logits, boxes, targets, cfg):
-    """logits (B, Q, 11), boxes (B, Q, 7); targets list of (classes, boxes). Returns (loss, parts)."""
-    match = hungarian_match(logits, boxes, targets, cost_class=2.0, cost_l1=0.25, alpha=cfg.focal_alpha, gamma=cfg.focal_gamma)
+def class_frequency_weights(counts) -> torch.Tensor:
+    """MonoScene / SurroundOcc: w_k = 1 / log(count_k + 0.001), normalised to mean 1 over the classes
+    seen; classes never seen get weight 1. counts (K,) voxel counts of the training labels."""
+    c = torch.as_tensor(counts, dtype=torch.float64)
+    w = torch.where(c > 0, 1.0 / torch.log(c + 0.001), torch.ones_like(c))
+    seen = c > 1                                           # log(1.001) ~ 0: too few voxels to weigh
+    w = torch.where(seen, w, torch.ones_like(w))
+    return (w / w[seen].mean()).where(seen, torch.ones_like(w)).float()
+
+
+def detection_loss(logits, boxes, targets, cfg, weights=(1.0, 1.0, 1.0)):
+    """logits (B, Q, 11), boxes (B, Q, 7); targets list of (classes, boxes); weights of the focal class,
+    L1 and GIoU terms. Matching costs: cfg.match_cls, match_l1, match_giou. Returns (loss, parts)."""
+    match = hungarian_match(logits, boxes, targets, cost_class=cfg.match_cls, cost_l1=cfg.match_l1,
+                            cost_giou=cfg.match_giou, alpha=cfg.focal_alpha, gamma=cfg.focal_gamma)
     onehot = torch.zeros_like(logits)
     pb, tb = [], []
     for b, ((i, j), (tcls, tbox)) in enumerate(zip(match, targets)):
@@ -52,14 +103,14 @@ def detection_loss(logits, boxes, targets, cfg):
         pb.append(boxes[b, i])
         tb.append(tbox[j])
     n = max(1, sum(len(t[0]) for t in targets))
-    l_cls = sigmoid_focal(logits, onehot, cfg.focal_alpha, cfg.focal_gamma) / n
+    l_cls = sigmoid_focal(logits.float(), onehot.float(), cfg.focal_alpha, cfg.focal_gamma) / n
     pb, tb = torch.cat(pb), torch.cat(tb)
     if len(pb):
         l_l1 = F.l1_loss(box_params(pb), box_params(tb), reduction="sum") / n
         l_giou = (1 - box3d_iou_pairs(pb, tb, generalized=True)).sum() / n
     else:
         l_l1 = l_giou = boxes.sum() * 0
-    loss = cfg.det_cls * l_cls + cfg.det_l1 * l_l1 + cfg.det_giou * l_giou
+    loss = weights[0] * l_cls + weights[1] * l_l1 + weights[2] * l_giou
     return loss, {"det_cls": float(l_cls.detach()), "det_l1": float(l_l1.detach()), "det_giou": float(l_giou.detach())}
 
 

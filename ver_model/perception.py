@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ver_sim.categories import OBJECT_CLASSES
+from ver_sim.categories import NUM_CLASSES, OBJECT_CLASSES
 
 from .backbone import build_backbone
 from .cva import volume_frame_extrinsics
@@ -26,44 +26,79 @@ class VERPerception(nn.Module):
         self.encoder = VEREncoder(m)
         self.shapes = level_shapes(m)
         self.occ = OccupancyHead(m.dim, len(self.shapes))
+        # one detection head and one layout head, shared by the levels they are supervised at
         self.det = QueryHead(m.dim, m.det_queries, N_DET_CLASSES, m.decoder_layers, m.heads, m.ffn_dim, m.lo, m.hi, m.dropout)
         self.layout = QueryHead(m.dim, 1, 0, m.decoder_layers, m.heads, m.ffn_dim, m.lo, m.hi, m.dropout, prior_size=4.0)
+        self.register_buffer("class_weights", torch.ones(NUM_CLASSES))   # set from the training labels (LossConfig.class_weights)
 
-    def encode(self, rgb, intrinsic, extrinsic, position, max_level: int | None = None):
+    @property
+    def box_levels(self) -> list[int]:
+        """The levels detection and layout are supervised at; the last one is the one evaluated."""
+        n = len(self.shapes)
+        if self.cfg.model.det_all_levels:
+            return list(range(n))
+        lvl = self.cfg.model.det_level
+        if not -n <= lvl < n:
+            raise ValueError(f"model.det_level {lvl} is outside the {n} levels")
+        return [lvl % n]
+
+    def encode(self, rgb, intrinsic, extrinsic, position, max_level: int | None = None, depth=None):
         """rgb (B, V, H, W, 3) uint8, intrinsic (B, V, 3, 3), extrinsic (B, V, 3, 4) world -> camera,
-        position (B, 3) -> [F3d(0..M)] each (B, C, Z, Y, X) in the volume frame of the viewpoint."""
+        position (B, 3), depth (B, V, H, W) metres (with model.depth_input) -> [F3d(0..M)] each
+        (B, C, Z, Y, X) in the volume frame of the viewpoint."""
         b, v, h, w, _ = rgb.shape
-        feats = self.backbone(rgb.reshape(b * v, h, w, 3).permute(0, 3, 1, 2))
+        img = rgb.reshape(b * v, h, w, 3).permute(0, 3, 1, 2)
+        if self.cfg.model.depth_input:
+            if depth is None:
+                raise ValueError("model.depth_input: this model reads the depth of every view too (batch['depth'])")
+            img = torch.cat([img.float(), depth.reshape(b * v, 1, h, w).float()], 1)
+        feats = self.backbone(img)
         feats = feats.view(b, v, *feats.shape[1:])
         return self.encoder(feats, intrinsic, volume_frame_extrinsics(extrinsic, position), (h, w), max_level)
 
     def forward(self, batch: dict) -> dict:
-        vols = self.encode(batch["rgb"], batch["intrinsic_cv"], batch["extrinsic_cv"], batch["position"])
-        out = {"volumes": vols, "occupancy": self.occ(vols)}
-        mem_level = min(1, len(vols) - 1)
-        mem = vols[mem_level].flatten(2).transpose(1, 2)
-        pos = self.encoder.pos(getattr(self.encoder, f"ref{mem_level}"))
-        out["det_logits"], out["det_boxes"] = self.det(mem, pos)
-        _, lay = self.layout(mem, pos)
-        out["layout"] = lay[:, 0]
+        vols = self.encode(batch["rgb"], batch["intrinsic_cv"], batch["extrinsic_cv"], batch["position"],
+                           depth=batch.get("depth"))
+        out = {"volumes": vols, "occupancy": self.occ(vols), "det_logits_levels": [], "det_boxes_levels": [],
+               "layout_levels": []}
+        for lvl in self.box_levels:
+            mem = vols[lvl].flatten(2).transpose(1, 2)
+            pos = self.encoder.pos(getattr(self.encoder, f"ref{lvl}"))
+            logits, boxes = self.det(mem, pos)
+            _, lay = self.layout(mem, pos)
+            out["det_logits_levels"].append(logits)
+            out["det_boxes_levels"].append(boxes)
+            out["layout_levels"].append(lay[:, 0])
+        out["det_logits"], out["det_boxes"], out["layout"] = (out["det_logits_levels"][-1], out["det_boxes_levels"][-1],
+                                                              out["layout_levels"][-1])
         return out
 
     def loss(self, out: dict, batch: dict) -> tuple[torch.Tensor, dict]:
+        """The multi-task loss: task weights applied once (LossConfig.effective); detection and layout
+        averaged over the levels they are supervised at."""
         lc = self.cfg.loss
-        w_occ, w_det, w_lay = lc.task_weights
+        (w_occ, w_det, w_lay), det_w = lc.effective()
         parts, total = {}, out["det_boxes"].sum() * 0
         if "occupancy" in lc.tasks:
             levels = range(len(self.shapes)) if self.cfg.model.supervise_all_levels else [len(self.shapes) - 1]
+            cw = self.class_weights if lc.class_weights == "frequency" else None
             l_occ = occupancy_loss([out["occupancy"][i] for i in levels], [batch["occupancy"][i] for i in levels],
-                                   lc.focal_gamma, lc.level_weights)
+                                   lc.focal_gamma, lc.level_weights, cw, lc.scal)
             total = total + w_occ * l_occ
             parts["occupancy"] = float(l_occ.detach())
+        n = len(out["det_boxes_levels"])
         if "detection" in lc.tasks:
-            l_det, p = detection_loss(out["det_logits"], out["det_boxes"], batch["targets"], lc)
+            l_det = 0
+            for logits, boxes in zip(out["det_logits_levels"], out["det_boxes_levels"]):
+                l, p = detection_loss(logits, boxes, batch["targets"], lc, det_w)
+                l_det = l_det + l / n
             total = total + w_det * l_det
             parts.update(p, detection=float(l_det.detach()))
         if "layout" in lc.tasks:
-            l_lay, p = layout_loss(out["layout"], batch["layout"], batch["layout_valid"], lc)
+            l_lay = 0
+            for lay in out["layout_levels"]:
+                l, p = layout_loss(lay, batch["layout"], batch["layout_valid"], lc)
+                l_lay = l_lay + l / n
             total = total + w_lay * l_lay
             parts.update(p, layout=float(l_lay.detach()))
         parts["total"] = float(total.detach())

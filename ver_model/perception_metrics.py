@@ -101,3 +101,14 @@ class LayoutMetric:
 
     def compute(self) -> dict:
         return {"layout_iou": 100 * float(np.mean(self.ious)) if self.ious else 0.0, "n": len(self.ious)}
+
+
+def viewpoint_variance_share(features: np.ndarray) -> float:
+    """features (N viewpoints, C, ...): the share of the features' variance that differs between
+    viewpoints, sum over (channel, cell) of the variance over viewpoints / the variance of each channel
+    around its mean over all viewpoints and cells. 0: the same volume everywhere (a per-cell constant,
+    e.g. a learned query that ignores the images); 1: no per-cell constant at all."""
+    f = np.asarray(features, np.float64).reshape(len(features), features.shape[1], -1)      # (N, C, cells)
+    within = f.var(0).sum()
+    total = ((f - f.mean((0, 2), keepdims=True)) ** 2).mean(0).sum()
+    return float(within / total) if total > 0 else 0.0

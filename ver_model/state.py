@@ -23,7 +23,8 @@ class MLT(nn.Module):
     def __init__(self, dim: int, layers: int, heads: int, ffn: int, dropout: float = 0.1):
         super().__init__()
         layer = nn.TransformerEncoderLayer(dim, heads, ffn, dropout, batch_first=True, norm_first=True)
-        self.encoder = nn.TransformerEncoder(layer, layers)
+        layer.self_attn.dropout = 0.0    # dropout on the residual paths only: attention-probability dropout
+        self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)   # takes SDPA's slow math path (bench_nav)
         self.token_type = nn.Embedding(2, dim)           # text vs. volume tokens
 
     def forward(self, text, text_mask, tokens, token_mask=None, return_text: bool = False):

@@ -19,7 +19,8 @@ the shortest path over the graph the agent has observed, as DUET executes it; th
 count every edge. An action the agent may not take raises `InvalidAction`. `action_space.sample()`
 with no mask returns STOP, the one action legal in every state (gymnasium's check_env samples before a
 reset); sample a legal move with `action_space.sample(mask=obs["action_mask"])`.
-Episodes end at STOP (terminated) or after `max_steps` actions (truncated; 15 as DUET).
+Episodes end at STOP (terminated) or after `max_steps` actions (truncated; 15 as DUET); a step after
+the end is an error (reset first), and so is an action that is not an integer.
 Reward: the decrease of the shortest-path distance to the goal (metres).
 """
 from __future__ import annotations
@@ -93,6 +94,7 @@ class VLNEnv(gym.Env):
             self._features = FeatureCache(features)
         self._next = 0
         self.ep: Episode | None = None
+        self.ended = False
         self._build_spaces()
 
     def _train_vocab(self, missing: Path) -> Vocab:
@@ -200,6 +202,7 @@ class VLNEnv(gym.Env):
         self.cur = self.ep.start
         self.heading = float(self.ep.heading)
         self.steps = 0
+        self.ended = False
         self.nodes: list[str] = []
         self.node_index: dict[str, int] = {}
         self.visited: set[str] = set()
@@ -233,9 +236,18 @@ class VLNEnv(gym.Env):
     def step(self, action):
         if self.ep is None:
             raise RuntimeError("call reset() before step()")
-        a = int(action)
+        if self.ended:
+            raise RuntimeError(f"episode {self.ep.instr_id} has ended (STOP or the step limit): call reset()")
+        try:
+            a = int(action)
+            exact = float(action) == a
+        except (TypeError, ValueError):
+            exact = False
+        if not exact or isinstance(action, bool):
+            raise InvalidAction(f"action {action!r} is not an integer: 0 (STOP) or 1..{len(self.nodes)} (see obs['action_mask'])")
         d_before = self.g.distance(self.cur, self.ep.goal)
         if a == 0:
+            self.ended = True
             return self._obs(), 0.0, True, False, self._info(final=True)
         if not 1 <= a <= len(self.nodes) or self.nodes[a - 1] == self.cur:
             what = "the current viewpoint" if 1 <= a <= len(self.nodes) else f"no observed node (there are {len(self.nodes)})"
@@ -251,6 +263,7 @@ class VLNEnv(gym.Env):
         self.steps += 1
         reward = float(d_before - self.g.distance(self.cur, self.ep.goal))
         truncated = self.steps >= self.max_steps
+        self.ended = truncated
         return self._obs(), reward, False, truncated, self._info(final=truncated)
 
     # ---- observations -----------------------------------------------------------------
@@ -283,7 +296,7 @@ class VLNEnv(gym.Env):
                         "extrinsic_cv": v["extrinsic_cv"].astype(np.float32),
                         "cam2world_gl": v["cam2world_gl"].astype(np.float32)})
         elif self.obs_mode == "features":
-            obs["features"] = self._features.get(self.ep.scan, cur)
+            obs["features"] = self._features.get(self.ep.scan, cur).copy()     # the cache keeps its own
         if self.dataset == "reverie":
             obs["objects"] = self._objects(cur, pos)
         return obs

@@ -20,7 +20,7 @@ k + 1. Keys:
   node_pos (B, V, 3) world, node_visited (B, V) bool, node_mask (B, V) bool
   tokens (B, L) int64 (0 = padding), instruction: list of B strings
   teacher (B,) int64: the expert's node slot (see `teacher_node`); -1 for an idle slot
-  features (B, C, Z, Y, X) float32 (obs_mode 'features'); rgb, intrinsic_cv, extrinsic_cv (obs_mode 'rgbd')
+  features (B, C, Z, Y, X) float32 (obs_mode 'features'); rgb, depth, intrinsic_cv, extrinsic_cv (obs_mode 'rgbd')
   obj_id (B, K) int64 (-1 = padding), obj_box (B, K, 7), obj_mask (B, K) bool (REVERIE)
   obj_target (B,) int64: the slot of the episode's target object among the visible ones, -1 if not visible
 """
@@ -138,7 +138,7 @@ class VectorVLNEnv:
         if feats:
             out["features"] = np.zeros((B, *obs0["features"].shape), np.float32)
         if "rgb" in obs0:
-            for k in ("rgb", "intrinsic_cv", "extrinsic_cv"):
+            for k in ("rgb", "depth", "intrinsic_cv", "extrinsic_cv"):
                 out[k] = np.zeros((B, *obs0[k].shape), obs0[k].dtype)
         objects = "objects" in obs0
         if objects:
@@ -167,7 +167,7 @@ class VectorVLNEnv:
             if feats:
                 out["features"][i] = o["features"]
             if "rgb" in out:
-                for key in ("rgb", "intrinsic_cv", "extrinsic_cv"):
+                for key in ("rgb", "depth", "intrinsic_cv", "extrinsic_cv"):
                     out[key][i] = o[key]
             if objects:
                 ob = o["objects"]

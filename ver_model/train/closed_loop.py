@@ -32,6 +32,7 @@ class ClosedLoopVER:
     def __init__(self, agent, venv, trace: bool = False, amp: bool = False):
         self.agent, self.venv, self.amp = agent.eval(), venv, amp
         self.traces: dict[str, list[dict]] | None = {} if trace else None
+        self.decisions = 0                     # agent steps of running episodes (the throughput benchmark's unit)
 
     @torch.no_grad()
     def run(self, limit: int | None = None, desc: str = "episodes") -> list[dict]:
@@ -64,6 +65,7 @@ class ClosedLoopVER:
                 heat = lg.flatten(1).softmax(-1).view_as(lg).mean(1).cpu().numpy()
             p_np = p.cpu().numpy() if self.traces is not None else None
             actions = np.zeros(B, np.int64)
+            self.decisions += int(venv.active.sum())
             for i in np.flatnonzero(venv.active):
                 env = venv.envs[i]
                 cur = env.cur

@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import math
 import time
-from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -32,7 +31,8 @@ from tqdm import tqdm
 from ..state import centernet_focal, gaussian_heatmap
 from . import checkpoint
 from .curves import loss_curve_png
-from .perception import init_distributed, ranks_in_sync
+from .device import autocast, init_distributed, resolve_device  # noqa: F401 (re-exported for the scripts)
+from .perception import ranks_in_sync
 
 
 @dataclass
@@ -42,32 +42,6 @@ class LossConfig:
     global_weight: float = 1.0         # the CE of p_g (paper: §3.5)
     stop_at_goal: bool = True          # sampled rollouts end at the goal (DUET)
     mlm_ratio: float = 0.15
-
-
-def resolve_device(name: str = "auto") -> torch.device:
-    """--device auto|cpu|cuda[:i]: auto takes CUDA where there is one (LOCAL_RANK's GPU under torchrun)."""
-    import os
-
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise SystemExit("--device cuda: this torch build sees no CUDA device (use --device cpu or auto)")
-        if name == "cuda" and "LOCAL_RANK" in os.environ:
-            name = f"cuda:{int(os.environ['LOCAL_RANK'])}"
-        dev = torch.device(name)
-        torch.cuda.set_device(dev)
-        return dev
-    if name != "cpu":
-        raise SystemExit(f"--device must be auto, cpu or cuda[:i], got {name!r}")
-    return torch.device("cpu")
-
-
-def autocast(device: torch.device, amp: bool):
-    """bf16 autocast on CUDA when `amp`; nothing on the CPU."""
-    if amp and device.type == "cuda":
-        return torch.autocast("cuda", dtype=torch.bfloat16)
-    return nullcontext()
 
 
 class Stats:

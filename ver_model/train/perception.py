@@ -7,7 +7,7 @@ torchrun sets WORLD_SIZE (gloo on CPU, nccl on GPU).
 from __future__ import annotations
 
 import json
-import os
+import math
 import time
 from pathlib import Path
 
@@ -16,31 +16,31 @@ import torch
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
-from ..data import PerceptionDataset, collate
+from ..data import PerceptionDataset, collate, label_counts, to_device
+from ..losses import class_frequency_weights
 from ..perception import VERPerception
 from ..perception_metrics import DetectionMetric, LayoutMetric, OccupancyMetric
 from . import checkpoint
 from .curves import loss_curve_png
+from .device import autocast, init_distributed, resolve_device  # noqa: F401 (init_distributed: re-exported)
 
 
-def init_distributed(backend: str | None = None) -> tuple[int, int]:
-    """(rank, world size) under torchrun, initialising the process group once (default backend: nccl
-    with CUDA, else gloo); (0, 1) without it."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world > 1 and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group(backend or ("nccl" if torch.cuda.is_available() else "gloo"))
-    rank = torch.distributed.get_rank() if world > 1 else 0
-    return rank, world
-
-
-def train(cfg, data: str | Path, out: str | Path, resume: bool = True, log=print) -> dict:
-    rank, world = init_distributed()
+def train(cfg, data: str | Path, out: str | Path, resume: bool = True, device: str = "auto", log=print) -> dict:
+    """Train on the rendered dataset `data`; `device` auto|cpu|cuda[:i] (under torchrun each rank takes
+    the GPU of its LOCAL_RANK and nccl; gloo on the CPU)."""
+    dev = resolve_device(device)
+    rank, world = init_distributed("nccl" if dev.type == "cuda" else "gloo")
     out = Path(out)
     tc = cfg.train
     torch.manual_seed(tc.seed)
     np.random.seed(tc.seed)
     dataset = PerceptionDataset(data, cfg.model)
     model = VERPerception(cfg)
+    if cfg.loss.class_weights == "frequency":
+        model.class_weights.copy_(class_frequency_weights(label_counts(dataset)))
+    elif cfg.loss.class_weights != "none":
+        raise ValueError(f"loss.class_weights must be none or frequency, got {cfg.loss.class_weights!r}")
+    model.to(dev)
     opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     step = 0
     ck_path = out / "checkpoint.pt"
@@ -53,15 +53,18 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, log=print
             log(f"[train] resumed from {ck_path} at step {step}")
     net = model
     if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None,
+                                                        find_unused_parameters=True)
     sampler = DistributedSampler(dataset, world, rank, shuffle=True, seed=tc.seed) if world > 1 else None
     g = torch.Generator().manual_seed(tc.seed + step)
     loader = DataLoader(dataset, batch_size=tc.batch_size, shuffle=sampler is None, sampler=sampler, collate_fn=collate,
-                        num_workers=tc.workers, generator=g, drop_last=len(dataset) >= tc.batch_size)
+                        num_workers=tc.workers, generator=g, drop_last=len(dataset) >= tc.batch_size,
+                        pin_memory=dev.type == "cuda", persistent_workers=tc.workers > 0)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         log(f"[train] config {cfg.name}:\n{cfg.dumps()}")
-        log(f"[train] {len(dataset)} samples, {sum(p.numel() for p in model.parameters()):,} parameters, world size {world}")
+        log(f"[train] {len(dataset)} samples, {sum(p.numel() for p in model.parameters()):,} parameters, "
+            f"world size {world}, device {dev}")
     log_f = open(out / "log.jsonl", "a") if rank == 0 else None
     t_start = time.time()
     bar = tqdm(total=tc.steps, initial=step, desc="train", unit="step", disable=rank != 0)
@@ -73,8 +76,12 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, log=print
             sampler.set_epoch(epoch)
         for batch in loader:
             t0 = time.time()
-            outp = net(batch)
-            loss, parts = model.loss(outp, batch)
+            for grp in opt.param_groups:
+                grp["lr"] = lr_at(step, tc)
+            batch = to_device(batch, dev)
+            with autocast(dev, tc.amp):
+                outp = net(batch)
+                loss, parts = model.loss(outp, batch)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if tc.grad_clip:
@@ -82,7 +89,8 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, log=print
             opt.step()
             step += 1
             rate = len(batch["ids"]) * world / max(time.time() - t0, 1e-6)
-            last = {"step": step, **parts, "samples_per_s": rate, "time_s": time.time() - t_start}
+            last = {"step": step, **parts, "lr": opt.param_groups[0]["lr"], "samples_per_s": rate,
+                    "time_s": time.time() - t_start}
             if world > 1 and tc.check_sync:
                 last["ranks_in_sync"] = ranks_in_sync(model)
             if rank == 0:
@@ -112,6 +120,18 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, log=print
     return {"step": step, **last}
 
 
+def lr_at(step: int, tc) -> float:
+    """Linear warm-up over `warmup` steps, then constant or cosine down to min_lr_ratio x lr at `steps`."""
+    if tc.warmup and step < tc.warmup:
+        return tc.lr * (step + 1) / tc.warmup
+    if tc.schedule == "cosine":
+        f = min(1.0, (step - tc.warmup) / max(1, tc.steps - tc.warmup))
+        return tc.lr * (tc.min_lr_ratio + (1 - tc.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * f)))
+    if tc.schedule != "constant":
+        raise ValueError(f"train.schedule must be constant or cosine, got {tc.schedule!r}")
+    return tc.lr
+
+
 def ranks_in_sync(model) -> bool:
     """True when every rank holds the same weights (exactly): all-gathers one flat copy per rank."""
     flat = torch.cat([p.detach().reshape(-1) for p in model.parameters()])
@@ -121,35 +141,49 @@ def ranks_in_sync(model) -> bool:
 
 
 def decode_detections(logits: torch.Tensor, boxes: torch.Tensor, score_threshold: float = 0.05):
-    """(Q, K) logits, (Q, 7) boxes -> boxes, classes (0..K-1), scores above the threshold."""
-    p = logits.sigmoid()
+    """(Q, K) logits, (Q, 7) boxes -> boxes, classes (0..K-1), scores above the threshold (numpy)."""
+    p = logits.float().sigmoid()
     s, c = p.max(-1)
     keep = s >= score_threshold
-    return boxes[keep].numpy(), c[keep].numpy(), s[keep].numpy()
+    return boxes[keep].float().cpu().numpy(), c[keep].cpu().numpy(), s[keep].cpu().numpy()
+
+
+DET_THRESHOLDS = (0.25, 0.5)
 
 
 @torch.no_grad()
-def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None = None) -> dict:
+def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None = None, device=None,
+             zero_images: bool = False, amp: bool = False) -> dict:
+    """IoU / mIoU (and per class) at every level, mAP and mAR at IoU 0.25 and 0.5, layout 3D IoU.
+    zero_images: every view's RGB (and depth) set to zero (does the model read its images?)."""
     model.eval()
+    dev = next(model.parameters()).device if device is None else torch.device(device)
     n_levels = len(model.shapes)
     occ = [OccupancyMetric() for _ in range(n_levels)]
-    det, lay = DetectionMetric(0.5), LayoutMetric()
+    det = {t: DetectionMetric(t) for t in DET_THRESHOLDS}
+    lay = LayoutMetric()
     n = len(dataset) if limit is None else min(limit, len(dataset))
-    for i in tqdm(range(n), desc="evaluate", unit="vp"):
-        b = collate([dataset[i]])
-        out = model(b)
+    for i in tqdm(range(n), desc="evaluate (images zeroed)" if zero_images else "evaluate", unit="vp"):
+        b = to_device(collate([dataset[i]]), dev, zero_images)
+        with autocast(dev, amp):
+            out = model(b)
         for lvl in range(n_levels):
-            occ[lvl].add(out["occupancy"][lvl][0].argmax(0).numpy(), b["occupancy"][lvl][0].numpy())
+            occ[lvl].add(out["occupancy"][lvl][0].argmax(0).cpu().numpy(), b["occupancy"][lvl][0].cpu().numpy())
         pb, pc, ps = decode_detections(out["det_logits"][0], out["det_boxes"][0])
         tcls, tbox = b["targets"][0]
-        det.add(b["ids"][0], pb, pc, ps, tbox.numpy(), tcls.numpy())
+        for m in det.values():
+            m.add(b["ids"][0], pb, pc, ps, tbox.cpu().numpy(), tcls.cpu().numpy())
         if bool(b["layout_valid"][0]):
-            lay.add(out["layout"][0].numpy(), b["layout"][0].numpy())
+            lay.add(out["layout"][0].float().cpu().numpy(), b["layout"][0].cpu().numpy())
     res = {"levels": {}}
     for lvl, m in enumerate(occ):
         z, y, x = model.shapes[lvl]
         res["levels"][f"{z}x{y}x{x}"] = m.compute()
-    res.update(det.compute())
+    for t, m in det.items():
+        r = m.compute()
+        res[f"map@{t}"], res[f"mar@{t}"], res[f"det_per_class@{t}"] = r["map"], r["mar"], r["per_class"]
+    res["map"], res["mar"] = res["map@0.5"], res["mar@0.5"]
     res.update(lay.compute())
     res["samples"] = n
+    res["zero_images"] = zero_images
     return res

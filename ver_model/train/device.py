@@ -1,0 +1,42 @@
+"""Devices for training and evaluation: `--device auto|cpu|cuda[:i]`, bf16 autocast on CUDA, and the
+process group under torchrun (nccl on GPUs with one GPU per rank from LOCAL_RANK, gloo on the CPU)."""
+from __future__ import annotations
+
+import os
+from contextlib import nullcontext
+
+import torch
+
+
+def resolve_device(name: str = "auto") -> torch.device:
+    """auto takes CUDA where there is one (LOCAL_RANK's GPU under torchrun), else the CPU."""
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise SystemExit("--device cuda: this torch build sees no CUDA device (use --device cpu or auto)")
+        if name == "cuda" and "LOCAL_RANK" in os.environ:
+            name = f"cuda:{int(os.environ['LOCAL_RANK'])}"
+        dev = torch.device(name)
+        torch.cuda.set_device(dev)
+        return dev
+    if name != "cpu":
+        raise SystemExit(f"--device must be auto, cpu or cuda[:i], got {name!r}")
+    return torch.device("cpu")
+
+
+def autocast(device: torch.device, amp: bool):
+    """bf16 autocast on CUDA when `amp`; nothing on the CPU."""
+    if amp and torch.device(device).type == "cuda":
+        return torch.autocast("cuda", dtype=torch.bfloat16)
+    return nullcontext()
+
+
+def init_distributed(backend: str | None = None) -> tuple[int, int]:
+    """(rank, world size) under torchrun, initialising the process group once (default backend: nccl
+    with CUDA, else gloo); (0, 1) without it."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group(backend or ("nccl" if torch.cuda.is_available() else "gloo"))
+    rank = torch.distributed.get_rank() if world > 1 else 0
+    return rank, world
