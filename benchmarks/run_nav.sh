@@ -1,34 +1,48 @@
 #!/usr/bin/env bash
-# The navigation experiment on procedural houses (issue 5 §3). VER features exported from the small
-# perception model (deconv); the nav benchmark has the perception benchmark's houses (seed 1) with 30
-# paths per train house. Three agents trained side by side (one torch thread each): the full model and
-# the two ablations of table_overalldesign; each gets PRE pretraining mini-batches (MLM, SAP, OG) and
-# STEPS DAgger mini-batches on R2R + REVERIE train. Then closed-loop evaluation on val_unseen.
-# Needs benchmarks/make_perception_data.sh and run_coarse2fine.sh first.
+# The navigation experiment of issue 10 (benchmarks/RESULTS.md). One heavy job at a time on this 2-core machine.
+#   1. the benchmark: 16 train, 6 val_unseen, 2 test procedural houses (seed 7), 34 R2R paths per train house
+#      (val_unseen: 17 per house = 306 instructions);
+#   2. the oracle VER (ground-truth occupancy, one-hot) of every viewpoint;
+#   3. the learned VER: FEATURES (default out/features10, exported by benchmarks/run_perception.sh);
+#   4. agents, each trained for at most MINUTES on r2r + reverie train (SAP and OG, the small preset):
+#      oracle VER; learned VER; learned VER without volume state; learned VER without episodic memory;
+#   5. closed-loop evaluation on val_unseen: R2R, REVERIE, R4R, with random, shortest-path and the
+#      features-zeroed rows.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
-PRE=${PRE:-300}
-STEPS=${STEPS:-120}
-BENCH=out/nbench
-CKPT=out/runs/small_deconv/checkpoint.pt
-[ -d $BENCH/R2R ] || $PY scripts/make_benchmark.py --out $BENCH --seed 1 --train-houses 8 --val-unseen-houses 2 --test-houses 1 --paths-per-house 30
-for split in train val_unseen; do
-  [ -d out/features/$split ] || $PY scripts/eval_perception.py --ckpt $CKPT --data out/pdata/$split --out out/features/$split --export-features
+MINUTES=${MINUTES:-60}
+STEPS=${STEPS:-1700}            # the cosine schedule's length; the time limit usually ends training first
+BENCH=${BENCH:-out/nav10}
+FEATURES=${FEATURES:-out/features10}
+RUNS=${RUNS:-out/runs10}
+[ -f $BENCH/splits.json ] || $PY scripts/make_benchmark.py --out $BENCH --seed 7 --train-houses 16 --val-unseen-houses 6 \
+    --test-houses 2 --paths-per-house 34
+mkdir -p $RUNS
+train() {  # name, features, extra flags
+  [ -f $RUNS/$1/checkpoint.pt ] || $PY scripts/train_nav.py --data $BENCH --dataset r2r reverie --features $2 \
+      --out $RUNS/$1 --pretrain-steps $STEPS --time-limit $MINUTES --steps 0 "${@:3}" > $RUNS/$1.log 2>&1
+}
+ev() {  # name, features, dataset, extra flags
+  $PY scripts/evaluate.py --data $BENCH --dataset $3 --split val_unseen --ckpt $RUNS/$1/checkpoint.pt \
+      --features $2 --out $RUNS/$1/eval_$3 "${@:4}"
+}
+for what in ${WHAT:-oracle full no_state no_memory}; do
+  case $what in
+    oracle) train nav_oracle oracle ;;
+    full) train nav_full $FEATURES/train ;;
+    no_state) train nav_no_state $FEATURES/train --no-volume-state ;;
+    no_memory) train nav_no_memory $FEATURES/train --no-episodic-memory ;;
+  esac
 done
-train() {  # name, extra flags
-  $PY scripts/train_nav.py --data $BENCH --dataset r2r reverie --features out/features/train --out out/runs/$1 \
-      --pretrain-steps $PRE --pretrain-lr 1e-3 --steps $STEPS --lr 3e-4 --batch 8 --threads 1 "${@:2}" > out/runs/$1.log 2>&1
-}
-mkdir -p out/runs
-train nav_full & train nav_no_state --no-volume-state & train nav_no_memory --no-episodic-memory & wait
-ev() {  # name, dataset, extra flags
-  $PY scripts/evaluate.py --data $BENCH --dataset $2 --split val_unseen --ckpt out/runs/$1/checkpoint.pt \
-      --features out/features/val_unseen --out out/runs/$1/eval_$2 "${@:3}"
-}
 for d in r2r reverie r4r; do
-  ev nav_full $d --agent ver random shortest
-  ev nav_full $d --agent ver --zero-visual
+  $PY scripts/evaluate.py --data $BENCH --dataset $d --split val_unseen --agent random shortest --out $RUNS/baselines_$d
+  [ -f $RUNS/nav_oracle/checkpoint.pt ] && ev nav_oracle oracle $d --agent ver --name ver_oracle
+  if [ -f $RUNS/nav_full/checkpoint.pt ]; then
+    ev nav_full $FEATURES/val_unseen $d --agent ver
+    ev nav_full $FEATURES/val_unseen $d --agent ver --zero-visual
+  fi
 done
-ev nav_no_state r2r --agent ver --name ver_no_volume_state
-ev nav_no_memory r2r --agent ver --name ver_no_episodic_memory
+[ -f $RUNS/nav_no_state/checkpoint.pt ] && ev nav_no_state $FEATURES/val_unseen r2r --agent ver --name ver_no_volume_state
+[ -f $RUNS/nav_no_memory/checkpoint.pt ] && ev nav_no_memory $FEATURES/val_unseen r2r --agent ver --name ver_no_episodic_memory
+echo "tables: $RUNS/*/eval_*/metrics.md, $RUNS/baselines_*/metrics.md"

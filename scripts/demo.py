@@ -7,8 +7,11 @@
    paths, occupancy slices;
 3. the train and val_unseen datasets rendered to HDF5 (36 views at 96x96, every label);
 4. the tiny perception model trained for a few minutes, evaluated on val_unseen, its VER exported;
-5. the navigation agent pretrained (MLM, SAP, OG) and finetuned with DAgger for a few minutes;
-6. closed-loop evaluation on val_unseen: the VER agent next to the random and shortest-path agents;
+5. the navigation agent trained for a few minutes (SAP and OG on R2R and REVERIE, batches of 16, the
+   recipe of benchmarks/RESULTS.md), once on the learned VER and once on the oracle VER (ground-truth
+   occupancy: the upper bound of perfect perception);
+6. closed-loop evaluation on val_unseen: both VER agents, the learned one with its features zeroed,
+   next to the random and shortest-path agents;
 7. a top-down PNG of a few episodes (reference green, agent red, graph) and a standalone HTML scene
    of the viewer with those episodes.
 Every step keeps its output; re-running reuses what is already done. These are minutes-long toy
@@ -52,8 +55,10 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--size", type=int, default=96, help="view width and height of the datasets (pixels)")
     ap.add_argument("--perception-steps", type=int, default=300)
-    ap.add_argument("--pretrain-steps", type=int, default=150)
-    ap.add_argument("--dagger-steps", type=int, default=60)
+    ap.add_argument("--nav-minutes", type=float, default=4.0, help="training time of each navigation agent")
+    ap.add_argument("--pretrain-steps", type=int, default=400, help="at most this many SAP/OG mini-batches")
+    ap.add_argument("--dagger-steps", type=int, default=0)
+    ap.add_argument("--device", default="auto")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -104,17 +109,33 @@ def main(argv=None) -> None:
             eval_perception.main(["--ckpt", str(ck), "--data", str(out / "dataset" / split),
                                   "--out", str(out / "features" / split), "--export-features"])
 
-    stage(5, "training the navigation agent: pretraining (MLM, SAP, OG), then DAgger")
-    ndir = out / "runs" / "navigation"
-    train_nav.main(["--data", str(bench), "--features", str(out / "features" / "train"), "--out", str(ndir),
-                    "--dataset", "r2r", "reverie", "--dim", "32", "--pretrain-steps", str(args.pretrain_steps),
-                    "--pretrain-lr", "1e-3", "--steps", str(args.dagger_steps), "--lr", "3e-4", "--batch", "8"])
+    stage(5, "training the navigation agent on the learned VER and on the oracle VER (SAP, OG)")
+    runs = {"ver": (out / "runs" / "navigation", str(out / "features" / "train")),
+            "ver_oracle": (out / "runs" / "navigation_oracle", "oracle")}
+    for name, (ndir, feats) in runs.items():
+        if not (ndir / "checkpoint.pt").exists() or args.dagger_steps:
+            train_nav.main(["--data", str(bench), "--features", feats, "--out", str(ndir), "--dataset", "r2r", "reverie",
+                            "--tasks", "sap", "og", "--pretrain-steps", str(args.pretrain_steps),
+                            "--time-limit", str(args.nav_minutes), "--steps", str(args.dagger_steps),
+                            "--device", args.device])
 
     stage(6, "closed-loop evaluation on val_unseen")
     ev = out / "eval"
-    evaluate.main(["--data", str(bench), "--dataset", "r2r", "--split", "val_unseen", "--agent", "ver", "random",
-                   "shortest", "--ckpt", str(ndir / "checkpoint.pt"), "--features", str(out / "features" / "val_unseen"),
-                   "--trace", "--out", str(ev)])
+    common = ["--data", str(bench), "--dataset", "r2r", "--split", "val_unseen", "--device", args.device, "--out", str(ev)]
+    if not (ev / "table.md").exists():
+        evaluate.main(common + ["--agent", "random", "shortest"])
+        rows = (ev / "metrics.md").read_text().splitlines()
+        evaluate.main(common + ["--agent", "ver", "--ckpt", str(runs["ver"][0] / "checkpoint.pt"),
+                                "--features", str(out / "features" / "val_unseen"), "--trace"])
+        evaluate.main(common + ["--agent", "ver", "--ckpt", str(runs["ver"][0] / "checkpoint.pt"), "--zero-visual",
+                                "--features", str(out / "features" / "val_unseen")])
+        evaluate.main(common + ["--agent", "ver", "--name", "ver_oracle", "--ckpt", str(runs["ver_oracle"][0] / "checkpoint.pt"),
+                                "--features", "oracle"])
+        for name in ("ver", "ver_zero_visual", "ver_oracle"):
+            rows.append((ev / f"{name}_metrics.md").read_text().splitlines()[-1])
+        from ver_sim.io import atomic_write_text
+
+        atomic_write_text(ev / "table.md", "\n".join(rows) + "\n")
 
     stage(7, "a top-down map of episodes")
     res = {r["instr_id"]: [t[0] for t in r["trajectory"]] for r in json.loads((ev / "ver_trajectories.json").read_text())}
@@ -132,8 +153,8 @@ def main(argv=None) -> None:
                  "--episodes", str(ev / "ver_trajectories.json"), "--port", "0", "--export-html", str(out / "scene.html")])
 
     print((pdir / "eval_val_unseen" / "perception_metrics.md").read_text())
-    print((ev / "metrics.md").read_text())
-    print(f"[demo] done in {time.time() - t0:.0f} s. Everything is in {out}: metrics {ev}/metrics.md, "
+    print((ev / "table.md").read_text())
+    print(f"[demo] done in {time.time() - t0:.0f} s. Everything is in {out}: metrics {ev}/table.md, "
           f"pictures panorama.png topdown.png occupancy_slices.png episodes_topdown.png, viewer page scene.html, "
           f"models runs/perception and runs/navigation, datasets dataset/, features features/", flush=True)
 

@@ -53,6 +53,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--episodes", help="the episodes file the results were made for (scoring mode)")
     ap.add_argument("--connectivity", help="the connectivity folder (scoring mode)")
     ap.add_argument("--bboxes", help="REVERIE BBoxes.json or BBox folder (scoring mode, REVERIE)")
+    ap.add_argument("--partial", action="store_true", help="scoring mode: score a results file that covers a subset "
+                                                           "of the episodes (the table says how many)")
     args = ap.parse_args(argv)
     try:
         return _run(args)
@@ -70,7 +72,7 @@ def _run(args) -> dict:
         graphs = {s: NavGraph.from_file(Path(args.connectivity) / f"{s}_connectivity.json", s) for s in {e.scan for e in eps}}
         bboxes = load_bboxes(args.bboxes) if args.bboxes else None
         results = load_results(args.trajectories)
-        scores = score_results(results, eps, graphs, args.dataset, bboxes, source=args.trajectories)
+        scores = score_results(results, eps, graphs, args.dataset, bboxes, source=args.trajectories, partial=args.partial)
         name = Path(args.trajectories).stem
         write_outputs(out, name, results, scores, args.dataset)
         print(markdown_table({name: scores["summary"]}, args.dataset))
@@ -116,7 +118,7 @@ def _run(args) -> dict:
         else:
             agent = RandomAgent(args.seed) if name == "random" else ShortestPathAgent(env)
             results = run_closed_loop(env, agent, args.limit, desc=f"{name} on {args.split}")
-        scores = score_results(results, eps, env._graphs, args.dataset, bboxes)
+        scores = score_results(results, eps, env._graphs, args.dataset, bboxes, partial=args.limit is not None)
         write_outputs(out, name, results, scores, args.dataset)
         if traces is not None:
             from ver_sim.io import atomic_write_json

@@ -39,12 +39,12 @@ from ver_sim.scene.errors import SceneFormatError
 from ver_sim.vector_env import VectorVLNEnv
 
 PRESETS = {
-    "small": dict(dim=64, layers=2, text_layers=2, heads=4, dropout=0.1, batch=16, pretrain_batch=16,
+    "small": dict(dim=64, layers=2, text_layers=2, heads=4, dropout=0.0, batch=16, pretrain_batch=16,
                   lr=3e-4, pretrain_lr=1e-3, warmup=20, schedule="cosine", fusion="masked", feature_norm="cell",
-                  focal_weight=0.1, sigma=1.0),
+                  focal_weight=0.1, sigma=1.0, tasks=["sap", "og"]),
     "paper": dict(dim=768, layers=4, text_layers=4, heads=12, dropout=0.1, batch=8, pretrain_batch=64,
                   lr=1e-5, pretrain_lr=1e-4, warmup=0, schedule="constant", fusion="paper", feature_norm="none",
-                  focal_weight=1.0, sigma=3.0),
+                  focal_weight=1.0, sigma=3.0, tasks=["mlm", "sap", "og"]),
 }
 
 
@@ -120,7 +120,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--dataset", nargs="+", default=["r2r"], choices=["r2r", "reverie", "r4r"])
     ap.add_argument("--split", default="train")
     ap.add_argument("--pretrain-steps", type=int, default=0, help="offline pretraining mini-batches (0: none)")
-    ap.add_argument("--tasks", nargs="+", default=["mlm", "sap", "og"], help="pretraining tasks")
+    ap.add_argument("--tasks", nargs="+", choices=["mlm", "sap", "og"], help="pretraining tasks (small: sap og; paper: mlm sap og)")
     ap.add_argument("--pretrain-lr", type=float)
     ap.add_argument("--pretrain-batch", type=int)
     ap.add_argument("--steps", type=int, default=200, help="DAgger mini-batches")

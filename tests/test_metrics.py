@@ -77,7 +77,25 @@ def test_wrong_results_files_get_clear_errors(real, edit, needle):
     results = [{"instr_id": e.instr_id, "trajectory": trajectory_entries(graphs[e.scan], e.path)} for e in eps[:6]]
     edit(results, graphs)
     with pytest.raises(SceneFormatError, match=needle):
+        score_results(results, eps, graphs, partial=True)
+
+
+def test_a_results_file_must_cover_every_episode_once(real):
+    """No silent subset: missing or repeated episodes are errors; --partial scores a subset and says so;
+    REVERIE scoring without the object boxes is an error, not a zero."""
+    eps, graphs = real
+    results = [{"instr_id": e.instr_id, "trajectory": trajectory_entries(graphs[e.scan], e.path)} for e in eps[:6]]
+    with pytest.raises(SceneFormatError, match=f"scores 6 of the {len(eps)} episodes.*--partial"):
         score_results(results, eps, graphs)
+    s = score_results(results, eps, graphs, partial=True)["summary"]
+    assert s["episodes"] == 6 and s["of"] == len(eps)
+    from ver_sim.evaluation import markdown_table
+
+    assert f"| 6 of {len(eps)} |" in markdown_table({"x": s}, "r2r")
+    with pytest.raises(SceneFormatError, match="listed twice"):
+        score_results(results + results[:1], eps, graphs, partial=True)
+    with pytest.raises(SceneFormatError, match="--bboxes"):
+        score_results(results, eps, graphs, dataset="reverie", partial=True)
 
 
 def test_evaluate_scores_a_real_results_file_without_meshes(mp3d_sample, real, tmp_path):

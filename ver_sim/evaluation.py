@@ -37,18 +37,24 @@ def trajectory_entries(g: NavGraph, path: list[str]) -> list[list]:
 
 
 def score_results(results: list[dict], episodes: list[Episode], graphs: dict[str, NavGraph], dataset: str = "r2r",
-                  bboxes: dict | None = None, source: str = "results") -> dict:
-    """Score a results list; a wrong file gets an error naming the entry and what is wrong."""
+                  bboxes: dict | None = None, source: str = "results", partial: bool = False) -> dict:
+    """Score a results list; a wrong file gets an error naming the entry and what is wrong. Every
+    episode must be scored exactly once, unless `partial` (a subset; the summary says how many)."""
+    if dataset == "reverie" and not bboxes:
+        raise SceneFormatError(source, "", "REVERIE scoring needs the object boxes (which viewpoints see the target)",
+                               "pass --bboxes BBoxes.json (or the BBox folder)")
     by_id = {e.instr_id: e for e in episodes}
     per = {}
     for i, r in enumerate(results):
         where = f"entry {i}"
-        if "instr_id" not in r or "trajectory" not in r:
+        if not isinstance(r, dict) or "instr_id" not in r or "trajectory" not in r:
             raise SceneFormatError(source, where, "needs 'instr_id' and 'trajectory'")
         iid = str(r["instr_id"])
         if iid not in by_id:
             raise SceneFormatError(source, f"{where} ({iid})", "unknown instr_id: no such episode in the split",
                                    "score a results file against the episodes it was made for")
+        if iid in per:
+            raise SceneFormatError(source, f"{where} ({iid})", "this episode is listed twice", "keep one entry per instr_id")
         ep = by_id[iid]
         g = graphs[ep.scan]
         traj = r["trajectory"]
@@ -70,7 +76,14 @@ def score_results(results: list[dict], episodes: list[Episode], graphs: dict[str
             per[iid] = score_reverie(D, path, ep.path, goals, r.get("pred_objid"), ep.obj_id)
         else:
             per[iid] = score_r2r(D, path, ep.path)
-    return {"summary": summarize(per), "per_episode": per}
+    missing = [e.instr_id for e in episodes if e.instr_id not in per]
+    if missing and not partial:
+        raise SceneFormatError(source, "", f"scores {len(per)} of the {len(episodes)} episodes; missing "
+                               f"{', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}",
+                               "give a result for every episode, or --partial to score a subset")
+    summary = summarize(per)
+    summary["of"] = len(episodes)
+    return {"summary": summary, "per_episode": per}
 
 
 def markdown_table(rows: dict[str, dict], dataset: str) -> str:
@@ -79,7 +92,9 @@ def markdown_table(rows: dict[str, dict], dataset: str) -> str:
     sep = "|---|---|" + "---|" * len(keys)
     lines = [head, sep]
     for name, s in rows.items():
-        lines.append(f"| {name} | {s.get('episodes', 0)} | " + " | ".join(f"{s.get(k, float('nan')):.2f}" for k in keys) + " |")
+        n = s.get("episodes", 0)
+        count = f"{n} of {s['of']}" if s.get("of", n) != n else f"{n}"
+        lines.append(f"| {name} | {count} | " + " | ".join(f"{s.get(k, float('nan')):.2f}" for k in keys) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# The perception experiment of issue 11 (benchmarks/RESULTS.md), on the navigation benchmark's houses
+# (benchmarks/run_nav.sh step 1): render every viewpoint of train (16 houses) and val_unseen (6 houses) with
+# the 36-view rig at 96x96 and every label; train the chosen `small` recipe for MINUTES on train;
+# evaluate on val_unseen (and with every image zeroed); export the VER of every viewpoint for navigation;
+# then the coarse-to-fine ablation (trilinear, none) with the same recipe and budget.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+MINUTES=${MINUTES:-60}
+BENCH=${BENCH:-out/nav10}
+DATA=${DATA:-out/pdata10}
+RUN=${RUN:-out/runs10/perception}
+FEATURES=${FEATURES:-out/features10}
+[ -f $BENCH/splits.json ] || $PY scripts/make_benchmark.py --out $BENCH --seed 7 --train-houses 16 --val-unseen-houses 6 \
+    --test-houses 2 --paths-per-house 34
+for split in train val_unseen; do
+  $PY scripts/render_dataset.py --data $BENCH --split $split --out $DATA/$split --width 96 --height 96 --workers 2
+done
+train() {  # out folder, extra overrides
+  $PY scripts/train_perception.py --config small --data $DATA/train --out $1 train.time_limit_min=$MINUTES "${@:2}" \
+      > $1.log 2>&1
+  $PY scripts/eval_perception.py --ckpt $1/checkpoint.pt --data $DATA/val_unseen --out $1/eval --zero-images
+}
+mkdir -p $(dirname $RUN)
+[ -f $RUN/checkpoint.pt ] || train $RUN
+for split in train val_unseen; do
+  [ -f $FEATURES/$split/export.json ] || $PY scripts/eval_perception.py --ckpt $RUN/checkpoint.pt --data $DATA/$split \
+      --out $FEATURES/$split --export-features
+done
+if [ -n "${ABLATION:-1}" ]; then
+  for up in trilinear none; do
+    [ -f ${RUN}_$up/checkpoint.pt ] || train ${RUN}_$up model.upsample=$up
+  done
+fi
