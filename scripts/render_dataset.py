@@ -82,6 +82,11 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--shard", help="i/n: this machine's share of the scans")
     ap.add_argument("--verify", action="store_true", help="check every file in --out and name the bad ones")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    for i, a in enumerate(argv[:-1]):        # `--elevations -30,0,30`: argparse would read -30,0,30 as a flag
+        if a == "--elevations":
+            argv[i:i + 2] = [f"--elevations={argv[i + 1]}"]
+            break
     args = ap.parse_args(argv)
     out = Path(args.out)
     if args.verify:

@@ -112,3 +112,19 @@ def test_without_a_vocabulary_file_the_training_words_are_used(benchmark_dir, tm
         env = VLNEnv(root, "r2r", "val_unseen", obs_mode="graph")
     full = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="graph")
     assert env.vocab.words == full.vocab.words
+
+
+def test_the_random_agent_names_a_visible_object_on_reverie(benchmark_dir):
+    """REVERIE's chance level of RGS: the random walk names one of the objects seen where it stops."""
+    from ver_sim.env import VLNEnv
+    from ver_sim.evaluation import RandomAgent, run_closed_loop
+
+    env = VLNEnv(benchmark_dir, "reverie", "val_unseen", obs_mode="graph")
+    res = run_closed_loop(env, RandomAgent(0), limit=8)
+    named = 0
+    for r in res:
+        scan = next(e.scan for e in env.episodes if e.instr_id == r["instr_id"])
+        seen = env.bboxes.get(f"{scan}_{r['trajectory'][-1][0]}", {})
+        assert (r["pred_objid"] in seen) if seen else r["pred_objid"] is None
+        named += r["pred_objid"] is not None
+    assert named > 0

@@ -103,16 +103,21 @@ def markdown_table(rows: dict[str, dict], dataset: str) -> str:
 
 
 class RandomAgent:
-    """Walks to a random unvisited neighbour (else any neighbour) for a random 3 to 6 steps, then stops."""
+    """Walks to a random unvisited neighbour (else any neighbour) for a random 3 to 6 steps, then stops;
+    on REVERIE it names a random one of the objects visible where it stops (the chance level of RGS)."""
 
     def __init__(self, seed: int = 0):
         self.rng = np.random.default_rng(seed)
 
     def reset(self, obs, info):
         self.budget = int(self.rng.integers(3, 7))
+        self.pred_objid = None
 
     def act(self, obs, info) -> int:
         if self.budget <= 0:
+            if "objects" in obs and obs["objects"]["mask"].any():
+                ids = obs["objects"]["id"][obs["objects"]["mask"] == 1]
+                self.pred_objid = str(int(ids[int(self.rng.integers(len(ids)))]))
             return 0
         self.budget -= 1
         c = obs["candidates"]
