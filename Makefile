@@ -25,6 +25,8 @@ bench: setup
 	$(PY) benchmarks/bench_dataset.py
 	$(PY) benchmarks/bench_cva.py --configs tiny,small
 	$(PY) benchmarks/bench_state.py
+	$(PY) benchmarks/bench_nav.py --batches 1,8,32
+	$(PY) benchmarks/bench_perception.py --configs tiny,small
 
 clean:
 	rm -rf $(OUT) .pytest_cache

@@ -53,6 +53,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="out/demo")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--train-houses", type=int, default=8, help="procedural training houses (24 R2R paths each)")
     ap.add_argument("--size", type=int, default=96, help="view width and height of the datasets (pixels)")
     ap.add_argument("--perception-steps", type=int, default=300)
     ap.add_argument("--nav-minutes", type=float, default=4.0, help="training time of each navigation agent")
@@ -67,8 +68,8 @@ def main(argv=None) -> None:
 
     if not (bench / "splits.json").exists():
         stage(1, "generating the procedural benchmark")
-        make_benchmark.main(["--out", str(bench), "--seed", str(args.seed), "--train-houses", "4",
-                             "--val-unseen-houses", "2", "--test-houses", "1", "--paths-per-house", "16"])
+        make_benchmark.main(["--out", str(bench), "--seed", str(args.seed), "--train-houses", str(args.train_houses),
+                             "--val-unseen-houses", "2", "--test-houses", "1", "--paths-per-house", "24"])
     else:
         stage(1, f"benchmark already in {bench}")
     splits = json.loads((bench / "splits.json").read_text())

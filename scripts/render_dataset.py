@@ -90,8 +90,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     if args.verify:
+        if not out.is_dir():
+            print(f"render_dataset.py: --out {out}: no such folder (nothing to verify)", file=sys.stderr)
+            return 2
         files = sorted(out.glob("*.h5"))
         bad = [p for f in files for p in verify_file(f)]
+        bad += [f"{t}: a stale temporary file of an interrupted render: delete it" for t in sorted(out.glob(".*.tmp"))]
         for p in bad:
             print(p)
         print(f"verified {len(files)} files: {'all good' if not bad else f'{len(bad)} problems'}")
@@ -136,5 +140,17 @@ def main(argv=None) -> int:
     return 0
 
 
+def cli() -> int:
+    """main() with the project's input errors as one line on stderr and exit code 2, not a traceback."""
+    from ver_sim.dataset import DatasetError
+    from ver_sim.scene.errors import SceneFormatError
+
+    try:
+        return main()
+    except (SceneFormatError, DatasetError, ValueError, FileNotFoundError) as e:
+        print(f"render_dataset.py: {e}", file=sys.stderr)
+        return 2
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli())

@@ -42,6 +42,8 @@ def test_render_verify_resume_and_shards(benchmark_dir, tmp_path):
     (out / f".{files[0].stem}.h5.123.tmp").write_bytes(b"partial")
     v = subprocess.run([sys.executable, "scripts/render_dataset.py", "--out", str(out), "--verify"], capture_output=True, text=True)
     assert v.returncode == 1 and files[1].name in v.stdout and "completion mark" in v.stdout
+    assert ".123.tmp: a stale temporary file" in v.stdout
+    (out / f".{files[0].stem}.h5.123.tmp").unlink()
     r = _render(benchmark_dir, out, "--split", "train")
     assert "1 already complete, 1 to render" in r.stdout and all(is_complete(f) for f in files)
     # two shards render the same files as one run
@@ -52,6 +54,19 @@ def test_render_verify_resume_and_shards(benchmark_dir, tmp_path):
     a = read_viewpoint(files[0], vid)
     b = read_viewpoint(tmp_path / "sharded" / files[0].name, vid)
     assert np.array_equal(a["rgb"], b["rgb"]) and np.array_equal(a["occupancy"]["16x60x60"], b["occupancy"]["16x60x60"])
+    # a damaged compressed chunk (one byte flipped) is found by its checksum; a missing folder is an error
+    with h5py.File(files[0], "r") as f:
+        info = f[f"{vid}/depth"].id.get_chunk_info(0)
+    raw = bytearray(files[0].read_bytes())
+    raw[info.byte_offset + info.size // 2] ^= 0xFF
+    files[0].write_bytes(bytes(raw))
+    v = subprocess.run([sys.executable, "scripts/render_dataset.py", "--out", str(out), "--verify"], capture_output=True, text=True)
+    assert v.returncode == 1 and f"array {vid}/depth cannot be read" in v.stdout, v.stdout
+    v = subprocess.run([sys.executable, "scripts/render_dataset.py", "--out", str(tmp_path / "nowhere"), "--verify"],
+                       capture_output=True, text=True)
+    assert v.returncode == 2 and "no such folder" in v.stderr
+    r = _render(tmp_path / "no_benchmark", tmp_path / "x", "--split", "train")
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "no_benchmark" in r.stderr
 
 
 def test_reading_a_missing_key_names_the_fix(benchmark_dir, tmp_path):
@@ -66,3 +81,21 @@ def test_reading_a_missing_key_names_the_fix(benchmark_dir, tmp_path):
         assert "render_dataset" in str(e) and vid in str(e)
     else:
         raise AssertionError("no error")
+
+
+def test_a_truncated_file_is_an_error_that_names_it(benchmark_dir, tmp_path):
+    from ver_sim.dataset import FeatureCache
+
+    out = tmp_path / "ds"
+    assert _render(benchmark_dir, out, "--split", "val_unseen").returncode == 0
+    f = next(out.glob("*.h5"))
+    with h5py.File(f, "r") as h:
+        vid = next(iter(h.keys()))
+    f.write_bytes(f.read_bytes()[:2000])                                   # an interrupted copy
+    for read in (lambda: read_viewpoint(f, vid), lambda: FeatureCache(out)):
+        try:
+            read()
+        except DatasetError as e:
+            assert f.name in str(e) and "truncated" in str(e)
+        else:
+            raise AssertionError("no error")

@@ -174,3 +174,23 @@ def test_truncated_connectivity(mp3d_sample, tmp_path):
     p.write_text(text[: len(text) // 2])
     with pytest.raises(SceneFormatError, match="not valid JSON"):
         read_connectivity(p)
+
+
+def test_atomic_writes_keep_the_users_umask(tmp_path):
+    import os
+
+    from ver_model.train import checkpoint
+    from ver_sim.io import atomic_write_text
+
+    old = os.umask(0o022)
+    try:
+        atomic_write_text(tmp_path / "a.txt", "x")
+        checkpoint.save(tmp_path / "c.pt", kind="test", step=0)
+        os.umask(0o077)
+        atomic_write_text(tmp_path / "private.txt", "x")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o644          # not mkstemp's 0600
+    assert (tmp_path / "c.pt").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "private.txt").stat().st_mode & 0o777 == 0o600
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]

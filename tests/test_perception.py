@@ -128,6 +128,9 @@ def test_checkpoints_refuse_another_config_and_a_truncated_file(tmp_path):
     (tmp_path / "t.pt").write_bytes(data[: len(data) // 2])
     with pytest.raises(checkpoint.CheckpointError, match="truncated"):
         checkpoint.load(tmp_path / "t.pt", "perception")
+    checkpoint.save(tmp_path / "n.pt", kind="perception", model=model.state_dict(), step=1)    # no config
+    with pytest.raises(checkpoint.CheckpointError, match="n.pt: field 'config' is missing"):
+        checkpoint.load(tmp_path / "n.pt", "perception")
 
 
 def test_occupancy_metric_by_hand():

@@ -1,7 +1,9 @@
 """The viser viewer: the scene the server holds (no browser), the HTML export, and a headless Chromium
 screenshot (PLATFORM.md) that must show the house."""
 import json
+import os
 import shutil
+import signal
 import socket
 import subprocess
 
@@ -108,12 +110,25 @@ def test_a_browser_shows_the_house(benchmark_dir, traced_episodes, tmp_path):
     try:
         v = SceneViewer(server, benchmark_dir, scan)
         shot = tmp_path / "shot.png"
-        r = subprocess.run(["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
-                            "--enable-unsafe-swiftshader", "--disable-background-networking", "--no-first-run",
-                            f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1000,700",
-                            "--virtual-time-budget=8000", f"--screenshot={shot}", f"http://127.0.0.1:{port}"],
-                           capture_output=True, text=True, timeout=400)
-        assert shot.exists(), r.stderr[-2000:]
+        # Headless chromium can hang on a loaded machine (seen in CI: no screenshot after 400 s while it
+        # normally takes 10 s): each try gets 120 s and a fresh profile, three tries at most.
+        err = ""
+        for attempt in range(3):
+            cmd = ["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
+                   "--enable-unsafe-swiftshader", "--disable-background-networking", "--no-first-run",
+                   f"--user-data-dir={tmp_path / f'profile{attempt}'}", "--window-size=1000,700",
+                   "--virtual-time-budget=8000", f"--screenshot={shot}", f"http://127.0.0.1:{port}"]
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                    start_new_session=True)
+            try:
+                err = proc.communicate(timeout=120)[1][-2000:]
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)                   # chromium's helpers too
+                proc.communicate()
+                err = f"try {attempt + 1}: chromium gave no screenshot in 120 s"
+            if shot.exists():
+                break
+        assert shot.exists(), err
         img = np.asarray(Image.open(shot).convert("RGB")).astype(np.int32)
         assert img.std() > 5                                          # not blank
         canvas = img[180:650, 150:640]                                 # left of the GUI panel, below the notice

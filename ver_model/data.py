@@ -10,7 +10,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ver_sim.categories import OBJECT_CLASSES
-from ver_sim.dataset import DatasetError
+from ver_sim.dataset import DatasetError, open_h5
 
 from .encoder import level_shapes
 
@@ -32,7 +32,7 @@ class PerceptionDataset(Dataset):
         stride = int(getattr(model_cfg, "heading_stride", 1))
         self.views = None
         for f in files:
-            with h5py.File(f, "r") as h:
+            with open_h5(f) as h:
                 if not h.attrs.get("complete", False):
                     raise DatasetError(f"{f}: incomplete (no completion mark): rerun scripts/render_dataset.py")
                 if stride > 1:
@@ -64,7 +64,7 @@ class PerceptionDataset(Dataset):
 
     def _file(self, f):
         if f not in self._open:
-            self._open[f] = h5py.File(f, "r")
+            self._open[f] = open_h5(f)
         return self._open[f]
 
     def __getitem__(self, i):

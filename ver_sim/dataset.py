@@ -30,6 +30,17 @@ class DatasetError(ValueError):
     pass
 
 
+def open_h5(path: str | Path, what: str = "dataset file") -> h5py.File:
+    """An HDF5 file opened for reading; a truncated or damaged file is a DatasetError that names it."""
+    try:
+        return h5py.File(path, "r")
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: no such {what}") from None
+    except OSError as e:
+        raise DatasetError(f"{path}: this {what} is not a readable HDF5 file ({e}); it may be truncated by an "
+                           "interrupted copy or write: delete it and make it again") from None
+
+
 def is_complete(path: str | Path) -> bool:
     try:
         with h5py.File(path, "r") as f:
@@ -57,10 +68,11 @@ def write_scan(scan, renderer, label_maker, grids: tuple[GridSpec, ...], out: st
                 g = f.create_group(vid)
                 for k in VIEW_KEYS:
                     arr = views[k]
-                    g.create_dataset(k, data=arr, compression="lzf" if arr.ndim >= 3 and arr.size > 64 else None)
+                    big = arr.ndim >= 3 and arr.size > 64
+                    g.create_dataset(k, data=arr, compression="lzf" if big else None, fletcher32=big)
                 occ = g.create_group("occupancy")
                 for key, arr in lab.occupancy.items():
-                    d = occ.create_dataset(key, data=arr, compression="lzf")
+                    d = occ.create_dataset(key, data=arr, compression="lzf", fletcher32=True)
                     spec = lab.grids[key]
                     d.attrs["lo"], d.attrs["hi"], d.attrs["shape"] = spec.lo, spec.hi, spec.shape
                 g.create_dataset("boxes", data=lab.boxes.astype(np.float32))
@@ -105,8 +117,16 @@ def verify_file(path: str | Path) -> list[str]:
                 for key in keys:
                     if f"occupancy/{key}" not in g:
                         problems.append(f"{path}: viewpoint {vid} lacks occupancy/{key}")
-                if "rgb" in g:
-                    g["rgb"][-1]                              # read a chunk: catches a damaged body
+            arrays = []
+            f.visititems(lambda name, obj: arrays.append(name) if isinstance(obj, h5py.Dataset) else None)
+            for name in arrays:                               # every array read (the checksums checked where stored)
+                try:
+                    a = f[name][()]
+                except OSError as e:
+                    problems.append(f"{path}: array {name} cannot be read ({e}): render this scan again")
+                    continue
+                if a.dtype.kind == "f" and not np.isfinite(a).all():
+                    problems.append(f"{path}: array {name} holds {int((~np.isfinite(a)).sum())} non-finite values")
     except OSError as e:
         return [f"{path}: not a readable HDF5 file ({e})"]
     return problems
@@ -114,7 +134,7 @@ def verify_file(path: str | Path) -> list[str]:
 
 def read_viewpoint(path: str | Path, vid: str, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
     """One viewpoint group as arrays; a missing key is an error that names the file and what to run."""
-    with h5py.File(path, "r") as f:
+    with open_h5(path) as f:
         if vid not in f:
             raise DatasetError(f"{path}: no viewpoint {vid}")
         g = f[vid]
@@ -153,10 +173,10 @@ class FeatureCache:
             if scan not in self._files:
                 if not p.exists():
                     raise DatasetError(f"{p}: no feature file for scan {scan} (export it with the encoder's --export-features)")
-                self._files[scan] = h5py.File(p, "r")
+                self._files[scan] = open_h5(p, "feature file")
             return self._files[scan], ""
         if "" not in self._files:
-            self._files[""] = h5py.File(self.path, "r")
+            self._files[""] = open_h5(self.path, "feature file")
         return self._files[""], f"{scan}/"
 
     def _open_any(self):
@@ -164,10 +184,10 @@ class FeatureCache:
             files = sorted(self.path.glob("*.h5"))
             if not files:
                 raise DatasetError(f"{self.path}: no .h5 feature files")
-            f = h5py.File(files[0], "r")
+            f = open_h5(files[0], "feature file")
             self._files[files[0].stem] = f
             return f[next(iter(f.keys()))]
-        f = h5py.File(self.path, "r")
+        f = open_h5(self.path, "feature file")
         self._files[""] = f
         g = f[next(iter(f.keys()))]
         return g[next(iter(g.keys()))]

@@ -8,12 +8,21 @@ from contextlib import contextmanager
 from pathlib import Path
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_path(path: str | Path):
-    """Yield a temporary path beside `path`; on success rename it onto `path`, on error remove it."""
+    """Yield a temporary path beside `path`; on success rename it onto `path`, on error remove it. The file
+    gets the mode an ordinary open() would give (0666 less the umask), not mkstemp's private 0600, so a
+    shared dataset or checkpoint stays readable to colleagues."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.fchmod(fd, 0o666 & ~_umask())
     os.close(fd)
     try:
         yield Path(tmp)

@@ -1,11 +1,11 @@
 """Checkpoints: written atomically, loaded with weights_only=True, checked against the config."""
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import torch
+
+from ver_sim.io import atomic_path
 
 FORMAT = "ver-sim-checkpoint-1"
 
@@ -15,16 +15,8 @@ class CheckpointError(RuntimeError):
 
 
 def save(path: str | Path, **state) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         torch.save({"format": FORMAT, **state}, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def load(path: str | Path, kind: str | None = None, model_config: dict | None = None) -> dict:
@@ -41,6 +33,11 @@ def load(path: str | Path, kind: str | None = None, model_config: dict | None = 
         raise CheckpointError(f"{path}: not a VER-Sim checkpoint (format {ck.get('format') if isinstance(ck, dict) else type(ck)})")
     if kind and ck.get("kind") != kind:
         raise CheckpointError(f"{path}: a {ck.get('kind')} checkpoint, expected {kind}")
+    if kind in ("perception", "navigation"):
+        for field, typ in (("config", dict), ("model", dict), ("step", int)):
+            if not isinstance(ck.get(field), typ):
+                raise CheckpointError(f"{path}: field {field!r} is missing or not a {typ.__name__}: the file was not "
+                                      f"written by this project's training; train again")
     if model_config is not None:
         have = ck["config"]["model"]
         diff = {k: (have.get(k), v) for k, v in model_config.items() if _norm(have.get(k)) != _norm(v)}

@@ -198,11 +198,14 @@ class OptimConfig:
     clip: float = 10.0
 
 
-def lr_at(step: int, steps: int, oc: OptimConfig) -> float:
+def lr_at(step: int, steps: int, oc: OptimConfig, time_frac: float = 0.0) -> float:
+    """Linear warm-up, then constant or cosine. Under a time limit the cosine follows whichever of the
+    step budget and the time budget (time_frac, elapsed / limit) is further along, so a run ended by its
+    time limit still ends at the low learning rate."""
     if oc.warmup and step < oc.warmup:
         return oc.lr * (step + 1) / oc.warmup
     if oc.schedule == "cosine":
-        f = (step - oc.warmup) / max(1, steps - oc.warmup)
+        f = max((step - oc.warmup) / max(1, steps - oc.warmup), time_frac)
         return oc.lr * (oc.min_lr_ratio + (1 - oc.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(f, 1.0))))
     if oc.schedule != "constant":
         raise ValueError(f"schedule must be constant or cosine, got {oc.schedule!r}")
@@ -259,7 +262,7 @@ def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dag
         venv = venvs[dname]
         idx = rng.integers(len(venv.episodes), size=venv.num_envs).tolist()
         for g in opt.param_groups:
-            g["lr"] = lr_at(step, steps, oc)
+            g["lr"] = lr_at(step, steps, oc, (time.time() - t0) / (60 * time_limit_min) if time_limit_min else 0.0)
         decisions = 0
         if task == "dagger":
             tf = rollout(agent, venv, idx, "teacher", loss_cfg, generator=gen, amp=amp)[0]

@@ -77,7 +77,7 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, device: s
         for batch in loader:
             t0 = time.time()
             for grp in opt.param_groups:
-                grp["lr"] = lr_at(step, tc)
+                grp["lr"] = lr_at(step, tc, (time.time() - t_start) / (60 * tc.time_limit_min) if tc.time_limit_min else 0.0)
             batch = to_device(batch, dev)
             with autocast(dev, tc.amp):
                 outp = net(batch)
@@ -120,12 +120,13 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, device: s
     return {"step": step, **last}
 
 
-def lr_at(step: int, tc) -> float:
-    """Linear warm-up over `warmup` steps, then constant or cosine down to min_lr_ratio x lr at `steps`."""
+def lr_at(step: int, tc, time_frac: float = 0.0) -> float:
+    """Linear warm-up over `warmup` steps, then constant or cosine down to min_lr_ratio x lr at `steps`,
+    or at the time limit where that comes first (time_frac = elapsed / limit)."""
     if tc.warmup and step < tc.warmup:
         return tc.lr * (step + 1) / tc.warmup
     if tc.schedule == "cosine":
-        f = min(1.0, (step - tc.warmup) / max(1, tc.steps - tc.warmup))
+        f = min(1.0, max((step - tc.warmup) / max(1, tc.steps - tc.warmup), time_frac))
         return tc.lr * (tc.min_lr_ratio + (1 - tc.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * f)))
     if tc.schedule != "constant":
         raise ValueError(f"train.schedule must be constant or cosine, got {tc.schedule!r}")
