@@ -20,7 +20,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from ver_sim.dataset import is_complete, verify_file, write_scan
+from ver_sim.dataset import DatasetError, is_complete, verify_file, write_scan
 from ver_sim.episodes import dataset_file, load_r2r
 from ver_sim.geometry import DEFAULT_LABEL_GRIDS
 from ver_sim.render import CameraRig
@@ -31,12 +31,12 @@ def split_scans(data: Path, split: str) -> list[str]:
     if sp.exists():
         splits = json.loads(sp.read_text())
         if split not in splits:
-            raise SystemExit(f"{sp}: no split {split!r} (it has {sorted(splits)})")
+            raise DatasetError(f"{sp}: no split {split!r} (it has {sorted(splits)})")
         return sorted(splits[split])
     f = dataset_file(data, "r2r", split)
     if f.exists():
         return sorted({e.scan for e in load_r2r(f)})
-    raise SystemExit(f"{data}: neither splits.json nor {f.relative_to(data)} names the scans of split {split!r}")
+    raise DatasetError(f"{data}: neither splits.json nor {f.relative_to(data)} names the scans of split {split!r}")
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -142,7 +142,6 @@ def main(argv=None) -> int:
 
 def cli() -> int:
     """main() with the project's input errors as one line on stderr and exit code 2, not a traceback."""
-    from ver_sim.dataset import DatasetError
     from ver_sim.scene.errors import SceneFormatError
 
     try:
