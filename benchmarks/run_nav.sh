@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # The navigation experiment of issue 10 (benchmarks/RESULTS.md). One heavy job at a time on this 2-core machine.
-#   1. the benchmark: 16 train, 6 val_unseen, 2 test procedural houses (seed 7), 34 R2R paths per train house
+#   1. the benchmark: TRAIN_HOUSES (16; RESULTS uses 40: BENCH=out/nav40 TRAIN_HOUSES=40) train, 6 val_unseen,
+#      2 test procedural houses (seed 7), 34 R2R paths per train house
 #      (val_unseen: 17 per house = 306 instructions);
 #   2. the oracle VER (ground-truth occupancy, one-hot) of every viewpoint;
 #   3. the learned VER: FEATURES (default out/features10, exported by benchmarks/run_perception.sh);
 #   4. agents, each trained for at most MINUTES on r2r + reverie train (SAP and OG, the small preset):
-#      oracle VER; learned VER; learned VER without volume state; learned VER without episodic memory;
+#      oracle VER; learned VER; learned VER without volume state; learned VER without episodic memory
+#      (WHAT picks among oracle full no_state no_memory oracle_no_state oracle_no_memory);
 #   5. closed-loop evaluation on val_unseen: R2R, REVERIE, R4R, with random, shortest-path and the
 #      features-zeroed rows.
 set -euo pipefail
@@ -16,16 +18,16 @@ STEPS=${STEPS:-1700}            # the cosine schedule's length; the time limit u
 BENCH=${BENCH:-out/nav10}
 FEATURES=${FEATURES:-out/features10}
 RUNS=${RUNS:-out/runs10}
-[ -f $BENCH/splits.json ] || $PY scripts/make_benchmark.py --out $BENCH --seed 7 --train-houses 16 --val-unseen-houses 6 \
+[ -f $BENCH/splits.json ] || $PY scripts/make_benchmark.py --out $BENCH --seed 7 --train-houses ${TRAIN_HOUSES:-16} --val-unseen-houses 6 \
     --test-houses 2 --paths-per-house 34
 mkdir -p $RUNS
 train() {  # name, features, extra flags
   [ -f $RUNS/$1/checkpoint.pt ] || $PY scripts/train_nav.py --data $BENCH --dataset r2r reverie --features $2 \
       --out $RUNS/$1 --pretrain-steps $STEPS --time-limit $MINUTES --steps 0 "${@:3}" > $RUNS/$1.log 2>&1
 }
-ev() {  # name, features, dataset, extra flags
-  $PY scripts/evaluate.py --data $BENCH --dataset $3 --split val_unseen --ckpt $RUNS/$1/checkpoint.pt \
-      --features $2 --out $RUNS/$1/eval_$3 "${@:4}"
+ev() {  # name, features, dataset, the result's name, extra flags; skipped when its metrics exist
+  [ -f $RUNS/$1/eval_$3/$4_metrics.json ] || $PY scripts/evaluate.py --data $BENCH --dataset $3 --split val_unseen \
+      --ckpt $RUNS/$1/checkpoint.pt --features $2 --out $RUNS/$1/eval_$3 --agent ver --name $4 "${@:5}"
 }
 for what in ${WHAT:-oracle full no_state no_memory}; do
   case $what in
@@ -33,16 +35,21 @@ for what in ${WHAT:-oracle full no_state no_memory}; do
     full) train nav_full $FEATURES/train ;;
     no_state) train nav_no_state $FEATURES/train --no-volume-state ;;
     no_memory) train nav_no_memory $FEATURES/train --no-episodic-memory ;;
+    oracle_no_state) train nav_oracle_no_state oracle --no-volume-state ;;
+    oracle_no_memory) train nav_oracle_no_memory oracle --no-episodic-memory ;;
   esac
 done
 for d in r2r reverie r4r; do
-  $PY scripts/evaluate.py --data $BENCH --dataset $d --split val_unseen --agent random shortest --out $RUNS/baselines_$d
-  [ -f $RUNS/nav_oracle/checkpoint.pt ] && ev nav_oracle oracle $d --agent ver --name ver_oracle
+  [ -f $RUNS/baselines_$d/random_metrics.json ] || $PY scripts/evaluate.py --data $BENCH --dataset $d \
+      --split val_unseen --agent random shortest --out $RUNS/baselines_$d
+  [ -f $RUNS/nav_oracle/checkpoint.pt ] && ev nav_oracle oracle $d ver_oracle
   if [ -f $RUNS/nav_full/checkpoint.pt ]; then
-    ev nav_full $FEATURES/val_unseen $d --agent ver
-    ev nav_full $FEATURES/val_unseen $d --agent ver --zero-visual
+    ev nav_full $FEATURES/val_unseen $d ver
+    ev nav_full $FEATURES/val_unseen $d ver_zero_visual --zero-visual
   fi
 done
-[ -f $RUNS/nav_no_state/checkpoint.pt ] && ev nav_no_state $FEATURES/val_unseen r2r --agent ver --name ver_no_volume_state
-[ -f $RUNS/nav_no_memory/checkpoint.pt ] && ev nav_no_memory $FEATURES/val_unseen r2r --agent ver --name ver_no_episodic_memory
+[ -f $RUNS/nav_no_state/checkpoint.pt ] && ev nav_no_state $FEATURES/val_unseen r2r ver_no_volume_state
+[ -f $RUNS/nav_no_memory/checkpoint.pt ] && ev nav_no_memory $FEATURES/val_unseen r2r ver_no_episodic_memory
+[ -f $RUNS/nav_oracle_no_state/checkpoint.pt ] && ev nav_oracle_no_state oracle r2r ver_oracle_no_volume_state
+[ -f $RUNS/nav_oracle_no_memory/checkpoint.pt ] && ev nav_oracle_no_memory oracle r2r ver_oracle_no_episodic_memory
 echo "tables: $RUNS/*/eval_*/metrics.md, $RUNS/baselines_*/metrics.md"

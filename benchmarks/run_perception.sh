@@ -1,24 +1,26 @@
 #!/usr/bin/env bash
 # The perception experiment of issue 11 (benchmarks/RESULTS.md), on the navigation benchmark's houses
 # (benchmarks/run_nav.sh step 1): render every viewpoint of train (16 houses) and val_unseen (6 houses) with
-# the 36-view rig at 96x96 and every label; train the chosen `small` recipe for MINUTES on train;
+# the 36-view rig at 96x96 and every label; train `small` with RECIPE for MINUTES on train;
 # evaluate on val_unseen (and with every image zeroed); export the VER of every viewpoint for navigation;
 # then the coarse-to-fine ablation (trilinear, none) with the same recipe and budget.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 MINUTES=${MINUTES:-60}
+# the recipe of RESULTS (issue 11): RGB-D input, class-frequency weights, warm-up and a cosine over the time limit
+RECIPE=${RECIPE:-model.depth_input=true loss.class_weights=frequency train.warmup=20 train.schedule=cosine train.steps=100000}
 BENCH=${BENCH:-out/nav10}
 DATA=${DATA:-out/pdata10}
 RUN=${RUN:-out/runs10/perception}
 FEATURES=${FEATURES:-out/features10}
-[ -f $BENCH/splits.json ] || $PY scripts/make_benchmark.py --out $BENCH --seed 7 --train-houses 16 --val-unseen-houses 6 \
+[ -f $BENCH/splits.json ] || $PY scripts/make_benchmark.py --out $BENCH --seed 7 --train-houses ${TRAIN_HOUSES:-16} --val-unseen-houses 6 \
     --test-houses 2 --paths-per-house 34
 for split in train val_unseen; do
   $PY scripts/render_dataset.py --data $BENCH --split $split --out $DATA/$split --width 96 --height 96 --workers 2
 done
 train() {  # out folder, extra overrides
-  $PY scripts/train_perception.py --config small --data $DATA/train --out $1 train.time_limit_min=$MINUTES "${@:2}" \
+  $PY scripts/train_perception.py --config small --data $DATA/train --out $1 $RECIPE train.time_limit_min=$MINUTES "${@:2}" \
       > $1.log 2>&1
   $PY scripts/eval_perception.py --ckpt $1/checkpoint.pt --data $DATA/val_unseen --out $1/eval --zero-images
 }

@@ -126,6 +126,28 @@ def test_one_batch_decides_as_its_episodes_alone(benchmark_dir, features, datase
                 o = agent.inputs(one.step(agent.to_env_actions(o["teacher"].clamp(min=0), o["current"])))
 
 
+def test_finished_rows_skip_the_volume_state_and_change_nothing(env):
+    """The volume-state MLT runs on the active rows only: the active rows' outputs equal those of the
+    full batch, the finished row gets finite placeholders, and gradients flow."""
+    agent = _agent(env).eval()
+    venv = VectorVLNEnv(env, 3)
+    obs = agent.inputs(venv.reset([0, 1, 2]))
+    st = agent.start(obs)
+    feats = agent.proj((agent.ver(obs) - agent.feat_mean) / agent.feat_std)
+    args = (st["text"], st["text_mask"], feats, None, obs["heading"], None)
+    with torch.no_grad():
+        full = agent._volume_state(*args, torch.ones(3, dtype=torch.bool))
+        part = agent._volume_state(*args, torch.tensor([True, False, True]))
+    for a, b in zip(full, part):
+        torch.testing.assert_close(a[[0, 2]], b[[0, 2]], atol=1e-5, rtol=1e-4)
+        assert torch.isfinite(b[1]).all()
+    assert (part[0][1] == 0).all()
+    agent.train()
+    out = agent._volume_state(*args, torch.tensor([True, False, True]))
+    out[0].sum().backward()
+    assert all(p.grad is None or torch.isfinite(p.grad).all() for p in agent.parameters())
+
+
 def test_teacher_forcing_walks_the_reference_paths(env):
     agent = _agent(env)
     venv = VectorVLNEnv(env, 3)

@@ -230,6 +230,26 @@ class VERAgent(nn.Module):
                           torch.sin(bearing)[..., None], torch.cos(bearing)[..., None], torch.sin(elev)[..., None]], -1)
         return feat + self.obj_geom(geom)[:, None]
 
+    def _volume_state(self, text, tmask, vol, obj_tok, heading, obj_mask, active):
+        """The volume-state MLT (Eq. 3-5) on the active rows only: the MLT is most of a step's cost, and
+        in a batch whose episodes end at different steps the finished rows would keep paying for it.
+        Finished rows get zero logits and their own projected volume (finite, and masked downstream)."""
+        cfg = self.cfg
+        b = vol.shape[0]
+        idx = active.nonzero()[:, 0]
+        if idx.numel() in (0, b):
+            return self.state(text, tmask, vol, extra=obj_tok, heading=heading, lo=cfg.lo, hi=cfg.hi,
+                              extra_mask=obj_mask)
+        pick = (lambda t: None if t is None else t.index_select(0, idx))
+        res = self.state(pick(text), pick(tmask), pick(vol), extra=pick(obj_tok), heading=pick(heading), lo=cfg.lo,
+                         hi=cfg.hi, extra_mask=pick(obj_mask))
+        logits = res[0].new_zeros((b, *res[0].shape[1:])).index_copy(0, idx, res[0])
+        vol_t = vol.to(res[1].dtype).index_copy(0, idx, res[1])
+        if len(res) == 2:
+            return logits, vol_t
+        ext = res[2].new_zeros((b, *res[2].shape[1:])).index_copy(0, idx, res[2])
+        return logits, vol_t, ext
+
     def step(self, state: dict, obs: dict) -> dict:
         """One decision for the batch. Returns, over node slots (B, V): the fused probabilities `p_hat`
         (zero outside `legal`; the current slot = STOP), the global `p_g`; over [STOP] + candidates
@@ -255,7 +275,7 @@ class VERAgent(nn.Module):
             obj_tok = self._object_tokens(vol, obs["obj_box"], obj_mask, heading)
         t_mean = (text * tmask[..., None]).sum(1) / tmask.sum(1, keepdim=True)
         if cfg.use_volume_state:
-            res = self.state(text, tmask, vol, extra=obj_tok, heading=heading, lo=cfg.lo, hi=cfg.hi, extra_mask=obj_mask)
+            res = self._volume_state(text, tmask, vol, obj_tok, heading, obj_mask, active)
             logits, vol_t = res[0], res[1]
             if obj_tok is not None:
                 obj_logits = self.obj_mlp(res[2].sum(1))[..., 0]                             # O~ = sum over z
