@@ -114,6 +114,10 @@ def test_malformed_ply(scenes_dir, houses, tmp_path):
     (tmp_path / "props.ply").write_bytes(data.replace(b"property int segment_id", b"property int object_id", 1))
     with pytest.raises(SceneFormatError, match="not a Matterport3D house_segmentations PLY"):
         read_ply(tmp_path / "props.ply")
+    nf = read_ply(ply_path).faces.shape[0]
+    (tmp_path / "fewer.ply").write_bytes(data.replace(f"element face {nf}\n".encode(), f"element face {nf - 2}\n".encode(), 1))
+    with pytest.raises(SceneFormatError, match="more than the header's .* would drop the rest"):
+        read_ply(tmp_path / "fewer.ply")
     m = read_ply(ply_path)
     m.faces = m.faces.copy()
     m.faces[5, 1] = len(m.vertices) + 3

@@ -103,6 +103,10 @@ def read_ply(path: str | Path) -> SegmentationMesh:
     if len(data) - body < need:
         raise SceneFormatError(path, "body", f"has {len(data) - body} bytes, the header's {nv} vertices and "
                                f"{nf} triangles need {need}", "the file is truncated")
+    if len(data) - body > need:
+        raise SceneFormatError(path, "body", f"has {len(data) - body - need} bytes more than the header's {nv} "
+                               f"vertices and {nf} triangles need", "the header's element counts are wrong: "
+                               "they would drop the rest of the mesh")
     v = np.frombuffer(data, dtype=VERTEX_DTYPE, count=nv, offset=body)
     f = np.frombuffer(data, dtype=FACE_DTYPE, count=nf, offset=body + nv * VERTEX_DTYPE.itemsize)
     if nf and np.any(f["n"] != 3):
