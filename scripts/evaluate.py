@@ -72,7 +72,8 @@ def _run(args) -> dict:
         graphs = {s: NavGraph.from_file(Path(args.connectivity) / f"{s}_connectivity.json", s) for s in {e.scan for e in eps}}
         bboxes = load_bboxes(args.bboxes) if args.bboxes else None
         results = load_results(args.trajectories)
-        scores = score_results(results, eps, graphs, args.dataset, bboxes, source=args.trajectories, partial=args.partial)
+        scores = score_results(results, eps, graphs, args.dataset, bboxes, source=args.trajectories, partial=args.partial,
+                               episodes_source=args.episodes)
         name = Path(args.trajectories).stem
         write_outputs(out, name, results, scores, args.dataset)
         print(markdown_table({name: scores["summary"]}, args.dataset))

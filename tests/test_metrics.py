@@ -117,3 +117,24 @@ def test_evaluate_scores_a_real_results_file_without_meshes(mp3d_sample, real, t
                           "--connectivity", str(mp3d_sample / "connectivity"), "--trajectories", str(tmp_path / "bad.json"),
                           "--out", str(tmp_path / "ev2")], capture_output=True, text=True, timeout=300)
     assert out.returncode == 2 and "unknown instr_id" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_episodes_that_leave_the_graph_are_refused(real):
+    """The real R2R episodes pass the check; one whose reference path hops along no edge, or whose scan has
+    no graph, is an error naming the episode, not a wrong score."""
+    import copy
+
+    from ver_sim.evaluation import check_episodes
+
+    eps, graphs = real
+    check_episodes(eps, graphs, "R2R_val_unseen.json")                # real data: every path along edges
+    hop = copy.deepcopy(eps[:3])
+    long = next(i for i, e in enumerate(hop) if len(e.path) >= 3)
+    del hop[long].path[1]
+    with pytest.raises(SceneFormatError, match=rf"R2R_x.json: episode {long} .*hops from .* along no edge"):
+        check_episodes(hop, graphs, "R2R_x.json")
+    with pytest.raises(SceneFormatError, match="has no connectivity graph"):
+        check_episodes(eps[:1], {}, "R2R_x.json")
+    results = [{"instr_id": e.instr_id, "trajectory": trajectory_entries(graphs[e.scan], e.path[:1])} for e in hop]
+    with pytest.raises(SceneFormatError, match="along no edge"):
+        score_results(results, hop, graphs)

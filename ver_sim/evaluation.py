@@ -36,10 +36,35 @@ def trajectory_entries(g: NavGraph, path: list[str]) -> list[list]:
     return out
 
 
+def check_episodes(episodes: list[Episode], graphs: dict[str, NavGraph], source: str = "episodes") -> None:
+    """Every episode's scan has a graph, its reference path lies on the graph's viewpoints and walks along
+    its edges, and its goal is reachable from its start: an episode that breaks one of these would be
+    scored wrongly (distances to an unreachable goal, a path length over a missing edge)."""
+    for i, ep in enumerate(episodes):
+        where = f"episode {i} ({ep.instr_id})"
+        g = graphs.get(ep.scan)
+        if g is None:
+            raise SceneFormatError(source, where, f"scan {ep.scan} has no connectivity graph",
+                                   "add <scan>_connectivity.json or drop the scan's episodes")
+        for k, v in enumerate(ep.path):
+            if v not in g:
+                raise SceneFormatError(source, f"{where} path[{k}]", f"viewpoint {v} is not in scan {ep.scan}'s graph")
+        for k, (a, b) in enumerate(zip(ep.path[:-1], ep.path[1:])):
+            if a != b and not g.graph.has_edge(a, b):
+                raise SceneFormatError(source, f"{where} path[{k + 1}]", f"the reference path hops from {a} to {b} "
+                                       "along no edge of the graph", "a path lists every viewpoint it passes")
+        if ep.path[-1] not in g.distances[ep.path[0]]:
+            raise SceneFormatError(source, where, f"the goal {ep.path[-1]} cannot be reached from the start "
+                                   f"{ep.path[0]} over the graph", "check the connectivity file's unobstructed flags")
+
+
 def score_results(results: list[dict], episodes: list[Episode], graphs: dict[str, NavGraph], dataset: str = "r2r",
-                  bboxes: dict | None = None, source: str = "results", partial: bool = False) -> dict:
+                  bboxes: dict | None = None, source: str = "results", partial: bool = False,
+                  episodes_source: str = "episodes") -> dict:
     """Score a results list; a wrong file gets an error naming the entry and what is wrong. Every
-    episode must be scored exactly once, unless `partial` (a subset; the summary says how many)."""
+    episode must be scored exactly once, unless `partial` (a subset; the summary says how many). The
+    episodes are checked first (`check_episodes`)."""
+    check_episodes(episodes, graphs, episodes_source)
     if dataset == "reverie" and not bboxes:
         raise SceneFormatError(source, "", "REVERIE scoring needs the object boxes (which viewpoints see the target)",
                                "pass --bboxes BBoxes.json (or the BBox folder)")
