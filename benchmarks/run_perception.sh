@@ -30,7 +30,7 @@ for split in train val_unseen; do
   [ -f $FEATURES/$split/export.json ] || $PY scripts/eval_perception.py --ckpt $RUN/checkpoint.pt --data $DATA/$split \
       --out $FEATURES/$split --export-features
 done
-if [ -n "${ABLATION:-1}" ]; then
+if [ -n "${ABLATION-1}" ]; then   # ABLATION= skips the coarse-to-fine ablation
   for up in trilinear none; do
     [ -f ${RUN}_$up/checkpoint.pt ] || train ${RUN}_$up model.upsample=$up
   done

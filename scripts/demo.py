@@ -1,6 +1,6 @@
 """The main job on the embedded default (procedural houses), end to end.
 
-    python scripts/demo.py --out out/demo          (make demo; about 15 minutes on 2 CPU cores)
+    python scripts/demo.py --out out/demo          (make demo; about 13 minutes on 2 CPU cores)
 
 1. a small procedural benchmark: houses in the Matterport3D layout with R2R, REVERIE and R4R episodes;
 2. pictures: the 36-view panorama (RGB and depth) at one viewpoint, a top-down map with reference
