@@ -109,31 +109,37 @@ def test_a_browser_shows_the_house(benchmark_dir, traced_episodes, tmp_path):
     server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
     try:
         v = SceneViewer(server, benchmark_dir, scan)
-        shot = tmp_path / "shot.png"
-        # Headless chromium can hang on a loaded machine (seen in CI: no screenshot after 400 s while it
-        # normally takes 10 s): each try gets 120 s and a fresh profile, three tries at most.
-        err = ""
-        for attempt in range(3):
+        # Headless chromium is flaky on a loaded or fresh machine (seen in CI: a hang with no screenshot
+        # after 400 s, and a blank screenshot taken before the page had drawn, where it normally takes
+        # 10 s): each try gets 120 s, a fresh profile and more virtual time; three tries at most. The
+        # checks of the picture are the same for every try.
+        tries = []
+        for attempt, budget in enumerate((8000, 16000, 30000)):
+            shot = tmp_path / f"shot{attempt}.png"
             cmd = ["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
                    "--enable-unsafe-swiftshader", "--disable-background-networking", "--no-first-run",
                    f"--user-data-dir={tmp_path / f'profile{attempt}'}", "--window-size=1000,700",
-                   "--virtual-time-budget=8000", f"--screenshot={shot}", f"http://127.0.0.1:{port}"]
+                   f"--virtual-time-budget={budget}", f"--screenshot={shot}", f"http://127.0.0.1:{port}"]
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                                     start_new_session=True)
             try:
-                err = proc.communicate(timeout=120)[1][-2000:]
+                err = proc.communicate(timeout=120)[1][-500:]
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)                   # chromium's helpers too
                 proc.communicate()
-                err = f"try {attempt + 1}: chromium gave no screenshot in 120 s"
-            if shot.exists():
+                tries.append(f"try {attempt + 1}: no screenshot in 120 s")
+                continue
+            if not shot.exists():
+                tries.append(f"try {attempt + 1}: no screenshot ({err})")
+                continue
+            img = np.asarray(Image.open(shot).convert("RGB")).astype(np.int32)
+            canvas = img[180:650, 150:640]                             # left of the GUI panel, below the notice
+            drawn = (np.abs(canvas - canvas[-5:, :5].mean((0, 1))).sum(-1) > 40).mean()
+            if img.std() > 5 and drawn > 0.05:                         # not blank, and the house is drawn
                 break
-        assert shot.exists(), err
-        img = np.asarray(Image.open(shot).convert("RGB")).astype(np.int32)
-        assert img.std() > 5                                          # not blank
-        canvas = img[180:650, 150:640]                                 # left of the GUI panel, below the notice
-        drawn = np.abs(canvas - canvas[-5:, :5].mean((0, 1))).sum(-1) > 40
-        assert drawn.mean() > 0.05, f"only {drawn.mean():.1%} of the canvas differs from the background"
+            tries.append(f"try {attempt + 1}: picture std {img.std():.1f}, {drawn:.1%} of the canvas drawn")
+        else:
+            pytest.fail("; ".join(tries))
         v.close()
     finally:
         server.stop()
