@@ -69,12 +69,17 @@ def test_render_verify_resume_and_shards(benchmark_dir, tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr and "no_benchmark" in r.stderr
 
 
-def test_reading_a_missing_key_names_the_fix(benchmark_dir, tmp_path):
+def _one_file(benchmark_dir, tmp_path):
+    """A rendered val_unseen file and its first viewpoint."""
     out = tmp_path / "ds"
     assert _render(benchmark_dir, out, "--split", "val_unseen").returncode == 0
     f = next(out.glob("*.h5"))
     with h5py.File(f, "r") as h:
-        vid = next(iter(h.keys()))
+        return f, next(iter(h.keys()))
+
+
+def test_reading_a_missing_key_names_the_fix(benchmark_dir, tmp_path):
+    f, vid = _one_file(benchmark_dir, tmp_path)
     try:
         read_viewpoint(f, vid, ("occupancy/9x9x9",))
     except DatasetError as e:
@@ -86,13 +91,9 @@ def test_reading_a_missing_key_names_the_fix(benchmark_dir, tmp_path):
 def test_a_truncated_file_is_an_error_that_names_it(benchmark_dir, tmp_path):
     from ver_sim.dataset import FeatureCache
 
-    out = tmp_path / "ds"
-    assert _render(benchmark_dir, out, "--split", "val_unseen").returncode == 0
-    f = next(out.glob("*.h5"))
-    with h5py.File(f, "r") as h:
-        vid = next(iter(h.keys()))
+    f, vid = _one_file(benchmark_dir, tmp_path)
     f.write_bytes(f.read_bytes()[:2000])                                   # an interrupted copy
-    for read in (lambda: read_viewpoint(f, vid), lambda: FeatureCache(out)):
+    for read in (lambda: read_viewpoint(f, vid), lambda: FeatureCache(f.parent)):
         try:
             read()
         except DatasetError as e:

@@ -36,6 +36,14 @@ def trajectory_entries(g: NavGraph, path: list[str]) -> list[list]:
     return out
 
 
+def _first_hop(g: NavGraph, path: list[str]) -> int | None:
+    """The index of the first viewpoint of `path` reached along no edge from the one before it, or None."""
+    for k, (a, b) in enumerate(zip(path[:-1], path[1:])):
+        if a != b and not g.graph.has_edge(a, b):
+            return k + 1
+    return None
+
+
 def check_episodes(episodes: list[Episode], graphs: dict[str, NavGraph], source: str = "episodes") -> None:
     """Every episode's scan has a graph, its reference path lies on the graph's viewpoints and walks along
     its edges, and its goal is reachable from its start: an episode that breaks one of these would be
@@ -49,10 +57,10 @@ def check_episodes(episodes: list[Episode], graphs: dict[str, NavGraph], source:
         for k, v in enumerate(ep.path):
             if v not in g:
                 raise SceneFormatError(source, f"{where} path[{k}]", f"viewpoint {v} is not in scan {ep.scan}'s graph")
-        for k, (a, b) in enumerate(zip(ep.path[:-1], ep.path[1:])):
-            if a != b and not g.graph.has_edge(a, b):
-                raise SceneFormatError(source, f"{where} path[{k + 1}]", f"the reference path hops from {a} to {b} "
-                                       "along no edge of the graph", "a path lists every viewpoint it passes")
+        k = _first_hop(g, ep.path)
+        if k is not None:
+            raise SceneFormatError(source, f"{where} path[{k}]", f"the reference path hops from {ep.path[k - 1]} to "
+                                   f"{ep.path[k]} along no edge of the graph", "a path lists every viewpoint it passes")
         if ep.path[-1] not in g.distances[ep.path[0]]:
             raise SceneFormatError(source, where, f"the goal {ep.path[-1]} cannot be reached from the start "
                                    f"{ep.path[0]} over the graph", "check the connectivity file's unobstructed flags")
@@ -91,10 +99,10 @@ def score_results(results: list[dict], episodes: list[Episode], graphs: dict[str
                 raise SceneFormatError(source, f"{where} ({iid}) step {k}", f"viewpoint {v} is not in scan {ep.scan}")
         if path[0] != ep.start:
             raise SceneFormatError(source, f"{where} ({iid})", f"starts at {path[0]}, the episode starts at {ep.start}")
-        for k, (a, b) in enumerate(zip(path[:-1], path[1:])):
-            if a != b and not g.graph.has_edge(a, b):
-                raise SceneFormatError(source, f"{where} ({iid}) step {k + 1}",
-                                       f"jumps from {a} to {b} along no edge", "list every viewpoint passed")
+        k = _first_hop(g, path)
+        if k is not None:
+            raise SceneFormatError(source, f"{where} ({iid}) step {k}",
+                                   f"jumps from {path[k - 1]} to {path[k]} along no edge", "list every viewpoint passed")
         D = g.distances
         if dataset == "reverie":
             goals = goal_viewpoints(bboxes or {}, ep.scan, ep.obj_id)
