@@ -4,8 +4,12 @@
     python scripts/render_dataset.py --out OUT --verify
 
 Rig flags as the renderer's dataclass: --headings 12 --elevations -30,0,30 --width 224 --height 224 --vfov 60.
-Resumable: complete files are skipped, partial ones redone; written under a temporary name and
-renamed. `--shard i/n` (or RANK and WORLD_SIZE from the environment) renders the scans i, i+n, ...
+Resumable: a complete file whose recorded request (rig, grids, label version, viewpoint list, digest
+of the scene files) matches this run's is skipped; one made otherwise is refused by name, or rendered
+again with --overwrite (the old file stays until the new one is complete). Each file is written under
+a temporary name and renamed. Workers end with their parent; SIGTERM or Ctrl-C removes the temporaries,
+and a run sweeps those a killed run left. `--shard i/n` (or RANK and WORLD_SIZE from the environment)
+renders the scans i, i+n, ...
 """
 from __future__ import annotations
 
@@ -14,15 +18,20 @@ import json
 import multiprocessing as mp
 import os
 import queue
+import select
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
 from tqdm import tqdm
 
-from ver_sim.dataset import DatasetError, is_complete, verify_file, write_scan
+from ver_sim.dataset import DatasetError, is_complete, request, request_mismatch, verify_file, write_scan
 from ver_sim.episodes import dataset_file, load_r2r
 from ver_sim.geometry import DEFAULT_LABEL_GRIDS
+from ver_sim.io import sweep_stale, temporaries
+from ver_sim.scene.errors import InputError
 from ver_sim.render import CameraRig
 
 
@@ -45,27 +54,121 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     try:
         i, n = (int(x) for x in text.split("/"))
     except ValueError:
-        raise SystemExit(f"--shard takes i/n (e.g. 0/4), got {text!r}") from None
+        raise InputError(f"--shard takes i/n (e.g. 0/4), got {text!r}") from None
     if not 0 <= i < n:
-        raise SystemExit(f"--shard {text}: i must be in 0..n-1")
+        raise InputError(f"--shard {text}: i must be in 0..n-1")
     return i, n
 
 
+_PROGRESS = None       # a worker's queue of finished-viewpoint counts for the parent's progress bar
+
+
 def _render_one(job, progress=None):
-    data, scan_id, out, rig, limit, q = job
+    data, scan_id, out, rig, vids = job
     from ver_sim.labels import LabelMaker
     from ver_sim.render import Renderer
     from ver_sim.scene.scan import Scan
 
     scan = Scan.load(data, scan_id)
-    vids = scan.graph.viewpoints[:limit] if limit else scan.graph.viewpoints
     renderer = Renderer(scan, rig)
-    labels = LabelMaker(scan, cache_dir=Path(out) / ".cache")
-    if progress is None and q is not None:
-        progress = q.put
-    write_scan(scan, renderer, labels, DEFAULT_LABEL_GRIDS, out, vids, progress=progress)
-    renderer.close()
+    try:
+        labels = LabelMaker(scan, cache_dir=Path(out) / ".cache")
+        if progress is None and _PROGRESS is not None:
+            progress = _PROGRESS.put
+        write_scan(scan, renderer, labels, DEFAULT_LABEL_GRIDS, out, vids, progress=progress)
+    finally:
+        renderer.close()
     return scan_id, len(vids)
+
+
+_ENDING = False
+
+
+def _exit_on_signal(signum, frame):
+    """SIGTERM: unwind (write_scan's `finally` removes its temporary file); once only, so a second signal
+    does not cut the unwinding short."""
+    global _ENDING
+    if not _ENDING:
+        _ENDING = True
+        raise SystemExit(128 + signum)
+
+
+def _worker_init(progress, parent: int) -> None:
+    """A pool worker: SIGTERM unwinds, Ctrl-C is the parent's to handle, and the worker ends when its parent
+    dies, however it dies.
+
+    A signal sent to the process may be taken by any of its threads (the renderer's, the writer's, the
+    queue's), and then a main thread blocked in a lock never sees it: a watcher thread hears every signal
+    (the wakeup fd) and the parent's death (its pid), and re-sends SIGTERM to the main thread itself; if
+    the worker still lives 10 s later it exits hard (the parent, or the next run, sweeps its temporary)."""
+    global _PROGRESS
+    _PROGRESS = progress
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _exit_on_signal)
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))     # PR_SET_PDEATHSIG (Linux)
+    except (OSError, AttributeError):
+        pass
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    signal.set_wakeup_fd(w)
+    main = threading.main_thread().ident
+
+    def watch():
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGINT})
+        while os.getppid() == parent:
+            if select.select([r], [], [], 0.5)[0] and int(signal.SIGTERM) in os.read(r, 64):
+                break
+        signal.pthread_kill(main, signal.SIGTERM)
+        time.sleep(10)
+        os._exit(128 + signal.SIGTERM)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
+
+def plan(data: Path, scans: list[str], out: Path, rig: CameraRig, limit: int | None, overwrite: bool):
+    """(todo, skipped, mismatched): the scans to render with their viewpoint ids; the complete files whose
+    recorded request (rig, grids, label version, viewpoints, scene files' digest) matches this one; and the
+    complete files made otherwise, each with the fields that differ (re-rendered only with --overwrite)."""
+    from ver_sim.scene.connectivity import connectivity_path, read_connectivity
+    from ver_sim.scene.scan import scene_digest
+
+    todo, skipped, mismatched = [], [], []
+    for s in scans:
+        conn = read_connectivity(connectivity_path(data, s))
+        vids = [v for v, inc in zip(conn.image_ids, conn.included) if inc]
+        vids = vids[:limit] if limit else vids
+        path = out / f"{s}.h5"
+        if is_complete(path):
+            diff = request_mismatch(path, request(s, scene_digest(data, s), rig, DEFAULT_LABEL_GRIDS, vids))
+            if not diff:
+                skipped.append(s)
+                continue
+            mismatched.append((path, diff))
+            if not overwrite:
+                continue
+        todo.append((s, vids))
+    return todo, skipped, mismatched
+
+
+def _verify(out: Path) -> int:
+    if not out.is_dir():
+        print(f"render_dataset.py: --out {out}: no such folder (nothing to verify)", file=sys.stderr)
+        return 2
+    files = sorted(out.glob("*.h5"))
+    bad = [p for f in files for p in verify_file(f)]
+    for folder in (out, out / ".cache"):
+        for t, state in temporaries(folder) if folder.is_dir() else []:
+            if state == "stale":
+                bad.append(f"{t}: a stale temporary file of an interrupted render: delete it (a re-run sweeps it)")
+            else:
+                print(f"{t}: being written ({'by a live process here' if state == 'live' else 'by another host?'})")
+    for p in bad:
+        print(p)
+    print(f"verified {len(files)} files: {'all good' if not bad else f'{len(bad)} problems'}")
+    return 1 if bad else 0
 
 
 def main(argv=None) -> int:
@@ -81,6 +184,8 @@ def main(argv=None) -> int:
     ap.add_argument("--limit", type=int, help="the first K viewpoints of each scan")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--shard", help="i/n: this machine's share of the scans")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="re-render files made with other settings or from other scene files (default: refuse)")
     ap.add_argument("--verify", action="store_true", help="check every file in --out and name the bad ones")
     argv = list(sys.argv[1:] if argv is None else argv)
     for i, a in enumerate(argv[:-1]):        # `--elevations -30,0,30`: argparse would read -30,0,30 as a flag
@@ -90,51 +195,64 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     if args.verify:
-        if not out.is_dir():
-            print(f"render_dataset.py: --out {out}: no such folder (nothing to verify)", file=sys.stderr)
-            return 2
-        files = sorted(out.glob("*.h5"))
-        bad = [p for f in files for p in verify_file(f)]
-        bad += [f"{t}: a stale temporary file of an interrupted render: delete it" for t in sorted(out.glob(".*.tmp"))]
-        for p in bad:
-            print(p)
-        print(f"verified {len(files)} files: {'all good' if not bad else f'{len(bad)} problems'}")
-        return 1 if bad else 0
+        return _verify(out)
     if not args.data:
         ap.error("--data is required unless --verify")
     data = Path(args.data)
-    rig = CameraRig(args.headings, tuple(float(x) for x in args.elevations.split(",")), args.width, args.height, args.vfov)
+    try:
+        elevations = tuple(float(x) for x in args.elevations.split(","))
+    except ValueError:
+        raise DatasetError(f"--elevations {args.elevations!r}: give degrees separated by commas, e.g. -30,0,30") from None
+    rig = CameraRig(args.headings, elevations, args.width, args.height, args.vfov)
     rank, world = parse_shard(args.shard)
     scans = split_scans(data, args.split)[rank::world]
-    todo = [s for s in scans if not is_complete(out / f"{s}.h5")]
+    for folder in (out, out / ".cache"):
+        if folder.is_dir():
+            for t in sweep_stale(folder):
+                print(f"[render_dataset] removed {t.name}, left by a killed run")
+    todo, skipped, mismatched = plan(data, scans, out, rig, args.limit, args.overwrite)
+    if mismatched and not args.overwrite:
+        lines = "\n".join(f"  {p}: {'; '.join(d)}" for p, d in mismatched[:5])
+        more = f"\n  ... and {len(mismatched) - 5} more" if len(mismatched) > 5 else ""
+        raise DatasetError(f"{len(mismatched)} complete files in {out} were made from another request:\n{lines}{more}\n"
+                           "render into another --out, or pass --overwrite to render them again (each old file "
+                           "stays until its new one is complete)")
     print(f"[render_dataset] split {args.split}: {len(scans)} scans in shard {rank}/{world}, "
-          f"{len(scans) - len(todo)} already complete, {len(todo)} to render")
+          f"{len(skipped)} already complete, {len(todo)} to render"
+          + (f" ({len(mismatched)} of them made from another request: --overwrite)" if mismatched else ""))
     if not todo:
         return 0
-    from ver_sim.scene.connectivity import connectivity_path, read_connectivity
-
-    total = 0
-    for s in todo:
-        n = int(read_connectivity(connectivity_path(data, s)).included.sum())
-        total += min(n, args.limit) if args.limit else n
+    total = sum(len(v) for _, v in todo)
+    jobs = [(data, s, out, rig, v) for s, v in todo]
     t0 = time.time()
-    ctx = mp.get_context("spawn")
-    with tqdm(total=total, desc="viewpoints", unit="vp") as bar:
-        if args.workers <= 1:
-            for s in todo:
-                _render_one((data, s, out, rig, args.limit, None), progress=bar.update)
-        else:
-            q = ctx.Manager().Queue()
-            with ctx.Pool(args.workers) as pool:
-                res = pool.map_async(_render_one, [(data, s, out, rig, args.limit, q) for s in todo])
-                done = 0
-                while done < total and not (res.ready() and q.empty()):
-                    try:
-                        done += q.get(timeout=0.5)
-                        bar.update(1)
-                    except queue.Empty:
-                        pass
-                res.get()                      # re-raises a worker's error
+    signal.signal(signal.SIGTERM, _exit_on_signal)
+    try:
+        with tqdm(total=total, desc="viewpoints", unit="vp") as bar:
+            if args.workers <= 1:
+                for job in jobs:
+                    _render_one(job, progress=bar.update)
+            else:
+                ctx = mp.get_context("spawn")
+                q = ctx.Queue()
+                with ctx.Pool(args.workers, initializer=_worker_init, initargs=(q, os.getpid())) as pool:
+                    res = pool.map_async(_render_one, jobs, chunksize=1)
+                    while not res.ready():
+                        try:
+                            bar.update(q.get(timeout=0.5))
+                        except queue.Empty:
+                            pass
+                    res.get()                  # re-raises a worker's error
+                    while not q.empty():
+                        bar.update(q.get())
+    except BaseException:
+        # the pool's workers have been ended (SIGTERM: each removes its own temporary); sweep what is left
+        for folder in (out, out / ".cache"):
+            if folder.is_dir():
+                sweep_stale(folder)
+        done = sum(is_complete(out / f"{s}.h5") for s, _ in todo)
+        print(f"[render_dataset] stopped: {done} of {len(todo)} scans finished; run the same command again to "
+              "render the rest", file=sys.stderr)
+        raise
     dt = time.time() - t0
     print(f"[render_dataset] {total} viewpoints in {dt:.1f} s ({total / dt:.2f} viewpoints/s) -> {out}")
     return 0
@@ -149,6 +267,8 @@ def cli() -> int:
     except (SceneFormatError, DatasetError, ValueError, FileNotFoundError) as e:
         print(f"render_dataset.py: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return 130
 
 
 if __name__ == "__main__":

@@ -39,13 +39,14 @@ def test_render_verify_resume_and_shards(benchmark_dir, tmp_path):
     # a killed run: one file without its completion mark, and a stray temporary file
     with h5py.File(files[1], "a") as f:
         del f.attrs["complete"]
-    (out / f".{files[0].stem}.h5.123.tmp").write_bytes(b"partial")
+    stale = out / f".{files[0].stem}.h5.{_dead_tag()}.tmp"
+    stale.write_bytes(b"partial")
     v = subprocess.run([sys.executable, "scripts/render_dataset.py", "--out", str(out), "--verify"], capture_output=True, text=True)
     assert v.returncode == 1 and files[1].name in v.stdout and "completion mark" in v.stdout
-    assert ".123.tmp: a stale temporary file" in v.stdout
-    (out / f".{files[0].stem}.h5.123.tmp").unlink()
+    assert f"{stale.name}: a stale temporary file" in v.stdout
     r = _render(benchmark_dir, out, "--split", "train")
     assert "1 already complete, 1 to render" in r.stdout and all(is_complete(f) for f in files)
+    assert f"removed {stale.name}" in r.stdout and not stale.exists()
     # two shards render the same files as one run
     for i in (0, 1):
         assert _render(benchmark_dir, tmp_path / "sharded", "--split", "train", "--shard", f"{i}/2").returncode == 0
@@ -67,6 +68,13 @@ def test_render_verify_resume_and_shards(benchmark_dir, tmp_path):
     assert v.returncode == 2 and "no such folder" in v.stderr
     r = _render(tmp_path / "no_benchmark", tmp_path / "x", "--split", "train")
     assert r.returncode == 2 and "Traceback" not in r.stderr and "no_benchmark" in r.stderr
+
+
+def _dead_tag() -> str:
+    """The `<host>-<pid>` tag of a process of this host that has ended."""
+    p = subprocess.run([sys.executable, "-c", "from ver_sim.io import tmp_tag; print(tmp_tag())"],
+                       capture_output=True, text=True, check=True)
+    return p.stdout.strip()
 
 
 def _one_file(benchmark_dir, tmp_path):
@@ -100,3 +108,108 @@ def test_a_truncated_file_is_an_error_that_names_it(benchmark_dir, tmp_path):
             assert f.name in str(e) and "truncated" in str(e)
         else:
             raise AssertionError("no error")
+
+
+def test_a_rerun_made_otherwise_is_refused_or_rendered_again(benchmark_dir, tmp_path):
+    import shutil
+
+    from ver_sim.scene.scan import scene_digest
+
+    data = tmp_path / "b"
+    shutil.copytree(benchmark_dir, data)
+    out = tmp_path / "ds"
+    assert _render(data, out, "--split", "val_unseen").returncode == 0
+    f = next(out.glob("*.h5"))
+    before = f.read_bytes()
+    r = _render(data, out, "--split", "val_unseen", "--width", "40")          # other settings, same folder
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert f.name in r.stderr and "rig" in r.stderr and "--overwrite" in r.stderr, r.stderr
+    assert f.read_bytes() == before                                           # nothing lost or touched
+    r = _render(data, out, "--split", "val_unseen", "--width", "40", "--overwrite")
+    assert r.returncode == 0, r.stderr
+    with h5py.File(f, "r") as h:
+        assert h[next(iter(h.keys()))]["rgb"].shape[2] == 40
+    assert "1 already complete, 0 to render" in _render(data, out, "--split", "val_unseen", "--width", "40").stdout
+    # a scene file changed (here the connectivity file rewritten): refused, then re-rendered, new label grid
+    conn = data / "connectivity" / f"{f.stem}_connectivity.json"
+    old_digest = scene_digest(data, f.stem)
+    conn.write_text(json.dumps(json.loads(conn.read_text()), indent=1))
+    r = _render(data, out, "--split", "val_unseen", "--width", "40")
+    assert r.returncode == 2 and "scene files" in r.stderr, r.stderr
+    assert _render(data, out, "--split", "val_unseen", "--width", "40", "--overwrite").returncode == 0
+    grids = [p.name for p in (out / ".cache").glob(f"{f.stem}_grid_*.npz")]
+    assert grids == [p for p in grids if scene_digest(data, f.stem)[:16] in p] and len(grids) == 1
+    assert old_digest[:16] not in grids[0]
+    with h5py.File(f, "r") as h:
+        assert json.loads(h.attrs["config"])["scene_digest"] == scene_digest(data, f.stem)
+
+
+def _descendants(pid: int) -> set[int]:
+    from pathlib import Path
+
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        for t in Path(f"/proc/{p}/task").glob("*/children"):
+            kids = {int(c) for c in t.read_text().split()}
+            todo += list(kids - out)
+            out |= kids
+    return out
+
+
+def _running(pid: int) -> bool:
+    from pathlib import Path
+
+    try:
+        return "\nState:\tZ" not in Path(f"/proc/{pid}/status").read_text()
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+def test_killed_workers_leave_nothing_and_a_resume_matches_an_uninterrupted_render(benchmark_dir, tmp_path):
+    """SIGTERM, then SIGKILL, of the parent of a 2-worker render mid-write: the workers end with it, no
+    temporary file is left (SIGTERM) or survives the next start (SIGKILL), and the resumed folder holds the
+    same arrays as an uninterrupted render."""
+    import os
+    import signal
+    import time
+    from pathlib import Path
+
+    if not Path("/proc/self/task").is_dir():
+        import pytest
+
+        pytest.skip("needs /proc to find the workers")
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "scripts/render_dataset.py", "--data", str(benchmark_dir), "--out", str(out), "--split",
+           "train", "--limit", "3", "--workers", "2", *RIG]
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        t = time.time()
+        while not list(out.glob(".*.h5.*.tmp")) and p.poll() is None and time.time() - t < 300:
+            time.sleep(0.05)
+        assert p.poll() is None, f"the render ended before it could be killed: {p.stderr.read()}"
+        workers = _descendants(p.pid)
+        assert len(workers) >= 2
+        os.kill(p.pid, sig)
+        p.wait(timeout=60)
+        t = time.time()
+        while any(_running(w) for w in workers) and time.time() - t < 30:
+            time.sleep(0.1)
+        assert not any(_running(w) for w in workers), "a worker outlived its parent"
+        assert not list(out.glob(".*.h5.*.tmp")), "the workers left temporary files"
+        if sig == signal.SIGTERM:
+            assert p.returncode == 128 + signal.SIGTERM and "Traceback" not in p.stderr.read()
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    clean = tmp_path / "clean"
+    assert subprocess.run([*cmd[:5], str(clean), *cmd[6:-len(RIG) - 2], "--workers", "1", *RIG],
+                          capture_output=True, timeout=600).returncode == 0
+    names = sorted(p.name for p in clean.glob("*.h5"))
+    assert names == sorted(p.name for p in out.glob("*.h5")) and len(names) == 2
+    for name in names:
+        with h5py.File(out / name, "r") as a, h5py.File(clean / name, "r") as b:
+            keys = []
+            b.visititems(lambda k, o: keys.append(k) if isinstance(o, h5py.Dataset) else None)
+            assert keys and sorted(keys) == sorted(k for k in keys if k in a)
+            for k in keys:
+                assert np.array_equal(a[k][()], b[k][()]), f"{name}:{k} differs after the resume"

@@ -5,14 +5,20 @@
   intrinsic_cv [V,3,3], extrinsic_cv [V,3,4], cam2world_gl [V,4,4],
   occupancy/<Z>x<Y>x<X> uint8 [Z,Y,X] (attributes lo, hi, shape), boxes [K,7], box_classes [K],
   box_instances [K] (.house object indices), layout [7]; attributes position, region.
-File attributes: `config` (JSON: scan, rig, grids, format version) and, written last, `complete`.
-A file is written under a temporary name and renamed when complete, so a killed run leaves no file
-that looks finished; a rerun skips complete files and redoes the rest.
+File attributes: `config` (JSON: the request, `request()`: scan, format and label versions, rig, grids,
+viewpoint count and a digest of their ids, and the sha256 of the scene files) and, written last,
+`complete`. View arrays are stored a chunk per view, LZF-compressed with fletcher32 checksums, as are
+the occupancy grids. A file is written under a temporary name (`.<scan>.h5.<host>-<pid>.tmp`) and
+renamed when complete, so a killed run leaves no file that looks finished; a rerun skips the complete
+files whose request matches its own and redoes the rest (scripts/render_dataset.py).
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import signal
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 
@@ -20,13 +26,15 @@ import h5py
 import numpy as np
 
 from .geometry import GridSpec
+from .io import tmp_tag
+from .scene.errors import InputError
 
 FORMAT_VERSION = 1
 VIEW_KEYS = ("rgb", "depth", "semantic", "instance", "intrinsic_cv", "extrinsic_cv", "cam2world_gl")
 LABEL_KEYS = ("boxes", "box_classes", "box_instances", "layout")
 
 
-class DatasetError(ValueError):
+class DatasetError(InputError):
     pass
 
 
@@ -49,46 +57,92 @@ def is_complete(path: str | Path) -> bool:
         return False
 
 
+def request(scan_id: str, scene_digest: str, rig, grids: tuple[GridSpec, ...], vids: list[str]) -> dict:
+    """What a dataset file is made from and how: stored in the file (attribute `config`) and compared on
+    every re-run, so a file made with other settings or from other scene files is never kept as 'done'."""
+    from .labels import LABEL_VERSION
+
+    return {"scan": scan_id, "format_version": FORMAT_VERSION, "label_version": LABEL_VERSION,
+            "rig": json.loads(json.dumps(asdict(rig))),
+            "grids": [{"lo": list(g.lo), "hi": list(g.hi), "shape": list(g.shape)} for g in grids],
+            "viewpoints": len(vids), "viewpoint_ids": hashlib.sha256("\n".join(vids).encode()).hexdigest(),
+            "scene_digest": scene_digest}
+
+
+def request_mismatch(path: str | Path, want: dict) -> list[str]:
+    """The fields in which a complete file's recorded request differs from `want` (empty: it matches)."""
+    with open_h5(path) as f:
+        try:
+            have = json.loads(f.attrs["config"])
+        except (KeyError, json.JSONDecodeError, TypeError):
+            return ["config (missing or not JSON)"]
+    names = {"viewpoint_ids": "viewpoint list", "scene_digest": "scene files (.house/.ply/connectivity)"}
+    return [f"{names.get(k, k)}: {_short(have.get(k))} -> {_short(want[k])}" for k in want if have.get(k) != want[k]]
+
+
+def _short(v) -> str:
+    return v[:12] if isinstance(v, str) and len(v) == 64 else json.dumps(v)
+
+
 def write_scan(scan, renderer, label_maker, grids: tuple[GridSpec, ...], out: str | Path,
                viewpoints: list[str] | None = None, progress=None) -> Path:
     """Render and label every viewpoint of a scan into `<out>/<scan>.h5` (atomically)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     final = out / f"{scan.id}.h5"
-    tmp = out / f".{scan.id}.h5.{os.getpid()}.tmp"
+    tmp = out / f".{scan.id}.h5.{tmp_tag()}.tmp"
     vids = viewpoints if viewpoints is not None else scan.graph.viewpoints
-    config = {"scan": scan.id, "format_version": FORMAT_VERSION, "rig": asdict(renderer.rig),
-              "grids": [{"lo": g.lo, "hi": g.hi, "shape": g.shape} for g in grids], "viewpoints": len(vids)}
+    config = request(scan.id, scan.digest, renderer.rig, grids, vids)
+
+    def put(f, vid, views):
+        lab = label_maker.viewpoint(vid, grids)
+        g = f.create_group(vid)
+        for k in VIEW_KEYS:
+            arr = views[k]
+            if arr.ndim >= 3 and arr.size > 64:     # a chunk per view: one view reads alone; checksummed
+                g.create_dataset(k, data=arr, chunks=(1, *arr.shape[1:]), compression="lzf", fletcher32=True)
+            else:
+                g.create_dataset(k, data=arr)
+        occ = g.create_group("occupancy")
+        for key, arr in lab.occupancy.items():
+            d = occ.create_dataset(key, data=arr, compression="lzf", fletcher32=True)
+            spec = lab.grids[key]
+            d.attrs["lo"], d.attrs["hi"], d.attrs["shape"] = spec.lo, spec.hi, spec.shape
+        g.create_dataset("boxes", data=lab.boxes.astype(np.float32))
+        g.create_dataset("box_classes", data=lab.box_classes)
+        g.create_dataset("box_instances", data=lab.box_instances)
+        g.create_dataset("layout", data=lab.layout.astype(np.float32))
+        g.attrs["position"] = scan.viewpoint_position(vid)
+        g.attrs["region"] = lab.region
+        if progress is not None:
+            progress(1)
+
     try:
-        with h5py.File(tmp, "w") as f:
+        # the labels and the write of one viewpoint run in a thread while the next one renders
+        # (the executor is shut down, its last job done, before the file closes)
+        with h5py.File(tmp, "w") as f, ThreadPoolExecutor(1, thread_name_prefix="dataset-writer",
+                                                          initializer=_signals_to_main) as ex:
             f.attrs["config"] = json.dumps(config)
+            pending = None
             for vid in vids:
                 views = renderer.render(vid)
-                lab = label_maker.viewpoint(vid, grids)
-                g = f.create_group(vid)
-                for k in VIEW_KEYS:
-                    arr = views[k]
-                    big = arr.ndim >= 3 and arr.size > 64
-                    g.create_dataset(k, data=arr, compression="lzf" if big else None, fletcher32=big)
-                occ = g.create_group("occupancy")
-                for key, arr in lab.occupancy.items():
-                    d = occ.create_dataset(key, data=arr, compression="lzf", fletcher32=True)
-                    spec = lab.grids[key]
-                    d.attrs["lo"], d.attrs["hi"], d.attrs["shape"] = spec.lo, spec.hi, spec.shape
-                g.create_dataset("boxes", data=lab.boxes.astype(np.float32))
-                g.create_dataset("box_classes", data=lab.box_classes)
-                g.create_dataset("box_instances", data=lab.box_instances)
-                g.create_dataset("layout", data=lab.layout.astype(np.float32))
-                g.attrs["position"] = scan.viewpoint_position(vid)
-                g.attrs["region"] = lab.region
-                if progress is not None:
-                    progress(1)
+                if pending is not None:
+                    pending.result()                   # re-raises the writer's error
+                pending = ex.submit(put, f, vid, views)
+            if pending is not None:
+                pending.result()
             f.attrs["complete"] = True                       # last: the mark of a finished file
         os.replace(tmp, final)
     finally:
         if tmp.exists():
             tmp.unlink()
     return final
+
+
+def _signals_to_main() -> None:
+    """A helper thread leaves SIGTERM and SIGINT to the main thread, whose handler unwinds the write."""
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGINT})
 
 
 def verify_file(path: str | Path) -> list[str]:
@@ -112,11 +166,17 @@ def verify_file(path: str | Path) -> list[str]:
                 for k in VIEW_KEYS + LABEL_KEYS:
                     if k not in g:
                         problems.append(f"{path}: viewpoint {vid} lacks {k!r}")
-                if "rgb" in g and g["rgb"].shape != (v, *hw, 3):
-                    problems.append(f"{path}: viewpoint {vid} rgb has shape {g['rgb'].shape}, expected {(v, *hw, 3)}")
-                for key in keys:
+                want = {"rgb": (v, *hw, 3), "depth": (v, *hw), "semantic": (v, *hw), "instance": (v, *hw),
+                        "intrinsic_cv": (v, 3, 3), "extrinsic_cv": (v, 3, 4), "cam2world_gl": (v, 4, 4)}
+                for k, shape in want.items():                 # shapes against the recorded request
+                    if k in g and g[k].shape != shape:
+                        problems.append(f"{path}: viewpoint {vid} {k} has shape {g[k].shape}, the config says {shape}")
+                for key, spec in zip(keys, cfg["grids"]):
                     if f"occupancy/{key}" not in g:
                         problems.append(f"{path}: viewpoint {vid} lacks occupancy/{key}")
+                    elif g[f"occupancy/{key}"].shape != tuple(spec["shape"]):
+                        problems.append(f"{path}: viewpoint {vid} occupancy/{key} has shape "
+                                        f"{g[f'occupancy/{key}'].shape}, the config says {tuple(spec['shape'])}")
             arrays = []
             f.visititems(lambda name, obj: arrays.append(name) if isinstance(obj, h5py.Dataset) else None)
             for name in arrays:                               # every array read (the checksums checked where stored)

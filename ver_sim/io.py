@@ -1,8 +1,15 @@
-"""Atomic file writes: a temporary name in the same folder, then a rename, so nothing is left half-written."""
+"""Atomic file writes: a temporary name in the same folder, then a rename, so nothing is left half-written.
+
+Every temporary name carries `<host>-<pid>` of the process writing it (`.<name>.<host>-<pid>.<...>.tmp`), so a
+later run can tell the leftovers of a killed process (same host, pid no longer alive) from a file that a live
+process, or a process on another machine sharing the folder, is still writing: `stale_temporaries`.
+"""
 from __future__ import annotations
 
 import json
 import os
+import re
+import socket
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -14,6 +21,46 @@ def _umask() -> int:
     return mask
 
 
+_HOST = re.sub(r"[^A-Za-z0-9_]", "_", socket.gethostname().split(".")[0]) or "host"
+
+
+def tmp_tag() -> str:
+    """`<host>-<pid>`: who writes a temporary file."""
+    return f"{_HOST}-{os.getpid()}"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def temporaries(folder: str | Path) -> list[tuple[Path, str]]:
+    """The temporary files in `folder`, each with its state: 'stale' (left by a dead process of this host),
+    'live' (a process of this host is writing it) or 'foreign' (another host's, or a name without a tag)."""
+    out = []
+    tag = re.compile(rf"\.{re.escape(_HOST)}-(\d+)\.")
+    for p in sorted(Path(folder).glob(".*.tmp")):
+        m = tag.search(p.name)
+        state = "foreign" if m is None else ("live" if _alive(int(m.group(1))) else "stale")
+        out.append((p, state))
+    return out
+
+
+def sweep_stale(folder: str | Path) -> list[Path]:
+    """Delete the temporaries that dead processes of this host left in `folder`; return them."""
+    gone = []
+    for p, state in temporaries(folder):
+        if state == "stale":
+            p.unlink(missing_ok=True)
+            gone.append(p)
+    return gone
+
+
 @contextmanager
 def atomic_path(path: str | Path):
     """Yield a temporary path beside `path`; on success rename it onto `path`, on error remove it. The file
@@ -21,7 +68,7 @@ def atomic_path(path: str | Path):
     shared dataset or checkpoint stays readable to colleagues."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{tmp_tag()}.", suffix=".tmp", dir=path.parent)
     os.fchmod(fd, 0o666 & ~_umask())
     os.close(fd)
     try:

@@ -30,6 +30,7 @@ from .geometry import GridSpec
 from .scene.scan import Scan
 
 CACHE_VERSION = 1
+LABEL_VERSION = 1      # what the labels mean and how they are made; a dataset file records it
 
 
 @dataclass
@@ -201,7 +202,9 @@ class LabelMaker:
     def _load_or_build(self, cache_dir) -> SceneGrid:
         if cache_dir is None:
             return build_scene_grid(self.scan, self.res)
-        path = Path(cache_dir) / f"{self.scan.id}_grid_{self.res:g}_v{CACHE_VERSION}.npz"
+        # keyed by the scene's digest: a changed .house/.ply/connectivity file gets a new grid, never a stale one
+        stem = f"{self.scan.id}_grid_{self.res:g}_v"
+        path = Path(cache_dir) / f"{stem}{CACHE_VERSION}_{self.scan.digest[:16]}.npz"
         if path.exists():
             try:
                 z = np.load(path)
@@ -214,6 +217,9 @@ class LabelMaker:
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, labels=g.labels, lo=g.lo, res=g.res)
+        for stale in Path(cache_dir).glob(f"{stem}*.npz"):     # grids of this scan's older files or versions
+            if stale != path:
+                stale.unlink(missing_ok=True)
         return g
 
     def occupancy(self, centre: np.ndarray, spec: GridSpec) -> np.ndarray:

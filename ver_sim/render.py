@@ -22,10 +22,11 @@ import numpy as np
 
 from . import geometry
 from .categories import IGNORE, UNLABELED
+from .scene.errors import InputError
 from .scene.scan import Scan
 
 
-class RenderDeviceError(RuntimeError):
+class RenderDeviceError(InputError, RuntimeError):
     """No Vulkan device: SAPIEN cannot render."""
 
 

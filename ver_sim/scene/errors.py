@@ -4,7 +4,13 @@ from __future__ import annotations
 from pathlib import Path
 
 
-class SceneFormatError(ValueError):
+class InputError(ValueError):
+    """The base of every error a user can fix: a bad file, flag, config or setting. Scripts print it as one
+    line on stderr and exit with code 2 (`ver_sim.cli.run`); any other exception is a bug and keeps its
+    traceback."""
+
+
+class SceneFormatError(InputError):
     """A scene file that cannot be read as its format says.
 
     The message reads `<file>:<where>: <what is wrong>` and, where one is known, the fix.

@@ -6,6 +6,7 @@ The same loader reads real Matterport3D `house_segmentations` and our procedural
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -109,6 +110,27 @@ def _min_area_rect(poly: np.ndarray) -> tuple[float, float, float, float, float]
     return float(cx), float(cy), float(dx), float(dy), float(yaw)
 
 
+def source_files(root: str | Path, scan: str) -> list[Path]:
+    """The files a scan is made from, in a fixed order: .house, .ply, connectivity."""
+    seg = Path(root) / "v1" / "scans" / scan / "house_segmentations"
+    return [seg / f"{scan}.house", seg / f"{scan}.ply", connectivity_path(root, scan)]
+
+
+def scene_digest(root: str | Path, scan: str) -> str:
+    """sha256 (hex) of a scan's source files, names and bytes; read without parsing, so cheap to check."""
+    h = hashlib.sha256()
+    for p in source_files(root, scan):
+        h.update(p.name.encode() + b"\0")
+        try:
+            with open(p, "rb") as fh:
+                for block in iter(lambda: fh.read(1 << 22), b""):
+                    h.update(block)
+        except FileNotFoundError:
+            raise SceneFormatError(p, "", "file not found", f"scan {scan} needs its .house, .ply and "
+                                   "connectivity files") from None
+    return h.hexdigest()
+
+
 class Scan:
     """Everything about one scan that comes from its files."""
 
@@ -128,6 +150,28 @@ class Scan:
     @property
     def ply_path(self) -> Path | None:
         return None if self.root is None else self.root / "v1" / "scans" / self.id / "house_segmentations" / f"{self.id}.ply"
+
+    def source_files(self) -> list[Path]:
+        """The files this scan was read from: .house, .ply, connectivity (none for a scan built in memory)."""
+        return [] if self.root is None else source_files(self.root, self.id)
+
+    @cached_property
+    def digest(self) -> str:
+        """sha256 (hex) of what the labels and pictures are made from: the bytes of the source files, or for
+        a scan built in memory its mesh arrays, house and graph. Datasets and label caches record it, so a
+        changed scene file is noticed instead of served stale."""
+        if self.root is not None:
+            return scene_digest(self.root, self.id)
+        h = hashlib.sha256()
+        m = self.mesh
+        for a in (m.vertices, m.normals, m.uvs, m.colors, m.faces, m.material_id, m.segment_id, m.category_id):
+            h.update(np.ascontiguousarray(a).tobytes())
+        h.update(repr(self.house).encode())
+        g = self.graph.graph
+        for vid in sorted(g.nodes):
+            h.update(vid.encode() + np.asarray(g.nodes[vid]["position"], np.float64).tobytes())
+        h.update(repr(sorted(tuple(sorted(e)) for e in g.edges)).encode())
+        return h.hexdigest()
 
     def _check_mesh(self) -> None:
         n = len(self.house.objects)
