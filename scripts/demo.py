@@ -161,4 +161,6 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from ver_sim.cli import run
+
+    run(main)

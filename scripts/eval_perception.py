@@ -120,4 +120,6 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    from ver_sim.cli import run
+
+    run(main)

@@ -18,7 +18,7 @@ from ver_sim.evaluation import (RandomAgent, ShortestPathAgent, load_results, ma
                                 score_results, write_outputs)
 from ver_sim.graph import NavGraph
 from ver_sim.io import atomic_write_text
-from ver_sim.scene.errors import SceneFormatError
+from ver_sim.scene.errors import InputError, SceneFormatError
 from ver_model.train.checkpoint import CheckpointError
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -67,7 +67,7 @@ def _run(args) -> dict:
     out = Path(args.out)
     if args.trajectories:
         if not (args.episodes and args.connectivity):
-            raise SystemExit("scoring mode needs --episodes and --connectivity")
+            raise InputError("scoring mode needs --episodes and --connectivity")
         eps = load_reverie(args.episodes) if args.dataset == "reverie" else load_r2r(args.episodes)
         graphs = {s: NavGraph.from_file(Path(args.connectivity) / f"{s}_connectivity.json", s) for s in {e.scan for e in eps}}
         bboxes = load_bboxes(args.bboxes) if args.bboxes else None
@@ -79,12 +79,12 @@ def _run(args) -> dict:
         print(markdown_table({name: scores["summary"]}, args.dataset))
         return {name: scores}
     if not args.data:
-        raise SystemExit("give --data (closed-loop mode) or --trajectories (scoring mode)")
+        raise InputError("give --data (closed-loop mode) or --trajectories (scoring mode)")
     from ver_sim.env import VLNEnv
     from ver_sim.episodes.instructions import Vocab
 
     if "ver" in args.agent and not (args.ckpt and (args.features or args.perception)):
-        raise SystemExit("--agent ver needs --ckpt (scripts/train_nav.py) and --features (exported VER features, or "
+        raise InputError("--agent ver needs --ckpt (scripts/train_nav.py) and --features (exported VER features, or "
                          "'oracle') or --perception (live mode)")
     scans = args.scans.split(",") if args.scans else None
     eps = load_split(args.data, args.dataset, args.split)
@@ -158,4 +158,6 @@ def _ver_agent(args):
 
 
 if __name__ == "__main__":
-    main()
+    from ver_sim.cli import run
+
+    run(main)

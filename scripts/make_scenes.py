@@ -37,4 +37,6 @@ def main(argv=None) -> list[str]:
 
 
 if __name__ == "__main__":
-    main()
+    from ver_sim.cli import run
+
+    run(main)

@@ -35,7 +35,7 @@ from ver_model.train import checkpoint
 from ver_model.train.navigation import LossConfig, OptimConfig, feature_stats, resolve_device, train_nav
 from ver_sim.dataset import DatasetError
 from ver_sim.env import VLNEnv
-from ver_sim.scene.errors import SceneFormatError
+from ver_sim.scene.errors import InputError, SceneFormatError
 from ver_sim.vector_env import VectorVLNEnv
 
 PRESETS = {
@@ -149,7 +149,7 @@ def _run(args) -> dict:
     if args.threads:
         torch.set_num_threads(args.threads)
     if not (args.features or args.perception):
-        raise SystemExit("give --features (exported VER, or 'oracle') or --perception (live mode)")
+        raise InputError("give --features (exported VER, or 'oracle') or --perception (live mode)")
     device = resolve_device(args.device)
     perception = None
     if args.perception:
@@ -208,4 +208,6 @@ def _run(args) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    from ver_sim.cli import run
+
+    run(main)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from ver_sim.io import atomic_write_text
 from ver_sim.viewer import SceneViewer, warn_if_public
+from ver_sim.scene.errors import InputError
 
 
 def main(argv=None):
@@ -41,10 +42,10 @@ def main(argv=None):
     if scan is None:
         listing = data / "connectivity" / "scans.txt"
         if not listing.exists():
-            raise SystemExit(f"{listing}: missing; name the scan with --scan")
+            raise InputError(f"{listing}: missing; name the scan with --scan")
         scan = listing.read_text().split()[0]
     if not (data / "v1" / "scans" / scan).is_dir():
-        raise SystemExit(f"{data / 'v1' / 'scans' / scan}: no such scan (see {data / 'connectivity' / 'scans.txt'})")
+        raise InputError(f"{data / 'v1' / 'scans' / scan}: no such scan (see {data / 'connectivity' / 'scans.txt'})")
     warn_if_public(args.host)
     server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     viewer = SceneViewer(server, data, scan, views=args.views, perception=args.ckpt, episodes=args.episodes,
@@ -70,4 +71,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from ver_sim.cli import run
+
+    sys.exit(run(main))

@@ -13,7 +13,13 @@ from pathlib import Path
 
 import yaml
 
+from ver_sim.scene.errors import InputError
+
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "scripts" / "configs"
+
+
+class ConfigError(InputError):
+    """A config file, a key or an override that cannot be used; the message names the file and the key."""
 
 
 @dataclass
@@ -110,14 +116,51 @@ class Config:
 
 
 def _build(cls, data: dict, where: str):
+    if data is not None and not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping of keys, got {type(data).__name__} {data!r}")
     kw = {}
     names = {f.name: f for f in dataclasses.fields(cls)}
+    defaults = cls()
     for k, v in (data or {}).items():
         if k not in names:
-            raise ValueError(f"{where}: unknown key {k!r} (known: {', '.join(names)})")
+            raise ConfigError(f"{where}: unknown key {k!r} (known: {', '.join(names)})")
         sub = {"model": ModelConfig, "loss": LossConfig, "train": TrainConfig}.get(k) if cls is Config else None
-        kw[k] = _build(sub, v, f"{where}.{k}") if sub else (tuple(v) if isinstance(v, list) else v)
+        kw[k] = _build(sub, v, f"{where}.{k}") if sub else _typed(getattr(defaults, k), v, f"{where}.{k}")
     return cls(**kw)
+
+
+def _typed(default, v, where: str):
+    """`v` in the type of the field's default (YAML 1 for 1.0 is fine; "big" for an integer, or 3 for a
+    switch, is an error naming the key) — a wrong type would otherwise surface deep inside training."""
+    def bad(want):
+        return ConfigError(f"{where}: {v!r} is not {want} (default {default!r})")
+
+    if default is None:
+        return tuple(v) if isinstance(v, list) else v
+    if isinstance(default, bool):
+        if not isinstance(v, bool):
+            raise bad("true or false")
+        return v
+    if isinstance(default, int):
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise bad("an integer")
+        return v
+    if isinstance(default, float):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise bad("a number")
+        return float(v)
+    if isinstance(default, str):
+        if not isinstance(v, str):
+            raise bad("a string")
+        return v
+    if isinstance(default, tuple):
+        if not isinstance(v, (list, tuple)):
+            raise bad("a list")
+        if default and not all(isinstance(x, str) for x in default):
+            if len(v) != len(default) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+                raise bad(f"a list of {len(default)} numbers")
+        return tuple(v)
+    return v
 
 
 def _coerce(old, text: str):
@@ -126,7 +169,7 @@ def _coerce(old, text: str):
             return True
         if text.lower() in ("0", "false", "no"):
             return False
-        raise ValueError(f"expected true/false, got {text!r}")
+        raise ConfigError(f"expected true/false, got {text!r}")
     if isinstance(old, tuple):
         val = yaml.safe_load(text)
         return tuple(val) if isinstance(val, (list, tuple)) else (val,)
@@ -141,21 +184,28 @@ def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
     if not path.suffix:
         path = CONFIG_DIR / f"{name_or_path}.yaml"
     if not path.exists():
-        raise FileNotFoundError(f"config {name_or_path!r}: no file {path} (the named configs are tiny, small, paper)")
-    cfg = _build(Config, yaml.safe_load(path.read_text()) or {}, str(path))
+        raise ConfigError(f"config {name_or_path!r}: no file {path} (the named configs are tiny, small, paper)")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+    cfg = _build(Config, data or {}, str(path))
     for ov in overrides:
         if "=" not in ov:
-            raise ValueError(f"override {ov!r}: write key=value, e.g. model.dim=128")
+            raise ConfigError(f"override {ov!r}: write key=value, e.g. model.dim=128")
         key, text = ov.split("=", 1)
         target = cfg
         parts = key.split(".")
         for p in parts[:-1]:
             if not hasattr(target, p):
-                raise ValueError(f"override {ov!r}: no section {p!r}")
+                raise ConfigError(f"override {ov!r}: no section {p!r}")
             target = getattr(target, p)
         if not hasattr(target, parts[-1]):
-            raise ValueError(f"override {ov!r}: no key {parts[-1]!r} in {type(target).__name__}")
-        setattr(target, parts[-1], _coerce(getattr(target, parts[-1]), text))
+            raise ConfigError(f"override {ov!r}: no key {parts[-1]!r} in {type(target).__name__}")
+        try:
+            setattr(target, parts[-1], _coerce(getattr(target, parts[-1]), text))
+        except (ValueError, TypeError, yaml.YAMLError) as e:
+            raise ConfigError(f"override {ov!r}: {e} (the default is {getattr(target, parts[-1])!r})") from None
     return cfg
 
 

@@ -34,7 +34,7 @@ import numpy as np
 from gymnasium import spaces
 
 from . import geometry
-from .episodes import Episode, load_bboxes, load_split
+from .episodes import Episode, dataset_file, load_bboxes, load_split
 from .episodes.instructions import Vocab
 from .graph import NavGraph
 from .metrics import score_r2r, score_reverie
@@ -70,6 +70,8 @@ class VLNEnv(gym.Env):
             raise ValueError(f"obs_mode must be 'rgbd', 'features' or 'graph', got {obs_mode!r}")
         self.root, self.dataset, self.split, self.obs_mode = Path(data), dataset, split, obs_mode
         self.episodes = episodes if episodes is not None else load_split(self.root, dataset, split)
+        self._episodes_source = (f"{dataset} {split} episodes (given)" if episodes is not None
+                                 else str(dataset_file(self.root, dataset, split)))
         if not self.episodes:
             raise ValueError(f"{self.root}: split {split!r} of {dataset!r} has no episodes")
         self.max_steps, self.max_nodes, self.max_candidates = max_steps, max_nodes, max_candidates
@@ -93,6 +95,7 @@ class VLNEnv(gym.Env):
 
             self._features = FeatureCache(features)
         self._next = 0
+        self._checked: set[int] = set()
         self.ep: Episode | None = None
         self.ended = False
         self._build_spaces()
@@ -195,9 +198,11 @@ class VLNEnv(gym.Env):
         self._next = (idx + 1) % len(self.episodes)
         self.ep = self.episodes[idx]
         g = self.graph(self.ep.scan)
-        for v in self.ep.path:
-            if v not in g:
-                raise ValueError(f"episode {self.ep.instr_id}: viewpoint {v} is not in scan {self.ep.scan}")
+        if idx not in self._checked:       # on the graph, along its edges, goal reachable (else a SceneFormatError)
+            from .evaluation import check_episodes
+
+            check_episodes([self.ep], {self.ep.scan: g}, self._episodes_source, first_index=idx)
+            self._checked.add(idx)
         self.g = g
         self.cur = self.ep.start
         self.heading = float(self.ep.heading)

@@ -44,12 +44,13 @@ def _first_hop(g: NavGraph, path: list[str]) -> int | None:
     return None
 
 
-def check_episodes(episodes: list[Episode], graphs: dict[str, NavGraph], source: str = "episodes") -> None:
+def check_episodes(episodes: list[Episode], graphs: dict[str, NavGraph], source: str = "episodes",
+                   first_index: int = 0) -> None:
     """Every episode's scan has a graph, its reference path lies on the graph's viewpoints and walks along
     its edges, and its goal is reachable from its start: an episode that breaks one of these would be
     scored wrongly (distances to an unreachable goal, a path length over a missing edge)."""
     for i, ep in enumerate(episodes):
-        where = f"episode {i} ({ep.instr_id})"
+        where = f"episode {first_index + i} ({ep.instr_id})"
         g = graphs.get(ep.scan)
         if g is None:
             raise SceneFormatError(source, where, f"scan {ep.scan} has no connectivity graph",

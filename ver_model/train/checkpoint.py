@@ -6,11 +6,12 @@ from pathlib import Path
 import torch
 
 from ver_sim.io import atomic_path
+from ver_sim.scene.errors import InputError
 
 FORMAT = "ver-sim-checkpoint-1"
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(InputError, RuntimeError):
     pass
 
 

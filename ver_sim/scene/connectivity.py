@@ -75,6 +75,11 @@ def read_connectivity(path: str | Path) -> Connectivity:
             if not isinstance(row, list) or len(row) != n:
                 raise SceneFormatError(path, where, f"lists {len(row) if isinstance(row, list) else 'no'} entries "
                                        f"in {key!r} but the file has {n} viewpoints")
+            bad = next((j for j, x in enumerate(row) if not _is_flag(x)), None)
+            if bad is not None:
+                raise SceneFormatError(path, where, f"{key}[{bad}] is {row[bad]!r}, expected true or false")
+        if not _is_flag(d["included"]):
+            raise SceneFormatError(path, where, f"'included' is {d['included']!r}, expected true or false")
         ids.append(str(d["image_id"]))
         poses.append(pose)
         inc.append(bool(d["included"]))
@@ -84,8 +89,19 @@ def read_connectivity(path: str | Path) -> Connectivity:
     if len(set(ids)) != n:
         dup = next(x for x in ids if ids.count(x) > 1)
         raise SceneFormatError(path, "", f"image_id {dup} appears twice")
-    return Connectivity(ids, np.array(poses), np.array(inc), np.array(vis, dtype=bool),
-                        np.array(unob, dtype=bool), np.array(hts))
+    inc_a, unob_a = np.array(inc, dtype=bool), np.array(unob, dtype=bool)
+    asym = np.argwhere((unob_a != unob_a.T) & np.outer(inc_a, inc_a))
+    if len(asym):
+        i, j = (int(x) for x in asym[0])
+        raise SceneFormatError(path, f"viewpoint {i} ({ids[i]})", f"unobstructed[{j}] is {bool(unob_a[i, j])} but "
+                               f"viewpoint {j} ({ids[j]}) says {bool(unob_a[j, i])} of it: the navigation graph "
+                               "is undirected", "make the two entries agree")
+    return Connectivity(ids, np.array(poses), inc_a, np.array(vis, dtype=bool), unob_a, np.array(hts))
+
+
+def _is_flag(x) -> bool:
+    """JSON true/false (0 and 1 pass too); a string such as "false" would read as true, so it does not."""
+    return isinstance(x, bool) or (type(x) is int and x in (0, 1))
 
 
 def connectivity_json(c: Connectivity) -> str:
