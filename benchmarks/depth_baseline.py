@@ -1,0 +1,77 @@
+"""The geometric baseline of the perception table: the occupancy a depth sensor at the viewpoint gives.
+
+    python benchmarks/depth_baseline.py --data out/pdata40/val_unseen [--limit N] [--out baseline.json]
+
+For every viewpoint of a rendered dataset (scripts/render_dataset.py), the ground-truth depth of its views
+is back-projected with their rendered classes and voxelised into each label grid with a majority vote
+(ver_sim.fusion.surface_occupancy): visible surfaces only, no learning, no completion. It is scored against
+the dataset's amodal labels with the perception metric (ver_model.perception_metrics.OccupancyMetric), so
+its IoU and mIoU stand beside the learned VER's in RESULTS: what perfect depth and classes, without any
+inference of the unseen, would score.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+LEVELS = {"4x15x15": "0.8 m", "8x30x30": "0.4 m", "16x60x60": "0.2 m"}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True, help="a folder of <scan>.h5 files")
+    ap.add_argument("--limit", type=int, help="the first N viewpoints of each file")
+    ap.add_argument("--out", help="write the figures as JSON here")
+    args = ap.parse_args(argv)
+    from ver_model.perception_metrics import OccupancyMetric
+    from ver_sim.categories import CLASS_NAMES
+    from ver_sim.dataset import DatasetError, open_h5
+    from ver_sim.fusion import surface_occupancy, view_points
+    from ver_sim.geometry import GridSpec
+
+    files = sorted(Path(args.data).glob("*.h5"))
+    if not files:
+        raise DatasetError(f"{args.data}: no .h5 dataset files (render them with scripts/render_dataset.py)")
+    metrics = {k: OccupancyMetric() for k in LEVELS}
+    n, t0 = 0, time.perf_counter()
+    for path in files:
+        with open_h5(path) as f:
+            for vid in list(f.keys())[:args.limit]:
+                g = f[vid]
+                views = {k: g[k][()] for k in ("depth", "semantic", "intrinsic_cv", "extrinsic_cv")}
+                pts, cls = view_points(views)
+                centre = np.asarray(g.attrs["position"], np.float64)
+                for key, m in metrics.items():
+                    d = g[f"occupancy/{key}"]
+                    spec = GridSpec(tuple(d.attrs["lo"]), tuple(d.attrs["hi"]), tuple(int(x) for x in d.attrs["shape"]))
+                    m.add(surface_occupancy(pts, cls, centre, spec), d[()])
+                n += 1
+    res = {"viewpoints": n, "seconds_per_viewpoint": round((time.perf_counter() - t0) / max(n, 1), 3)}
+    for key, m in metrics.items():
+        r = m.compute()
+        res[key] = {"iou": round(r["iou"], 2), "miou": round(r["miou"], 2),
+                    "per_class_iou": {CLASS_NAMES[i + 1]: None if x is None else round(x, 1)
+                                      for i, x in enumerate(r["per_class_iou"])}}
+    print(f"depth-sensor occupancy of {n} viewpoints of {args.data}:")
+    print("| level | IoU | mIoU |\n|---|---|---|")
+    for key, name in LEVELS.items():
+        print(f"| {name} ({key}) | {res[key]['iou']:.2f} | {res[key]['miou']:.2f} |")
+    print("per class at 0.4 m:", ", ".join(f"{c} {v}" for c, v in res["8x30x30"]["per_class_iou"].items() if v is not None))
+    if args.out:
+        from ver_sim.io import atomic_write_json
+
+        atomic_write_json(args.out, res, indent=1)
+    return res
+
+
+if __name__ == "__main__":
+    from ver_sim.cli import run
+
+    run(main)

@@ -1,0 +1,120 @@
+"""RGB-D fusion with open3d: the pixel convention, the fused surface against the scene mesh (and a control
+that breaks the cameras), the depth-sensor occupancy, and the script."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ver_sim import fusion
+
+VOXEL = 0.02
+
+
+@pytest.fixture(scope="module")
+def rendered(scan):
+    from ver_sim.render import CameraRig, Renderer
+
+    r = Renderer(scan, CameraRig(width=128, height=128))
+    vid = scan.graph.viewpoints[0]
+    views = r.render(vid)
+    r.close()
+    return vid, views
+
+
+def test_open3d_back_projects_our_views_where_we_do(rendered):
+    import open3d as o3d
+
+    _, vw = rendered
+    i = 7
+    rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+        o3d.geometry.Image(np.ascontiguousarray(vw["rgb"][i])), o3d.geometry.Image(np.ascontiguousarray(vw["depth"][i])),
+        depth_scale=1.0, depth_trunc=100.0, convert_rgb_to_intensity=False)
+    k = fusion._intrinsic(vw["intrinsic_cv"][i])
+    ext = np.eye(4)
+    ext[:3] = vw["extrinsic_cv"][i]
+    cam = o3d.camera.PinholeCameraIntrinsic(128, 128, k[0, 0], k[1, 1], k[0, 2], k[1, 2])
+    theirs = np.asarray(o3d.geometry.PointCloud.create_from_rgbd_image(rgbd, cam, ext).points)
+    ours, _ = fusion.view_points({key: v[i:i + 1] for key, v in vw.items()})
+    assert theirs.shape == ours.shape and np.abs(theirs - ours).max() < 1e-4
+
+
+def _chamfer(scan, views_list, mesh):
+    from ver_sim.labels import sample_surface
+
+    scene, _ = sample_surface(scan.mesh.vertices, scan.mesh.faces, 0.05)
+    seen = fusion.visible_surface(scene, views_list, max_depth=4.0)
+    a = fusion.distance_to_mesh(mesh["vertices"], scan.mesh.vertices, scan.mesh.faces)
+    b = fusion.distance_to_mesh(scene[seen], mesh["vertices"], mesh["faces"])
+    return a, b, int(seen.sum())
+
+
+def test_the_fused_surface_lies_on_the_scene_mesh(scan, rendered):
+    """Chamfer both ways within two voxels; with every camera turned one heading step (30 degrees) the same
+    check fails, so it does test the cameras."""
+    _, vw = rendered
+    mesh = fusion.fuse_tsdf([vw], voxel=VOXEL)
+    a, b, n = _chamfer(scan, [vw], mesh)
+    assert len(mesh["faces"]) > 1000 and n > 1000
+    assert a.mean() < 2 * VOXEL and np.percentile(a, 95) < 2 * VOXEL, (a.mean(), np.percentile(a, 95))
+    assert b.mean() < 2 * VOXEL, b.mean()
+    wrong = dict(vw, extrinsic_cv=np.roll(vw["extrinsic_cv"], 1, axis=0))
+    a2, _, _ = _chamfer(scan, [wrong], fusion.fuse_tsdf([wrong], voxel=VOXEL))
+    assert a2.mean() > 2 * VOXEL, a2.mean()
+
+
+def test_depth_sensor_occupancy_is_a_subset_of_the_amodal_labels(scan, rendered, label_maker):
+    """What the depth points occupy is, almost everywhere, occupied in the ground truth (visible surfaces
+    are part of the amodal scene); the converse does not hold (occluded and interior cells)."""
+    from ver_sim.geometry import GridSpec
+
+    vid, vw = rendered
+    spec = GridSpec(shape=(16, 60, 60))
+    centre = scan.viewpoint_position(vid)
+    pts, cls = fusion.view_points(vw)
+    pred = fusion.surface_occupancy(pts, cls, centre, spec)
+    gt = label_maker.at(centre, (spec,)).occupancy[spec.key()]
+    occ = pred > 0
+    precision = ((gt[occ] > 0) & (gt[occ] != 255)).mean()
+    recall = (occ & (gt > 0) & (gt != 255)).sum() / ((gt > 0) & (gt != 255)).sum()
+    assert occ.sum() > 500 and precision > 0.9 and recall < precision, (precision, recall)
+    agree = (pred[occ & (gt > 0) & (gt != 255)] == gt[occ & (gt > 0) & (gt != 255)]).mean()
+    assert agree > 0.8, agree
+
+
+def test_fuse_script_writes_a_mesh_and_checks_it(benchmark_dir, tmp_path):
+    import trimesh
+
+    scan = json.loads((benchmark_dir / "splits.json").read_text())["val_unseen"][0]
+    conn = json.loads((benchmark_dir / "connectivity" / f"{scan}_connectivity.json").read_text())
+    vid = next(d["image_id"] for d in conn if d["included"])
+    out = tmp_path / "fused.ply"
+    r = subprocess.run([sys.executable, "scripts/fuse.py", "--data", str(benchmark_dir), "--scan", scan,
+                        "--viewpoint", vid, "--out", str(out), "--check"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout[r.stdout.index("{"):])
+    assert res["viewpoints"] == 1 and res["views"] == 36
+    assert res["fused_to_scene_mean_m"] < 2 * VOXEL and res["seen_scene_to_fused_mean_m"] < 2 * VOXEL, res
+    m = trimesh.load(out, process=False)
+    assert len(m.faces) == res["faces"]
+    r = subprocess.run([sys.executable, "scripts/fuse.py", "--data", str(benchmark_dir), "--scan", scan,
+                        "--viewpoint", "nope", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "nope" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_depth_baseline_scores_a_rendered_dataset(benchmark_dir, tmp_path):
+    out = tmp_path / "ds"
+    r = subprocess.run([sys.executable, "scripts/render_dataset.py", "--data", str(benchmark_dir), "--out", str(out),
+                        "--split", "val_unseen", "--limit", "2", "--width", "64", "--height", "64"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([sys.executable, "benchmarks/depth_baseline.py", "--data", str(out), "--out", str(tmp_path / "b.json")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    res = json.loads((tmp_path / "b.json").read_text())
+    assert res["viewpoints"] == 2
+    for key in ("4x15x15", "8x30x30", "16x60x60"):
+        assert 5 < res[key]["iou"] < 100 and res[key]["miou"] > 0, res[key]

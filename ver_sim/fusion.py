@@ -1,0 +1,129 @@
+"""RGB-D fusion of rendered views with open3d: TSDF surfaces, accumulated-point occupancy, Chamfer checks.
+
+- `fuse_tsdf`: open3d's sparse TSDF integration of the views of one or more viewpoints -> a triangle
+  mesh. Our intrinsics put pixel centres at (col + 0.5, row + 0.5); open3d's pinhole model puts them
+  at integer (col, row), so its principal point is ours less half a pixel. Extrinsics are ours as they
+  are (OpenCV world -> camera), and depth is metres along the camera's z, 0 where nothing was hit
+  (open3d skips it).
+- `surface_occupancy`: the back-projected depth points of the views with their rendered classes,
+  voxelised into a grid with a majority vote per cell: what a depth sensor at the viewpoint sees
+  (visible surfaces only), the geometric baseline beside the learned VER.
+- `visible_surface`, `distance_to_mesh`: scene-mesh points that the views see (projected depth agrees
+  with the rendered depth), and exact point-to-surface distances (open3d's ray-casting scene): the
+  Chamfer distance both ways between a fused surface and the scene mesh, for checking the depth and
+  camera conventions end to end.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import geometry
+from .categories import EMPTY, IGNORE, NUM_CLASSES
+from .geometry import GridSpec
+
+
+def _o3d():
+    try:
+        import open3d as o3d
+    except ImportError as e:                      # pragma: no cover - a dependency of the project
+        raise ImportError(f"open3d is needed for RGB-D fusion ({e}); `make setup` installs it "
+                          "(Debian also needs libusb-1.0-0)") from None
+    return o3d
+
+
+def _intrinsic(k: np.ndarray) -> np.ndarray:
+    """Our 3x3 intrinsic in open3d's pixel convention (centres at integer coordinates)."""
+    k = np.array(k, np.float64)
+    k[0, 2] -= 0.5
+    k[1, 2] -= 0.5
+    return k
+
+
+def fuse_tsdf(views: list[dict[str, np.ndarray]], voxel: float = 0.02, trunc_voxels: float = 4.0,
+              max_depth: float = 10.0) -> dict[str, np.ndarray]:
+    """A surface fused from the views of every viewpoint in `views` (Renderer.render dicts) by open3d's
+    sparse TSDF (`t.geometry.VoxelBlockGrid`): {"vertices" [N,3], "faces" [F,3], "colors" [N,3] uint8}.
+
+    (open3d-cpu 0.20's legacy `ScalableTSDFVolume` extracts nothing from these images, even from a
+    synthetic plane; the tensor grid works. A single view gives each voxel weight 1: the surface is
+    extracted at weight 0.5 and above.)"""
+    o3d = _o3d()
+    o3c = o3d.core
+    dev = o3c.Device("CPU:0")
+    grid = o3d.t.geometry.VoxelBlockGrid(
+        attr_names=("tsdf", "weight", "color"), attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
+        attr_channels=((1), (1), (3)), voxel_size=voxel, block_resolution=8, block_count=20000, device=dev)
+    for vw in views:
+        for i in range(len(vw["depth"])):
+            depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(vw["depth"][i], np.float32)))
+            color = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(vw["rgb"][i], np.float32) / 255.0))
+            k = o3c.Tensor(_intrinsic(vw["intrinsic_cv"][i]), o3c.float64)
+            ext = np.eye(4)
+            ext[:3] = vw["extrinsic_cv"][i]
+            e = o3c.Tensor(ext, o3c.float64)
+            blocks = grid.compute_unique_block_coordinates(depth, k, e, 1.0, max_depth, trunc_voxels)
+            grid.integrate(blocks, depth, color, k, k, e, 1.0, max_depth, trunc_voxels)
+    mesh = grid.extract_triangle_mesh(weight_threshold=0.5)
+    if "positions" not in mesh.vertex or mesh.vertex.positions.shape[0] == 0:
+        return {"vertices": np.zeros((0, 3)), "faces": np.zeros((0, 3), np.int64), "colors": np.zeros((0, 3), np.uint8)}
+    col = mesh.vertex.colors.numpy() if "colors" in mesh.vertex else np.zeros_like(mesh.vertex.positions.numpy())
+    return {"vertices": mesh.vertex.positions.numpy().astype(np.float64), "faces": mesh.triangle.indices.numpy(),
+            "colors": np.clip(np.round(col * 255), 0, 255).astype(np.uint8)}
+
+
+def view_points(views: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """World points [N,3] of every hit pixel of a viewpoint's views, with their rendered classes [N]."""
+    pts, cls = [], []
+    for i in range(len(views["depth"])):
+        d = views["depth"][i]
+        p = geometry.backproject_depth(d, views["intrinsic_cv"][i], views["extrinsic_cv"][i])
+        hit = d > 0
+        pts.append(p[hit])
+        cls.append(views["semantic"][i][hit])
+    return np.concatenate(pts), np.concatenate(cls)
+
+
+def surface_occupancy(points: np.ndarray, classes: np.ndarray, centre: np.ndarray, spec: GridSpec) -> np.ndarray:
+    """[Z,Y,X] uint8: each cell holding points takes their majority class; cells without points are EMPTY.
+    Points of no class (IGNORE: surfaces the scene leaves unlabelled) are dropped, so every occupied cell
+    has a class the metrics score."""
+    from .labels import _majority
+
+    nz, ny, nx = spec.shape
+    keep = (classes != IGNORE) & (classes != EMPTY)
+    rel = (points[keep] - np.asarray(centre, np.float64)) - np.array(spec.lo)
+    ijk = np.floor(rel / spec.cell_size).astype(np.int64)                    # (x, y, z)
+    ok = np.all((ijk >= 0) & (ijk < np.array([nx, ny, nz])), axis=1)
+    ijk, c = ijk[ok], classes[keep][ok].astype(np.int64)
+    out = np.zeros(nz * ny * nx, np.uint8)
+    if len(c):
+        k, v = _majority((ijk[:, 2] * ny + ijk[:, 1]) * nx + ijk[:, 0], c, NUM_CLASSES)
+        out[k] = v
+    return out.reshape(nz, ny, nx)
+
+
+def visible_surface(points: np.ndarray, views: list[dict[str, np.ndarray]], tol: float = 0.03,
+                    max_depth: float = np.inf) -> np.ndarray:
+    """Mask [N] of the points that some view sees: inside its image, in front, no deeper than `max_depth`,
+    and within `tol` (plus 1%) of the rendered depth at its pixel."""
+    seen = np.zeros(len(points), bool)
+    for vw in views:
+        n, h, w = vw["depth"].shape
+        for i in range(n):
+            uv, z = geometry.project_points(points, vw["intrinsic_cv"][i], vw["extrinsic_cv"][i])
+            with np.errstate(invalid="ignore"):
+                col, row = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
+            inside = (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+            d = np.zeros(len(points))
+            d[inside] = vw["depth"][i][row[inside], col[inside]]
+            seen |= inside & (d > 0) & (z <= max_depth) & (np.abs(d - z) <= tol + 0.01 * d)
+    return seen
+
+
+def distance_to_mesh(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Distance [N] of each point to the surface of a triangle mesh (exact, by open3d's RaycastingScene)."""
+    o3d = _o3d()
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(faces, np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32))).numpy().astype(np.float64)
