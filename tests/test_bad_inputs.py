@@ -370,3 +370,42 @@ def test_every_script_reports_bad_input_in_one_line(benchmark_dir, tmp_path):
         err = r.stderr.strip().splitlines()
         assert r.returncode == 2 and "Traceback" not in r.stderr, f"{script} {args}: rc {r.returncode}\n{r.stderr}"
         assert err and needle in err[-1], f"{script}: {r.stderr}"
+
+
+def test_reverie_scoring_refuses_boxes_that_never_show_the_target(benchmark_dir):
+    from ver_sim.episodes import load_bboxes, load_split
+    from ver_sim.evaluation import score_results, trajectory_entries
+    from ver_sim.graph import NavGraph
+    from ver_sim.scene.connectivity import connectivity_path
+
+    eps = load_split(benchmark_dir, "reverie", "val_unseen")
+    graphs = {s: NavGraph.from_file(connectivity_path(benchmark_dir, s), s) for s in {e.scan for e in eps}}
+    results = [{"instr_id": e.instr_id, "trajectory": trajectory_entries(graphs[e.scan], e.path), "pred_objid": e.obj_id}
+               for e in eps]
+    boxes = load_bboxes(benchmark_dir / "REVERIE" / "BBoxes.json")
+    s = score_results(results, eps, graphs, "reverie", boxes)["summary"]
+    assert s["sr"] == 100 and s["rgs"] == 100
+    target = eps[0]
+    cut = {k: {o: v for o, v in objs.items() if not (k.startswith(target.scan) and o == target.obj_id)}
+           for k, objs in boxes.items()}
+    with pytest.raises(SceneFormatError) as e:
+        score_results(results, eps, graphs, "reverie", cut, episodes_source="REVERIE_val_unseen.json")
+    assert str(e.value).startswith("REVERIE_val_unseen.json") and target.instr_id in str(e.value)
+
+
+def test_a_feature_of_another_shape_or_not_finite_is_refused(tmp_path):
+    import h5py
+    import numpy as np
+
+    from ver_sim.dataset import DatasetError, FeatureCache
+
+    with h5py.File(tmp_path / "s.h5", "w") as f:
+        f["a"] = np.zeros((4, 2, 3, 3), np.float32)
+        f["b"] = np.zeros((4, 2, 3, 2), np.float32)
+        f["c"] = np.full((4, 2, 3, 3), np.nan, np.float32)
+    cache = FeatureCache(tmp_path)
+    assert cache.get("s", "a").shape == (4, 2, 3, 3)
+    for vid, needle in (("b", "shape"), ("c", "non-finite")):
+        with pytest.raises(DatasetError) as e:
+            cache.get("s", vid)
+        assert "s.h5" in str(e.value) and vid in str(e.value) and needle in str(e.value)

@@ -262,6 +262,11 @@ class FeatureCache:
         if key not in f:
             raise DatasetError(f"{f.filename}: no features for viewpoint {vid} of scan {scan}")
         arr = f[key][()].astype(np.float32)
+        if arr.shape != self.shape:
+            raise DatasetError(f"{f.filename}: features of viewpoint {vid} have shape {arr.shape}, the others "
+                               f"{self.shape}: export every split with the same checkpoint and level")
+        if not np.isfinite(arr).all():
+            raise DatasetError(f"{f.filename}: features of viewpoint {vid} hold non-finite values: export them again")
         arr.setflags(write=False)
         self._memo[(scan, vid)] = arr
         return arr

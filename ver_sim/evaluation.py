@@ -107,6 +107,10 @@ def score_results(results: list[dict], episodes: list[Episode], graphs: dict[str
         D = g.distances
         if dataset == "reverie":
             goals = goal_viewpoints(bboxes or {}, ep.scan, ep.obj_id)
+            if not goals:                        # no viewpoint sees the target: SR would be 0 whatever the agent does
+                raise SceneFormatError(episodes_source, f"episode {ep.instr_id}", f"no viewpoint of the BBoxes sees "
+                                       f"its target object {ep.obj_id} in scan {ep.scan}",
+                                       "pass the BBoxes made with these episodes")
             per[iid] = score_reverie(D, path, ep.path, goals, r.get("pred_objid"), ep.obj_id)
         else:
             per[iid] = score_r2r(D, path, ep.path)
