@@ -2,10 +2,11 @@
 
     python benchmarks/bench_dataset.py [--houses 2] [--limit 6] [--size 224] [--steady 8]
 
-1. Steady state, in this process, one scan, the 36-view rig: the renderer alone, the labels alone, then
-   `write_scan` end to end (render, labels, compressed checksummed HDF5; labels and writing of one
-   viewpoint overlap the rendering of the next). The writer's overhead is write_scan's time over render +
-   labels, less 1: 0 would mean writing is free, negative that the overlap hides part of the labels.
+1. Steady state, in this process, one scan, the 36-view rig: the renderer alone, the labels alone, the
+   visibility masks alone, then `write_scan` end to end (render, labels, masks, compressed checksummed
+   HDF5; labels, masks and writing of one viewpoint overlap the rendering of the next). The writer's
+   overhead is write_scan's time over the sum of the three, less 1: 0 would mean writing is free,
+   negative that the overlap hides part of the work.
 2. Whole runs of scripts/render_dataset.py with 1 and 2 workers on the first --limit viewpoints of each
    train house of a tiny procedural benchmark, into fresh folders: the time includes process start, the
    shader compile and the scene-grid build of each scan, as a user's run would.
@@ -35,7 +36,10 @@ def steady(bench: Path, n: int, size: int, out: Path) -> None:
     renderer = Renderer(scan, CameraRig(width=size, height=size))
     labels = LabelMaker(scan)
     renderer.render(vids[0])                                      # shaders compiled, caches warm
-    times = {"render": [], "labels": [], "write_scan": []}
+    from ver_sim import fusion
+
+    times = {"render": [], "labels": [], "visibility": [], "write_scan": []}
+    views = {v: renderer.render(v) for v in vids}
     for rep in range(3):                                          # interleaved, so drift hits all alike
         t = time.perf_counter()
         for v in vids:
@@ -46,15 +50,20 @@ def steady(bench: Path, n: int, size: int, out: Path) -> None:
             labels.viewpoint(v, DEFAULT_LABEL_GRIDS)
         times["labels"].append(time.perf_counter() - t)
         t = time.perf_counter()
+        for v in vids:
+            fusion.visibility_levels(views[v], scan.viewpoint_position(v), list(DEFAULT_LABEL_GRIDS))
+        times["visibility"].append(time.perf_counter() - t)
+        t = time.perf_counter()
         write_scan(scan, renderer, labels, DEFAULT_LABEL_GRIDS, out / f"rep{rep}", vids)
         times["write_scan"].append(time.perf_counter() - t)
     best = {k: min(v) / n for k, v in times.items()}
     size_mb = (out / "rep0" / f"{scan.id}.h5").stat().st_size / n / 1e6
     print(f"steady state, {n} viewpoints of {scan.id}, 36 views at {size}x{size} (best of 3, s per viewpoint):")
-    print(f"  render {best['render']:.3f}  labels {best['labels']:.3f}  render + labels "
-          f"{best['render'] + best['labels']:.3f}  write_scan {best['write_scan']:.3f} "
+    work = best["render"] + best["labels"] + best["visibility"]
+    print(f"  render {best['render']:.3f}  labels {best['labels']:.3f}  visibility masks {best['visibility']:.3f}  "
+          f"sum {work:.3f}  write_scan {best['write_scan']:.3f} "
           f"= {1 / best['write_scan']:.2f} viewpoints/s, {size_mb:.1f} MB per viewpoint")
-    print(f"  writer overhead over render + labels: {best['write_scan'] / (best['render'] + best['labels']) - 1:+.0%}")
+    print(f"  writer overhead over render + labels + masks: {best['write_scan'] / work - 1:+.0%}")
     renderer.close()
 
 

@@ -7,7 +7,8 @@ is back-projected with their rendered classes and voxelised into each label grid
 (ver_sim.fusion.surface_occupancy): visible surfaces only, no learning, no completion. It is scored against
 the dataset's amodal labels with the perception metric (ver_model.perception_metrics.OccupancyMetric), so
 its IoU and mIoU stand beside the learned VER's in RESULTS: what perfect depth and classes, without any
-inference of the unseen, would score.
+inference of the unseen, would score; on every cell (amodal) and on the cells the views observe
+(ver_sim.fusion.visibility, computed from the views, so older datasets serve too).
 """
 from __future__ import annotations
 
@@ -33,13 +34,14 @@ def main(argv=None) -> dict:
     from ver_model.perception_metrics import OccupancyMetric
     from ver_sim.categories import CLASS_NAMES
     from ver_sim.dataset import DatasetError, open_h5
-    from ver_sim.fusion import surface_occupancy, view_points
+    from ver_sim.fusion import OBSERVED, surface_occupancy, view_points, visibility
     from ver_sim.geometry import GridSpec
 
     files = sorted(Path(args.data).glob("*.h5"))
     if not files:
         raise DatasetError(f"{args.data}: no .h5 dataset files (render them with scripts/render_dataset.py)")
     metrics = {k: OccupancyMetric() for k in LEVELS}
+    seen = {k: OccupancyMetric() for k in LEVELS}          # observed cells only (computed from the views)
     n, t0 = 0, time.perf_counter()
     for path in files:
         with open_h5(path) as f:
@@ -51,18 +53,22 @@ def main(argv=None) -> dict:
                 for key, m in metrics.items():
                     d = g[f"occupancy/{key}"]
                     spec = GridSpec(tuple(d.attrs["lo"]), tuple(d.attrs["hi"]), tuple(int(x) for x in d.attrs["shape"]))
-                    m.add(surface_occupancy(pts, cls, centre, spec), d[()])
+                    pred, gt = surface_occupancy(pts, cls, centre, spec), d[()]
+                    m.add(pred, gt)
+                    seen[key].add(pred, np.where(visibility(views, centre, spec) == OBSERVED, gt, 255))
                 n += 1
     res = {"viewpoints": n, "seconds_per_viewpoint": round((time.perf_counter() - t0) / max(n, 1), 3)}
     for key, m in metrics.items():
-        r = m.compute()
+        r, o = m.compute(), seen[key].compute()
         res[key] = {"iou": round(r["iou"], 2), "miou": round(r["miou"], 2),
+                    "observed_iou": round(o["iou"], 2), "observed_miou": round(o["miou"], 2),
                     "per_class_iou": {CLASS_NAMES[i + 1]: None if x is None else round(x, 1)
                                       for i, x in enumerate(r["per_class_iou"])}}
     print(f"depth-sensor occupancy of {n} viewpoints of {args.data}:")
-    print("| level | IoU | mIoU |\n|---|---|---|")
+    print("| level | IoU | mIoU | IoU, observed cells | mIoU, observed cells |\n|---|---|---|---|---|")
     for key, name in LEVELS.items():
-        print(f"| {name} ({key}) | {res[key]['iou']:.2f} | {res[key]['miou']:.2f} |")
+        r = res[key]
+        print(f"| {name} ({key}) | {r['iou']:.2f} | {r['miou']:.2f} | {r['observed_iou']:.2f} | {r['observed_miou']:.2f} |")
     print("per class at 0.4 m:", ", ".join(f"{c} {v}" for c, v in res["8x30x30"]["per_class_iou"].items() if v is not None))
     if args.out:
         from ver_sim.io import atomic_write_json

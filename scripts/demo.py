@@ -95,7 +95,8 @@ def main(argv=None) -> None:
     stage(3, "rendering the train and val_unseen datasets (36 views, every label)")
     for split in ("train", "val_unseen"):
         render_dataset.main(["--data", str(bench), "--split", split, "--out", str(out / "dataset" / split),
-                             "--width", str(args.size), "--height", str(args.size), "--workers", "2"])
+                             "--width", str(args.size), "--height", str(args.size), "--workers", "2",
+                             "--overwrite"])      # the demo owns its folder: files of an older format are remade
 
     stage(4, "training the tiny perception model, evaluating it, exporting its VER")
     pdir = out / "runs" / "perception"

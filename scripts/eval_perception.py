@@ -37,6 +37,12 @@ def table(results: dict[str, dict]) -> str:
     for name, res in results.items():
         for key, m in res["levels"].items():
             lines.append(f"| {name} | {key} | {m['iou']:.2f} | {m['miou']:.2f} |")
+    if any(res.get("levels_observed") for res in results.values()):
+        lines += ["", "Observed cells only (the views reach them: the Occ3D convention; the table above is amodal, "
+                  "every cell):", "", "| model | level | IoU | mIoU |", "|---|---|---|---|"]
+        for name, res in results.items():
+            for key, m in res.get("levels_observed", {}).items():
+                lines.append(f"| {name} | {key} | {m['iou']:.2f} | {m['miou']:.2f} |")
     names = CLASS_NAMES[1:]
     lines += ["", "Per-class IoU (%):", "", "| model | level | " + " | ".join(names) + " |",
               "|---|---|" + "---|" * len(names)]

@@ -30,6 +30,8 @@ def test_render_verify_resume_and_shards(benchmark_dir, tmp_path):
         assert g["rgb"].shape == (8, 24, 32, 3) and g["depth"].dtype == np.float32
         assert set(g["occupancy"].keys()) == {"4x15x15", "8x30x30", "16x60x60", "32x120x120", "35x120x120"}
         assert tuple(g["occupancy/32x120x120"].attrs["shape"]) == (32, 120, 120)
+        assert set(g["visibility"].keys()) == {"4x15x15", "8x30x30", "16x60x60"}
+        assert set(np.unique(g["visibility/16x60x60"][()])) <= {0, 1, 2} and cfg["format_version"] == 2
         assert g["boxes"].shape[1] == 7 and len(g["box_classes"]) == len(g["box_instances"]) == len(g["boxes"])
         assert cfg["rig"]["headings"] == 4 and cfg["viewpoints"] == 2
     assert verify_file(files[0]) == []

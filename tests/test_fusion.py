@@ -118,3 +118,23 @@ def test_depth_baseline_scores_a_rendered_dataset(benchmark_dir, tmp_path):
     assert res["viewpoints"] == 2
     for key in ("4x15x15", "8x30x30", "16x60x60"):
         assert 5 < res[key]["iou"] < 100 and res[key]["miou"] > 0, res[key]
+
+
+def test_visibility_marks_what_the_views_reach(scan, rendered, label_maker):
+    """The free space around the camera is observed; some occupied cells are occluded (behind walls, inside
+    furniture); the cells under the rig's lowest view are outside every view."""
+    from ver_sim.geometry import GridSpec
+
+    vid, vw = rendered
+    spec = GridSpec(shape=(16, 60, 60))
+    centre = scan.viewpoint_position(vid)
+    vis = fusion.visibility(vw, centre, spec)
+    gt = label_maker.at(centre, (spec,)).occupancy[spec.key()]
+    xs, ys, zs = spec.axis_centres()
+    near = (np.abs(zs)[:, None, None] < 0.6) & (np.hypot(xs[None, None, :], ys[None, :, None]) < 1.0)
+    free_near = near & (gt == 0)
+    assert free_near.sum() > 20 and (vis[free_near] == fusion.OBSERVED).mean() > 0.9
+    solid = (gt > 0) & (gt != 255)
+    assert (vis[solid] == fusion.OCCLUDED).sum() > 100
+    below = vis[:, 28:32, 28:32][:3]               # straight down, under the camera: no view looks there
+    assert (below == fusion.OUTSIDE).all()

@@ -67,6 +67,13 @@ class PerceptionDataset(Dataset):
             self._open[f] = open_h5(f)
         return self._open[f]
 
+    def visibility(self, i: int, key: str) -> np.ndarray | None:
+        """The observed/occluded/outside mask of item i's grid `key` (ver_sim.fusion), None where the file has
+        none (rendered before format 2, or a grid larger than the masks are stored for)."""
+        f, vid = self.items[i]
+        g = self._file(f)[vid]
+        return g[f"visibility/{key}"][()] if f"visibility/{key}" in g else None
+
     def __getitem__(self, i):
         f, vid = self.items[i]
         g = self._file(f)[vid]

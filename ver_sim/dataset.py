@@ -3,7 +3,8 @@
 `<out>/<scan>.h5`, group `<viewpoint id>`:
   rgb uint8 [V,H,W,3], depth float32 [V,H,W], semantic uint8 [V,H,W], instance int32 [V,H,W],
   intrinsic_cv [V,3,3], extrinsic_cv [V,3,4], cam2world_gl [V,4,4],
-  occupancy/<Z>x<Y>x<X> uint8 [Z,Y,X] (attributes lo, hi, shape), boxes [K,7], box_classes [K],
+  occupancy/<Z>x<Y>x<X> uint8 [Z,Y,X] (attributes lo, hi, shape), visibility/<Z>x<Y>x<X> uint8 [Z,Y,X]
+  (0 outside every view, 1 occluded, 2 observed; grids of up to 16x60x60 cells), boxes [K,7], box_classes [K],
   box_instances [K] (.house object indices), layout [7]; attributes position, region.
 File attributes: `config` (JSON: the request, `request()`: scan, format and label versions, rig, grids,
 viewpoint count and a digest of their ids, and the sha256 of the scene files) and, written last,
@@ -25,11 +26,12 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from .fusion import VISIBILITY_MAX_CELLS, hit_points, visibility_levels
 from .geometry import GridSpec
 from .io import tmp_tag
 from .scene.errors import InputError
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2     # 2: visibility/<grid> masks
 VIEW_KEYS = ("rgb", "depth", "semantic", "instance", "intrinsic_cv", "extrinsic_cv", "cam2world_gl")
 LABEL_KEYS = ("boxes", "box_classes", "box_instances", "layout")
 
@@ -104,10 +106,13 @@ def write_scan(scan, renderer, label_maker, grids: tuple[GridSpec, ...], out: st
             else:
                 g.create_dataset(k, data=arr)
         occ = g.create_group("occupancy")
+        hits = hit_points(views)
         for key, arr in lab.occupancy.items():
             d = occ.create_dataset(key, data=arr, compression="lzf", fletcher32=True)
             spec = lab.grids[key]
             d.attrs["lo"], d.attrs["hi"], d.attrs["shape"] = spec.lo, spec.hi, spec.shape
+        for key, vis in visibility_levels(views, scan.viewpoint_position(vid), list(lab.grids.values()), hits).items():
+            g.create_dataset(f"visibility/{key}", data=vis, compression="lzf", fletcher32=True)
         g.create_dataset("boxes", data=lab.boxes.astype(np.float32))
         g.create_dataset("box_classes", data=lab.box_classes)
         g.create_dataset("box_instances", data=lab.box_instances)
@@ -174,6 +179,9 @@ def verify_file(path: str | Path) -> list[str]:
                 for key, spec in zip(keys, cfg["grids"]):
                     if f"occupancy/{key}" not in g:
                         problems.append(f"{path}: viewpoint {vid} lacks occupancy/{key}")
+                    elif (cfg.get("format_version", 1) >= 2 and int(np.prod(spec["shape"])) <= VISIBILITY_MAX_CELLS
+                          and f"visibility/{key}" not in g):
+                        problems.append(f"{path}: viewpoint {vid} lacks visibility/{key}")
                     elif g[f"occupancy/{key}"].shape != tuple(spec["shape"]):
                         problems.append(f"{path}: viewpoint {vid} occupancy/{key} has shape "
                                         f"{g[f'occupancy/{key}'].shape}, the config says {tuple(spec['shape'])}")
@@ -198,12 +206,12 @@ def read_viewpoint(path: str | Path, vid: str, keys: tuple[str, ...] | None = No
         if vid not in f:
             raise DatasetError(f"{path}: no viewpoint {vid}")
         g = f[vid]
-        want = keys or tuple(k for k in g.keys() if k != "occupancy") + ("occupancy",)
+        want = keys or tuple(g.keys())
         out = {}
         for k in want:
-            if k == "occupancy":
-                out[k] = {key: g["occupancy"][key][()] for key in g["occupancy"]}
-            elif k.startswith("occupancy/"):
+            if k in ("occupancy", "visibility"):           # the groups: {grid key: array}
+                out[k] = {key: g[k][key][()] for key in g[k]} if k in g else {}
+            elif k.startswith(("occupancy/", "visibility/")):
                 if k not in g:
                     raise DatasetError(f"{path}: viewpoint {vid} lacks {k!r}: render the dataset with that grid "
                                        f"(scripts/render_dataset.py)")

@@ -8,6 +8,10 @@
 - `surface_occupancy`: the back-projected depth points of the views with their rendered classes,
   voxelised into a grid with a majority vote per cell: what a depth sensor at the viewpoint sees
   (visible surfaces only), the geometric baseline beside the learned VER.
+- `visibility`: each cell of a grid observed (some view's ray reaches its centre: in front of the rendered
+  depth, or through open space), occluded (inside some view but behind its surface) or outside every
+  view. The rendered depth is the ray cast of each pixel, so comparing a cell centre's depth with it
+  is the ray test, done once per cell and view instead of once per ray and cell.
 - `visible_surface`, `distance_to_mesh`: scene-mesh points that the views see (projected depth agrees
   with the rendered depth), and exact point-to-surface distances (open3d's ray-casting scene): the
   Chamfer distance both ways between a fused surface and the scene mesh, for checking the depth and
@@ -100,6 +104,81 @@ def surface_occupancy(points: np.ndarray, classes: np.ndarray, centre: np.ndarra
         k, v = _majority((ijk[:, 2] * ny + ijk[:, 1]) * nx + ijk[:, 0], c, NUM_CLASSES)
         out[k] = v
     return out.reshape(nz, ny, nx)
+
+
+OUTSIDE, OCCLUDED, OBSERVED = 0, 1, 2
+VISIBILITY_MAX_CELLS = 16 * 60 * 60        # the dataset stores masks of the grids up to this size (0.2 m)
+
+
+def visibility(views: dict[str, np.ndarray], centre: np.ndarray, spec: GridSpec,
+               hits: np.ndarray | None = None) -> np.ndarray:
+    """[Z,Y,X] uint8 of OUTSIDE / OCCLUDED / OBSERVED for a grid centred on `centre`, from a viewpoint's views.
+    Observed: some view's ray reaches the cell's centre (a centre up to half a cell diagonal behind the
+    surface counts), or ends inside the cell (it holds a depth point)."""
+    xs, ys, zs = spec.axis_centres()
+    zz, yy, xx = np.meshgrid(zs, ys, xs, indexing="ij")
+    pts = np.stack([xx.ravel(), yy.ravel(), zz.ravel()], axis=1) + np.asarray(centre, np.float64)
+    tol = 0.5 * float(np.linalg.norm(spec.cell_size))
+    state = np.zeros(len(pts), np.uint8)
+    n, h, w = views["depth"].shape
+    for i in range(n):
+        uv, z = geometry.project_points(pts, views["intrinsic_cv"][i], views["extrinsic_cv"][i])
+        with np.errstate(invalid="ignore"):
+            col, row = np.floor(uv[:, 0]), np.floor(uv[:, 1])
+        inside = (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        d = np.zeros(len(pts), np.float32)
+        d[inside] = views["depth"][i][row[inside].astype(np.int64), col[inside].astype(np.int64)]
+        seen = inside & ((d == 0) | (z <= d + tol))          # depth 0: the ray met nothing (open space)
+        np.maximum(state, np.where(seen, OBSERVED, np.where(inside, OCCLUDED, OUTSIDE)).astype(np.uint8), out=state)
+    if hits is None:                                          # the views' depth points (pass them for many grids)
+        hits = hit_points(views)
+    nz, ny, nx = spec.shape
+    ijk = np.floor((hits - np.asarray(centre, np.float64) - np.array(spec.lo)) / spec.cell_size).astype(np.int64)
+    ok = np.all((ijk >= 0) & (ijk < np.array([nx, ny, nz])), axis=1)
+    state[(ijk[ok, 2] * ny + ijk[ok, 1]) * nx + ijk[ok, 0]] = OBSERVED     # a ray ends in the cell
+    return state.reshape(spec.shape)
+
+
+def visibility_levels(views: dict[str, np.ndarray], centre: np.ndarray, specs: list[GridSpec],
+                      hits: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Masks of every grid of up to VISIBILITY_MAX_CELLS cells: the largest of each range computed, coarser
+    ones whose shape divides it pooled from it by the maximum over each block (a cell is observed if a ray
+    reaches any part of it, occluded if none does but one of its parts lies in a view)."""
+    hits = hit_points(views) if hits is None else hits
+    out, done = {}, []
+    for spec in sorted((s for s in specs if int(np.prod(s.shape)) <= VISIBILITY_MAX_CELLS), key=lambda s: -np.prod(s.shape)):
+        src = next(((s, a) for s, a in done if s.lo == spec.lo and s.hi == spec.hi
+                    and all(n % m == 0 for n, m in zip(s.shape, spec.shape))), None)
+        if src is None:
+            arr = visibility(views, centre, spec, hits)
+        else:
+            f = [n // m for n, m in zip(src[0].shape, spec.shape)]
+            z, y, x = spec.shape
+            arr = src[1].reshape(z, f[0], y, f[1], x, f[2]).max(axis=(1, 3, 5))
+        done.append((spec, arr))
+        out[spec.key()] = arr
+    return out
+
+
+def hit_points(views: dict[str, np.ndarray], max_side: int | None = 64) -> np.ndarray:
+    """World points [N,3] of the hit pixels of a viewpoint's views, every pixel or, with `max_side`, a regular
+    subset of pixel centres no more than `max_side` a side (the visibility masks need no finer)."""
+    depth = views["depth"]
+    n, h, w = depth.shape
+    s = 1 if max_side is None else max(1, -(-max(h, w) // max_side))
+    rows, cols = np.arange(0, h, s), np.arange(0, w, s)
+    d = depth[:, rows][:, :, cols]                                             # [V, h', w']
+    u, v = np.meshgrid(cols + 0.5, rows + 0.5)                                # pixel centres of the original image
+    pix = np.stack([u, v, np.ones_like(u)], axis=-1).reshape(-1, 3)
+    out = []
+    for i in range(n):
+        rays = pix @ np.linalg.inv(views["intrinsic_cv"][i]).T
+        di = d[i].reshape(-1)
+        hit = di > 0
+        cam = rays[hit] * di[hit, None]
+        r, t = views["extrinsic_cv"][i][:3, :3], views["extrinsic_cv"][i][:3, 3]
+        out.append((cam - t) @ r)                                             # world = R^T (cam - t)
+    return np.concatenate(out)
 
 
 def visible_surface(points: np.ndarray, views: list[dict[str, np.ndarray]], tol: float = 0.03,

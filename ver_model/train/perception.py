@@ -16,6 +16,9 @@ import torch
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
+from ver_sim.categories import IGNORE
+from ver_sim.fusion import OBSERVED
+
 from ..data import PerceptionDataset, collate, label_counts, to_device
 from ..losses import class_frequency_weights
 from ..perception import VERPerception
@@ -161,6 +164,9 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
     dev = next(model.parameters()).device if device is None else torch.device(device)
     n_levels = len(model.shapes)
     occ = [OccupancyMetric() for _ in range(n_levels)]
+    occ_seen = [OccupancyMetric() for _ in range(n_levels)]     # observed cells only (the Occ3D convention)
+    keys = ["x".join(str(v) for v in shape) for shape in model.shapes]
+    seen_count = [0] * n_levels
     det = {t: DetectionMetric(t) for t in DET_THRESHOLDS}
     lay = LayoutMetric()
     n = len(dataset) if limit is None else min(limit, len(dataset))
@@ -169,7 +175,12 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
         with autocast(dev, amp):
             out = model(b)
         for lvl in range(n_levels):
-            occ[lvl].add(out["occupancy"][lvl][0].argmax(0).cpu().numpy(), b["occupancy"][lvl][0].cpu().numpy())
+            pred, gt = out["occupancy"][lvl][0].argmax(0).cpu().numpy(), b["occupancy"][lvl][0].cpu().numpy()
+            occ[lvl].add(pred, gt)
+            vis = dataset.visibility(i, keys[lvl]) if hasattr(dataset, "visibility") else None
+            if vis is not None:
+                occ_seen[lvl].add(pred, np.where(vis == OBSERVED, gt, IGNORE))
+                seen_count[lvl] += 1
         pb, pc, ps = decode_detections(out["det_logits"][0], out["det_boxes"][0])
         tcls, tbox = b["targets"][0]
         for m in det.values():
@@ -178,8 +189,8 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
             lay.add(out["layout"][0].float().cpu().numpy(), b["layout"][0].cpu().numpy())
     res = {"levels": {}}
     for lvl, m in enumerate(occ):
-        z, y, x = model.shapes[lvl]
-        res["levels"][f"{z}x{y}x{x}"] = m.compute()
+        res["levels"][keys[lvl]] = m.compute()
+    res["levels_observed"] = {keys[lvl]: occ_seen[lvl].compute() for lvl in range(n_levels) if seen_count[lvl] == n}
     for t, m in det.items():
         r = m.compute()
         res[f"map@{t}"], res[f"mar@{t}"], res[f"det_per_class@{t}"] = r["map"], r["mar"], r["per_class"]
