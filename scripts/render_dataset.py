@@ -153,6 +153,11 @@ def plan(data: Path, scans: list[str], out: Path, rig: CameraRig, limit: int | N
     return todo, skipped, mismatched
 
 
+def _sweep(out: Path) -> list[Path]:
+    """Remove the temporaries that dead processes of this host left in the dataset folder and its label cache."""
+    return [t for folder in (out, out / ".cache") if folder.is_dir() for t in sweep_stale(folder)]
+
+
 def _verify(out: Path) -> int:
     if not out.is_dir():
         print(f"render_dataset.py: --out {out}: no such folder (nothing to verify)", file=sys.stderr)
@@ -206,10 +211,8 @@ def main(argv=None) -> int:
     rig = CameraRig(args.headings, elevations, args.width, args.height, args.vfov)
     rank, world = parse_shard(args.shard)
     scans = split_scans(data, args.split)[rank::world]
-    for folder in (out, out / ".cache"):
-        if folder.is_dir():
-            for t in sweep_stale(folder):
-                print(f"[render_dataset] removed {t.name}, left by a killed run")
+    for t in _sweep(out):
+        print(f"[render_dataset] removed {t.name}, left by a killed run")
     todo, skipped, mismatched = plan(data, scans, out, rig, args.limit, args.overwrite)
     if mismatched and not args.overwrite:
         lines = "\n".join(f"  {p}: {'; '.join(d)}" for p, d in mismatched[:5])
@@ -246,9 +249,7 @@ def main(argv=None) -> int:
                         bar.update(q.get())
     except BaseException:
         # the pool's workers have been ended (SIGTERM: each removes its own temporary); sweep what is left
-        for folder in (out, out / ".cache"):
-            if folder.is_dir():
-                sweep_stale(folder)
+        _sweep(out)
         done = sum(is_complete(out / f"{s}.h5") for s, _ in todo)
         print(f"[render_dataset] stopped: {done} of {len(todo)} scans finished; run the same command again to "
               "render the rest", file=sys.stderr)

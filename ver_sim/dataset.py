@@ -26,7 +26,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from .fusion import VISIBILITY_MAX_CELLS, hit_points, visibility_levels
+from .fusion import VISIBILITY_MAX_CELLS, visibility_levels
 from .geometry import GridSpec
 from .io import tmp_tag
 from .scene.errors import InputError
@@ -106,12 +106,11 @@ def write_scan(scan, renderer, label_maker, grids: tuple[GridSpec, ...], out: st
             else:
                 g.create_dataset(k, data=arr)
         occ = g.create_group("occupancy")
-        hits = hit_points(views)
         for key, arr in lab.occupancy.items():
             d = occ.create_dataset(key, data=arr, compression="lzf", fletcher32=True)
             spec = lab.grids[key]
             d.attrs["lo"], d.attrs["hi"], d.attrs["shape"] = spec.lo, spec.hi, spec.shape
-        for key, vis in visibility_levels(views, scan.viewpoint_position(vid), list(lab.grids.values()), hits).items():
+        for key, vis in visibility_levels(views, scan.viewpoint_position(vid), list(lab.grids.values())).items():
             g.create_dataset(f"visibility/{key}", data=vis, compression="lzf", fletcher32=True)
         g.create_dataset("boxes", data=lab.boxes.astype(np.float32))
         g.create_dataset("box_classes", data=lab.box_classes)
@@ -177,11 +176,11 @@ def verify_file(path: str | Path) -> list[str]:
                     if k in g and g[k].shape != shape:
                         problems.append(f"{path}: viewpoint {vid} {k} has shape {g[k].shape}, the config says {shape}")
                 for key, spec in zip(keys, cfg["grids"]):
+                    if (cfg.get("format_version", 1) >= 2 and int(np.prod(spec["shape"])) <= VISIBILITY_MAX_CELLS
+                            and f"visibility/{key}" not in g):
+                        problems.append(f"{path}: viewpoint {vid} lacks visibility/{key}")
                     if f"occupancy/{key}" not in g:
                         problems.append(f"{path}: viewpoint {vid} lacks occupancy/{key}")
-                    elif (cfg.get("format_version", 1) >= 2 and int(np.prod(spec["shape"])) <= VISIBILITY_MAX_CELLS
-                          and f"visibility/{key}" not in g):
-                        problems.append(f"{path}: viewpoint {vid} lacks visibility/{key}")
                     elif g[f"occupancy/{key}"].shape != tuple(spec["shape"]):
                         problems.append(f"{path}: viewpoint {vid} occupancy/{key} has shape "
                                         f"{g[f'occupancy/{key}'].shape}, the config says {tuple(spec['shape'])}")

@@ -75,16 +75,31 @@ def fuse_tsdf(views: list[dict[str, np.ndarray]], voxel: float = 0.02, trunc_vox
             "colors": np.clip(np.round(col * 255), 0, 255).astype(np.uint8)}
 
 
-def view_points(views: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """World points [N,3] of every hit pixel of a viewpoint's views, with their rendered classes [N]."""
+def view_points(views: dict[str, np.ndarray], max_side: int | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """World points [N,3] of the hit pixels of a viewpoint's views, with their rendered classes [N] (None
+    where the views carry no `semantic`): every pixel or, with `max_side`, a regular subset of pixel
+    centres no more than `max_side` a side."""
+    depth = views["depth"]
+    n, h, w = depth.shape
+    s = 1 if max_side is None else max(1, -(-max(h, w) // max_side))
+    rows, cols = np.arange(0, h, s), np.arange(0, w, s)
+    u, v = np.meshgrid(cols + 0.5, rows + 0.5)                                # pixel centres of the full image
+    pix = np.stack([u, v, np.ones_like(u)], axis=-1).reshape(-1, 3)
     pts, cls = [], []
-    for i in range(len(views["depth"])):
-        d = views["depth"][i]
-        p = geometry.backproject_depth(d, views["intrinsic_cv"][i], views["extrinsic_cv"][i])
+    for i in range(n):
+        d = depth[i][np.ix_(rows, cols)].reshape(-1)
         hit = d > 0
-        pts.append(p[hit])
-        cls.append(views["semantic"][i][hit])
-    return np.concatenate(pts), np.concatenate(cls)
+        cam = (pix[hit] @ np.linalg.inv(views["intrinsic_cv"][i]).T) * d[hit, None]
+        r, t = views["extrinsic_cv"][i][:3, :3], views["extrinsic_cv"][i][:3, 3]
+        pts.append((cam - t) @ r)                                              # world = R^T (cam - t)
+        if "semantic" in views:
+            cls.append(views["semantic"][i][np.ix_(rows, cols)].reshape(-1)[hit])
+    return np.concatenate(pts), (np.concatenate(cls) if cls else None)
+
+
+def hit_points(views: dict[str, np.ndarray], max_side: int | None = 64) -> np.ndarray:
+    """The views' hit points on a pixel subset no more than `max_side` a side (the visibility masks need no finer)."""
+    return view_points(views, max_side)[0]
 
 
 def surface_occupancy(points: np.ndarray, classes: np.ndarray, centre: np.ndarray, spec: GridSpec) -> np.ndarray:
@@ -158,27 +173,6 @@ def visibility_levels(views: dict[str, np.ndarray], centre: np.ndarray, specs: l
         done.append((spec, arr))
         out[spec.key()] = arr
     return out
-
-
-def hit_points(views: dict[str, np.ndarray], max_side: int | None = 64) -> np.ndarray:
-    """World points [N,3] of the hit pixels of a viewpoint's views, every pixel or, with `max_side`, a regular
-    subset of pixel centres no more than `max_side` a side (the visibility masks need no finer)."""
-    depth = views["depth"]
-    n, h, w = depth.shape
-    s = 1 if max_side is None else max(1, -(-max(h, w) // max_side))
-    rows, cols = np.arange(0, h, s), np.arange(0, w, s)
-    d = depth[:, rows][:, :, cols]                                             # [V, h', w']
-    u, v = np.meshgrid(cols + 0.5, rows + 0.5)                                # pixel centres of the original image
-    pix = np.stack([u, v, np.ones_like(u)], axis=-1).reshape(-1, 3)
-    out = []
-    for i in range(n):
-        rays = pix @ np.linalg.inv(views["intrinsic_cv"][i]).T
-        di = d[i].reshape(-1)
-        hit = di > 0
-        cam = rays[hit] * di[hit, None]
-        r, t = views["extrinsic_cv"][i][:3, :3], views["extrinsic_cv"][i][:3, 3]
-        out.append((cam - t) @ r)                                             # world = R^T (cam - t)
-    return np.concatenate(out)
 
 
 def visible_surface(points: np.ndarray, views: list[dict[str, np.ndarray]], tol: float = 0.03,

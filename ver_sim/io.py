@@ -2,7 +2,7 @@
 
 Every temporary name carries `<host>-<pid>` of the process writing it (`.<name>.<host>-<pid>.<...>.tmp`), so a
 later run can tell the leftovers of a killed process (same host, pid no longer alive) from a file that a live
-process, or a process on another machine sharing the folder, is still writing: `stale_temporaries`.
+process, or a process on another machine sharing the folder, is still writing: `temporaries`, `sweep_stale`.
 """
 from __future__ import annotations
 

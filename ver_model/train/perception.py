@@ -177,7 +177,7 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
         for lvl in range(n_levels):
             pred, gt = out["occupancy"][lvl][0].argmax(0).cpu().numpy(), b["occupancy"][lvl][0].cpu().numpy()
             occ[lvl].add(pred, gt)
-            vis = dataset.visibility(i, keys[lvl]) if hasattr(dataset, "visibility") else None
+            vis = dataset.visibility(i, keys[lvl])
             if vis is not None:
                 occ_seen[lvl].add(pred, np.where(vis == OBSERVED, gt, IGNORE))
                 seen_count[lvl] += 1

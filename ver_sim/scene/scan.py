@@ -141,15 +141,12 @@ class Scan:
     @classmethod
     def load(cls, root: str | Path, scan: str) -> "Scan":
         root = Path(root)
-        seg = root / "v1" / "scans" / scan / "house_segmentations"
-        house = read_house(seg / f"{scan}.house")
-        mesh = read_ply(seg / f"{scan}.ply")
-        graph = NavGraph(read_connectivity(connectivity_path(root, scan)), scan)
-        return cls(scan, house, mesh, graph, root)
+        house_file, ply_file, conn_file = source_files(root, scan)
+        return cls(scan, read_house(house_file), read_ply(ply_file), NavGraph(read_connectivity(conn_file), scan), root)
 
     @property
     def ply_path(self) -> Path | None:
-        return None if self.root is None else self.root / "v1" / "scans" / self.id / "house_segmentations" / f"{self.id}.ply"
+        return None if self.root is None else source_files(self.root, self.id)[1]
 
     def source_files(self) -> list[Path]:
         """The files this scan was read from: .house, .ply, connectivity (none for a scan built in memory)."""
