@@ -39,6 +39,7 @@ import train_perception  # noqa: E402
 
 from ver_sim.labels import LabelMaker  # noqa: E402
 from ver_sim.render import CameraRig, Renderer, panorama  # noqa: E402
+from ver_sim.scene.textured import find_textured_mesh  # noqa: E402
 from ver_sim.scene.scan import Scan  # noqa: E402
 from ver_sim.viz import occupancy_slices, topdown_map  # noqa: E402
 
@@ -84,6 +85,12 @@ def main(argv=None) -> None:
         views = renderer.render(vid)
         renderer.close()
         Image.fromarray(panorama(views["rgb"], rig)).save(out / "panorama.png")
+        if find_textured_mesh(bench, scan.id) is not None:       # the same views of the textured mesh
+            textured = Renderer(scan, rig, mesh="textured")
+            Image.fromarray(panorama(textured.render(vid)["rgb"], rig)).save(out / "panorama_textured.png")
+            textured.close()
+        else:
+            print(f"  {scan.id} has no matterport_mesh/ (a benchmark made before textured meshes): no textured panorama")
         depth = (np.clip(views["depth"] / 8.0, 0, 1) * 255).astype(np.uint8)[..., None].repeat(3, -1)
         Image.fromarray(panorama(depth, rig)).save(out / "panorama_depth.png")
         eps = json.loads((bench / "R2R" / "R2R_val_unseen.json").read_text())

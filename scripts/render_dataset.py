@@ -1,6 +1,7 @@
 """Render every viewpoint of a split's scans with all labels: one HDF5 file per scan.
 
     python scripts/render_dataset.py --data DIR --split SPLIT --out OUT [--limit K] [--workers N] [--shard i/n]
+        [--labels mesh|accumulate] [--mesh segmentation|textured]
     python scripts/render_dataset.py --out OUT --verify
 
 Rig flags as the renderer's dataclass: --headings 12 --elevations -30,0,30 --width 224 --height 224 --vfov 60.
@@ -64,15 +65,15 @@ _PROGRESS = None       # a worker's queue of finished-viewpoint counts for the p
 
 
 def _render_one(job, progress=None):
-    data, scan_id, out, rig, vids = job
+    data, scan_id, out, rig, vids, label_method, mesh = job
     from ver_sim.labels import LabelMaker
     from ver_sim.render import Renderer
     from ver_sim.scene.scan import Scan
 
     scan = Scan.load(data, scan_id)
-    renderer = Renderer(scan, rig)
+    renderer = Renderer(scan, rig, mesh=mesh)
     try:
-        labels = LabelMaker(scan, cache_dir=Path(out) / ".cache")
+        labels = LabelMaker(scan, cache_dir=Path(out) / ".cache", method=label_method)
         if progress is None and _PROGRESS is not None:
             progress = _PROGRESS.put
         write_scan(scan, renderer, labels, DEFAULT_LABEL_GRIDS, out, vids, progress=progress)
@@ -128,21 +129,33 @@ def _worker_init(progress, parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
-def plan(data: Path, scans: list[str], out: Path, rig: CameraRig, limit: int | None, overwrite: bool):
+def plan(data: Path, scans: list[str], out: Path, rig: CameraRig, limit: int | None, overwrite: bool,
+         label_method: str = "mesh", mesh: str = "segmentation"):
     """(todo, skipped, mismatched): the scans to render with their viewpoint ids; the complete files whose
-    recorded request (rig, grids, label version, viewpoints, scene files' digest) matches this one; and the
-    complete files made otherwise, each with the fields that differ (re-rendered only with --overwrite)."""
+    recorded request (rig, grids, label version and method, picture source, viewpoints, scene files' digest)
+    matches this one; and the complete files made otherwise, each with the fields that differ (re-rendered
+    only with --overwrite)."""
+    from ver_sim.render import pictures_digest
     from ver_sim.scene.connectivity import connectivity_path, read_connectivity
     from ver_sim.scene.scan import scene_digest
+    from ver_sim.scene.textured import find_textured_mesh, mesh_dir
 
     todo, skipped, mismatched = [], [], []
     for s in scans:
         conn = read_connectivity(connectivity_path(data, s))
         vids = [v for v, inc in zip(conn.image_ids, conn.included) if inc]
         vids = vids[:limit] if limit else vids
+        textured = None
+        if mesh == "textured":
+            textured = find_textured_mesh(data, s)
+            if textured is None:
+                raise DatasetError(f"{mesh_dir(data, s)}: scan {s} has no textured mesh; copy its matterport_mesh "
+                                   "folder there, or render with --mesh segmentation")
         path = out / f"{s}.h5"
         if is_complete(path):
-            diff = request_mismatch(path, request(s, scene_digest(data, s), rig, DEFAULT_LABEL_GRIDS, vids))
+            want = request(s, pictures_digest(scene_digest(data, s), textured), rig, DEFAULT_LABEL_GRIDS, vids,
+                           label_method, mesh)
+            diff = request_mismatch(path, want)
             if not diff:
                 skipped.append(s)
                 continue
@@ -189,6 +202,12 @@ def main(argv=None) -> int:
     ap.add_argument("--limit", type=int, help="the first K viewpoints of each scan")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--shard", help="i/n: this machine's share of the scans")
+    ap.add_argument("--labels", choices=("mesh", "accumulate"), default="mesh",
+                    help="occupancy and boxes from the scene mesh (default) or by the paper's point accumulation "
+                         "of the rendered depth (§3.4); recorded in every file")
+    ap.add_argument("--mesh", choices=("segmentation", "textured"), default="segmentation",
+                    help="colour pictures of the segmentation PLY's vertex colours (default) or of the scan's "
+                         "textured matterport_mesh/; depth and classes always of the segmentation mesh")
     ap.add_argument("--overwrite", action="store_true",
                     help="re-render files made with other settings or from other scene files (default: refuse)")
     ap.add_argument("--verify", action="store_true", help="check every file in --out and name the bad ones")
@@ -213,7 +232,7 @@ def main(argv=None) -> int:
     scans = split_scans(data, args.split)[rank::world]
     for t in _sweep(out):
         print(f"[render_dataset] removed {t.name}, left by a killed run")
-    todo, skipped, mismatched = plan(data, scans, out, rig, args.limit, args.overwrite)
+    todo, skipped, mismatched = plan(data, scans, out, rig, args.limit, args.overwrite, args.labels, args.mesh)
     if mismatched and not args.overwrite:
         lines = "\n".join(f"  {p}: {'; '.join(d)}" for p, d in mismatched[:5])
         more = f"\n  ... and {len(mismatched) - 5} more" if len(mismatched) > 5 else ""
@@ -226,7 +245,7 @@ def main(argv=None) -> int:
     if not todo:
         return 0
     total = sum(len(v) for _, v in todo)
-    jobs = [(data, s, out, rig, v) for s, v in todo]
+    jobs = [(data, s, out, rig, v, args.labels, args.mesh) for s, v in todo]
     t0 = time.time()
     signal.signal(signal.SIGTERM, _exit_on_signal)
     try:

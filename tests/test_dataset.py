@@ -215,3 +215,22 @@ def test_killed_workers_leave_nothing_and_a_resume_matches_an_uninterrupted_rend
             assert keys and sorted(keys) == sorted(k for k in keys if k in a)
             for k in keys:
                 assert np.array_equal(a[k][()], b[k][()]), f"{name}:{k} differs after the resume"
+
+
+def test_label_method_and_picture_source_are_recorded_and_compared(benchmark_dir, tmp_path):
+    """--labels accumulate --mesh textured: recorded in the file; a rerun with the defaults is refused by
+    naming both fields, and the two methods' labels differ where they should (the accumulated ones see less)."""
+    out = tmp_path / "acc"
+    r = _render(benchmark_dir, out, "--split", "val_unseen", "--labels", "accumulate", "--mesh", "textured")
+    assert r.returncode == 0, r.stderr
+    f = sorted(out.glob("*.h5"))[0]
+    with h5py.File(f, "r") as h:
+        cfg = json.loads(h.attrs["config"])
+        vid = next(iter(h.keys()))
+    assert cfg["labels"] == "accumulate" and cfg["mesh"] == "textured" and verify_file(f) == []
+    r = _render(benchmark_dir, out, "--split", "val_unseen")
+    assert r.returncode == 2 and "labels: \"accumulate\" -> \"mesh\"" in r.stderr and "mesh: \"textured\"" in r.stderr
+    assert _render(benchmark_dir, tmp_path / "mesh", "--split", "val_unseen").returncode == 0
+    acc = read_viewpoint(f, vid)["occupancy"]["16x60x60"]
+    mesh = read_viewpoint(tmp_path / "mesh" / f.name, vid)["occupancy"]["16x60x60"]
+    assert 0 < (acc > 0).sum() < (mesh > 0).sum()

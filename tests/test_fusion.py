@@ -138,3 +138,71 @@ def test_visibility_marks_what_the_views_reach(scan, rendered, label_maker):
     assert (vis[solid] == fusion.OCCLUDED).sum() > 100
     below = vis[:, 28:32, 28:32][:3]               # straight down, under the camera: no view looks there
     assert (below == fusion.OUTSIDE).all()
+
+
+# ---- point-accumulation labels (paper §3.4) ------------------------------------------------------------
+
+
+def _agreement(mesh_occ, acc_occ, mask):
+    """(IoU of the occupied cells, share of the accumulated cells the mesh labels occupy, class agreement on
+    the cells both occupy), over the cells of `mask`."""
+    om = (mesh_occ > 0) & (mesh_occ != 255) & mask
+    oa = (acc_occ > 0) & (acc_occ != 255) & mask
+    both = om & oa
+    return both.sum() / (om | oa).sum(), both.sum() / oa.sum(), (mesh_occ[both] == acc_occ[both]).mean()
+
+
+def test_accumulated_labels_agree_with_the_mesh_labels_where_the_views_see(scan, rendered, label_maker):
+    """On observed cells the two label methods agree (occupancy and class); turning every camera one heading
+    step breaks the agreement, so the accumulation does use the cameras."""
+    from ver_sim.geometry import GridSpec
+    from ver_sim.labels import LabelMaker
+
+    vid, vw = rendered
+    spec = GridSpec(shape=(16, 60, 60))
+    centre = scan.viewpoint_position(vid)
+    acc = LabelMaker(scan, method="accumulate")
+    a = acc.viewpoint(vid, (spec,), vw).occupancy[spec.key()]
+    m = label_maker.viewpoint(vid, (spec,)).occupancy[spec.key()]
+    seen = fusion.visibility(vw, centre, spec) == fusion.OBSERVED
+    iou, precision, agree = _agreement(m, a, seen)
+    assert iou > 0.75 and precision > 0.9 and agree > 0.9, (iou, precision, agree)
+    iou_all, _, _ = _agreement(m, a, np.ones_like(seen))
+    assert iou_all < iou          # the mesh labels are amodal: occluded walls and interiors too
+    wrong = dict(vw, extrinsic_cv=np.roll(vw["extrinsic_cv"], 1, axis=0))
+    w = acc.viewpoint(vid, (spec,), wrong).occupancy[spec.key()]
+    assert _agreement(m, w, seen)[0] < 0.5
+
+
+def test_accumulation_fills_seen_objects_amodally_and_boxes_them_by_their_points(scan, rendered, label_maker):
+    from ver_sim.geometry import GridSpec, box3d_iou
+    from ver_sim.labels import LabelMaker
+
+    vid, vw = rendered
+    spec = GridSpec(shape=(32, 120, 120))
+    centre = scan.viewpoint_position(vid)
+    a = LabelMaker(scan, method="accumulate").viewpoint(vid, (spec,), [vw])
+    pts, cls = fusion.view_points(vw)
+    surface = fusion.surface_occupancy(pts, cls, centre, spec)
+    occ = a.occupancy[spec.key()]
+    assert ((occ > 0) & (occ != 255)).sum() > (surface > 0).sum()      # the boxes' empty cells filled
+    m = label_maker.viewpoint(vid, (spec,))
+    assert len(a.boxes) >= 1 and set(a.box_instances) <= set(m.box_instances)   # only seen objects
+    for i, inst in enumerate(a.box_instances):
+        j = list(m.box_instances).index(inst)
+        assert a.box_classes[i] == m.box_classes[j]
+        assert box3d_iou(a.boxes[i:i + 1], m.boxes[j:j + 1])[0, 0] > 0.5, inst
+
+
+def test_accumulation_needs_the_views():
+    from ver_sim.labels import LabelMaker
+
+    class _Scan:
+        objects = []
+
+    lm = LabelMaker.__new__(LabelMaker)
+    lm.scan, lm.method, lm.max_side, lm.res, lm.min_points = _Scan(), "accumulate", None, 0.05, 20
+    with pytest.raises(ValueError, match="views"):
+        lm.accumulate(np.zeros(3), (), None)
+    with pytest.raises(ValueError, match="method"):
+        LabelMaker(_Scan(), method="lidar")

@@ -39,6 +39,8 @@ def test_the_floor_under_every_viewpoint_and_the_empty_camera_cell(scan, label_m
             if spec.cell_size.max() > 0.25:           # a 0.4 m cell may hold a door frame or a sofa's foot
                 continue
             assert occ[iz, iy, ix] == EMPTY, (vid, key)                       # the camera's cell
+            if p[2] + spec.lo[2] > -label_maker.res / 2:
+                continue     # the floor's top (z = 0) within half a scene voxel of the grid's bottom: sampled out
             iz0, _, _ = spec.point_to_index(np.array([0.0, 0.0, -p[2] + 1e-3]))
             assert occ[max(iz0, 0), iy, ix] == FLOOR_ID, (vid, key)           # under the feet
 

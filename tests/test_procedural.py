@@ -33,7 +33,10 @@ def test_same_seed_gives_byte_identical_files(tmp_path, houses):
                        check=True, capture_output=True)
     files_a = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
     files_b = sorted(p.relative_to(tmp_path / "b") for p in (tmp_path / "b").rglob("*") if p.is_file())
-    assert files_a == files_b and len(files_a) == 2 * 3 + 1
+    seg = [f for f in files_a if "matterport_mesh" not in f.parts]
+    textured = [f for f in files_a if "matterport_mesh" in f.parts]
+    assert files_a == files_b and len(seg) == 2 * 3 + 1          # .house, .ply, connectivity each; scans.txt
+    assert {f.suffix for f in textured} == {".obj", ".mtl", ".jpg"} and sum(f.suffix == ".obj" for f in textured) == 2
     for f in files_a:
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
     assert generate_house(0, 0).scan == houses[0].scan
@@ -93,11 +96,14 @@ def test_navigation_graphs_are_connected_and_sized_like_the_real_ones(twenty):
         assert max(g.graph.edges[e]["weight"] for e in g.graph.edges) <= 3.5 + 1e-6
         assert np.array_equal(conn.unobstructed, conn.unobstructed.T) and not conn.unobstructed.diagonal().any()
         degrees.append(g.mean_degree())
-        # viewpoints about 1.5 m apart (Poisson-disc); bridging waypoints may come closer, rarely
+        # viewpoints about 1.3 m apart (Poisson-disc; the three real scans: median 0.95-1.30 m); bridging
+        # waypoints may come closer, rarely
         p = conn.positions
         nn = (np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(len(p)) * 99).min(1)
-        assert 1.45 <= np.median(nn) <= 2.5 and np.mean(nn < 1.0) < 0.25, h.scan
-    assert 2.8 <= np.mean(degrees) <= 5.0      # real graphs: 4.06 (reference/vln_formats.md §2.1)
+        assert 1.25 <= np.median(nn) <= 2.5 and np.mean(nn < 1.0) < 0.25, h.scan
+    # real graphs: 4.06 (reference/vln_formats.md §2.1), 3.90 over the three scans of shared/data/mp3d, none
+    # below 3.77; sparse graphs make navigation a corridor walk
+    assert 3.6 <= np.mean(degrees) <= 5.0 and min(degrees) >= 2.8, (np.mean(degrees), min(degrees))
 
 
 def test_poses_follow_the_simulator_convention(twenty):

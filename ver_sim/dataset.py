@@ -6,8 +6,9 @@
   occupancy/<Z>x<Y>x<X> uint8 [Z,Y,X] (attributes lo, hi, shape), visibility/<Z>x<Y>x<X> uint8 [Z,Y,X]
   (0 outside every view, 1 occluded, 2 observed; grids of up to 16x60x60 cells), boxes [K,7], box_classes [K],
   box_instances [K] (.house object indices), layout [7]; attributes position, region.
-File attributes: `config` (JSON: the request, `request()`: scan, format and label versions, rig, grids,
-viewpoint count and a digest of their ids, and the sha256 of the scene files) and, written last,
+File attributes: `config` (JSON: the request, `request()`: scan, format and label versions, label method
+(mesh | accumulate), picture source (segmentation | textured mesh), rig, grids, viewpoint count and a
+digest of their ids, and the sha256 of the scene files) and, written last,
 `complete`. View arrays are stored a chunk per view, LZF-compressed with fletcher32 checksums, as are
 the occupancy grids. A file is written under a temporary name (`.<scan>.h5.<host>-<pid>.tmp`) and
 renamed when complete, so a killed run leaves no file that looks finished; a rerun skips the complete
@@ -59,12 +60,19 @@ def is_complete(path: str | Path) -> bool:
         return False
 
 
-def request(scan_id: str, scene_digest: str, rig, grids: tuple[GridSpec, ...], vids: list[str]) -> dict:
+REQUEST_DEFAULTS = {"labels": "mesh", "mesh": "segmentation"}     # of files made before these fields were recorded
+
+
+def request(scan_id: str, scene_digest: str, rig, grids: tuple[GridSpec, ...], vids: list[str],
+            labels: str = "mesh", mesh: str = "segmentation") -> dict:
     """What a dataset file is made from and how: stored in the file (attribute `config`) and compared on
-    every re-run, so a file made with other settings or from other scene files is never kept as 'done'."""
+    every re-run, so a file made with other settings or from other scene files is never kept as 'done'.
+    `labels`: the LabelMaker method (mesh | accumulate); `mesh`: what the pictures are rendered from
+    (segmentation: the house-segmentation PLY's vertex colours; textured: matterport_mesh/)."""
     from .labels import LABEL_VERSION
 
     return {"scan": scan_id, "format_version": FORMAT_VERSION, "label_version": LABEL_VERSION,
+            "labels": labels, "mesh": mesh,
             "rig": json.loads(json.dumps(asdict(rig))),
             "grids": [{"lo": list(g.lo), "hi": list(g.hi), "shape": list(g.shape)} for g in grids],
             "viewpoints": len(vids), "viewpoint_ids": hashlib.sha256("\n".join(vids).encode()).hexdigest(),
@@ -78,6 +86,7 @@ def request_mismatch(path: str | Path, want: dict) -> list[str]:
             have = json.loads(f.attrs["config"])
         except (KeyError, json.JSONDecodeError, TypeError):
             return ["config (missing or not JSON)"]
+    have = {**REQUEST_DEFAULTS, **have}
     names = {"viewpoint_ids": "viewpoint list", "scene_digest": "scene files (.house/.ply/connectivity)"}
     return [f"{names.get(k, k)}: {_short(have.get(k))} -> {_short(want[k])}" for k in want if have.get(k) != want[k]]
 
@@ -94,10 +103,10 @@ def write_scan(scan, renderer, label_maker, grids: tuple[GridSpec, ...], out: st
     final = out / f"{scan.id}.h5"
     tmp = out / f".{scan.id}.h5.{tmp_tag()}.tmp"
     vids = viewpoints if viewpoints is not None else scan.graph.viewpoints
-    config = request(scan.id, scan.digest, renderer.rig, grids, vids)
+    config = request(scan.id, renderer.scene_digest, renderer.rig, grids, vids, label_maker.method, renderer.mesh)
 
     def put(f, vid, views):
-        lab = label_maker.viewpoint(vid, grids)
+        lab = label_maker.viewpoint(vid, grids, views)
         g = f.create_group(vid)
         for k in VIEW_KEYS:
             arr = views[k]

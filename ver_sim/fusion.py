@@ -79,22 +79,63 @@ def view_points(views: dict[str, np.ndarray], max_side: int | None = None) -> tu
     """World points [N,3] of the hit pixels of a viewpoint's views, with their rendered classes [N] (None
     where the views carry no `semantic`): every pixel or, with `max_side`, a regular subset of pixel
     centres no more than `max_side` a side."""
+    pts, per_pixel = _pixels(views, max_side, ("semantic",))
+    return pts, per_pixel.get("semantic")
+
+
+def labelled_points(views: dict[str, np.ndarray], max_side: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World points [N,3] of the hit pixels with their rendered class [N] uint8 and instance [N] int32
+    (.house object index, -1 none): the 'LiDAR points' of the point-accumulation labels."""
+    pts, per_pixel = _pixels(views, max_side, ("semantic", "instance"))
+    if len(per_pixel) < 2:
+        raise ValueError("labelled_points needs views with 'semantic' and 'instance' (Renderer.render gives them)")
+    return pts, per_pixel["semantic"], per_pixel["instance"]
+
+
+def _pixels(views, max_side, keys) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     depth = views["depth"]
     n, h, w = depth.shape
     s = 1 if max_side is None else max(1, -(-max(h, w) // max_side))
     rows, cols = np.arange(0, h, s), np.arange(0, w, s)
     u, v = np.meshgrid(cols + 0.5, rows + 0.5)                                # pixel centres of the full image
     pix = np.stack([u, v, np.ones_like(u)], axis=-1).reshape(-1, 3)
-    pts, cls = [], []
+    keys = [k for k in keys if k in views]
+    pts, per = [], {k: [] for k in keys}
     for i in range(n):
         d = depth[i][np.ix_(rows, cols)].reshape(-1)
         hit = d > 0
         cam = (pix[hit] @ np.linalg.inv(views["intrinsic_cv"][i]).T) * d[hit, None]
         r, t = views["extrinsic_cv"][i][:3, :3], views["extrinsic_cv"][i][:3, 3]
         pts.append((cam - t) @ r)                                              # world = R^T (cam - t)
-        if "semantic" in views:
-            cls.append(views["semantic"][i][np.ix_(rows, cols)].reshape(-1)[hit])
-    return np.concatenate(pts), (np.concatenate(cls) if cls else None)
+        for k in keys:
+            per[k].append(views[k][i][np.ix_(rows, cols)].reshape(-1)[hit])
+    return np.concatenate(pts), {k: np.concatenate(a) for k, a in per.items()}
+
+
+def nearest(reference: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Index [M] of the nearest reference point [N,3] of each query point [M,3] (open3d's KD-tree search)."""
+    o3d = _o3d()
+    if len(query) == 0:
+        return np.zeros(0, np.int64)
+    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(reference, np.float32)))
+    nns.knn_index()
+    idx, _ = nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(query, np.float32)), 1)
+    return idx.numpy().reshape(-1).astype(np.int64)
+
+
+def principal_yaw(points: np.ndarray) -> float:
+    """The yaw of an object's points' principal axes (open3d's oriented box from points): of the box's three
+    axes the one nearest the vertical is its height, the longer of the other two sets the yaw."""
+    o3d = _o3d()
+    p = np.asarray(points, np.float64)
+    if len(p) < 4 or np.linalg.matrix_rank(p - p.mean(0)) < 3:
+        return geometry.box_from_points(p)[6] if len(p) >= 3 else 0.0
+    obb = o3d.geometry.OrientedBoundingBox.create_from_points(o3d.utility.Vector3dVector(p))
+    axes = np.asarray(obb.R).T                                               # rows: the box's axes
+    up = int(np.argmax(np.abs(axes[:, 2])))
+    rest = sorted((i for i in range(3) if i != up), key=lambda i: -obb.extent[i])
+    a = axes[rest[0]]
+    return float(geometry.wrap_angle(np.arctan2(a[1], a[0])))
 
 
 def hit_points(views: dict[str, np.ndarray], max_side: int | None = 64) -> np.ndarray:

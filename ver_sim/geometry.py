@@ -229,19 +229,21 @@ def box_from_obb(centre: np.ndarray, axes: np.ndarray, radii: np.ndarray) -> np.
     return np.array([*centre, 2 * radii[rest[0]], 2 * radii[rest[1]], 2 * radii[up], yaw], dtype=np.float64)
 
 
-def box_from_points(points: np.ndarray) -> np.ndarray:
-    """Gravity-aligned yaw box [7] enclosing points [N,3]: yaw from the eigenvectors of the xy spread.
+def box_from_points(points: np.ndarray, yaw: float | None = None) -> np.ndarray:
+    """Gravity-aligned yaw box [7] enclosing points [N,3]: yaw from the eigenvectors of the xy spread
+    (or the one given), extents the tightest along it.
 
     As the paper's annotation (§3.4, after SceneNN): the principal axes of the object's vertices.
     """
     p = np.asarray(points, dtype=np.float64)
     xy = p[:, :2] - p[:, :2].mean(axis=0)
-    if len(p) >= 3 and np.linalg.matrix_rank(xy) == 2:
-        _, vecs = np.linalg.eigh(xy.T @ xy)
-        a = vecs[:, 1]
-    else:
-        a = np.array([1.0, 0.0])
-    yaw = float(wrap_angle(np.arctan2(a[1], a[0])))
+    if yaw is None:
+        if len(p) >= 3 and np.linalg.matrix_rank(xy) == 2:
+            _, vecs = np.linalg.eigh(xy.T @ xy)
+            a = vecs[:, 1]
+        else:
+            a = np.array([1.0, 0.0])
+        yaw = float(wrap_angle(np.arctan2(a[1], a[0])))
     c, s = np.cos(yaw), np.sin(yaw)
     local = xy @ np.array([[c, -s], [s, c]])         # coordinates along (a, a_perp)
     lo, hi = local.min(axis=0), local.max(axis=0)

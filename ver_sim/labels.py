@@ -15,6 +15,17 @@ points:
 Boxes: objects of the detection classes in the room holding the viewpoint (occluded ones included,
 "permanence"), or, outside any room, those whose centre lies in the volume; from the `.house`
 oriented box, else the eigenvectors of the object's vertices. Layout: the cuboid of that room.
+
+`method="accumulate"` is the paper's own recipe (§3.4, "Point Accumulation for Occupancy", after
+SurroundOcc and Occ3D) on the rendered depth instead of LiDAR: the back-projected points of the
+viewpoint's views (and of any other views passed with them, e.g. the neighbours') with their rendered
+classes and instances are voxelised at `res` on the same lattice as the scene grid, each voxel taking
+the majority class of its points; voxels whose points have no class take the nearest labelled voxel's. Each
+object seen by at least `min_points` points gets a box from the principal axes of its points (open3d's
+oriented box, made gravity-aligned); the empty voxels inside it are the "remaining voxels", labelled
+by the nearest labelled voxel (open3d's KD-tree over the voxel centres): the amodal object. Nothing unseen is labelled:
+objects no view sees have no box and no voxels, and free space is empty. Levels are derived from
+this local grid by the rule of step 4.
 """
 from __future__ import annotations
 
@@ -31,6 +42,7 @@ from .scene.scan import Scan
 
 CACHE_VERSION = 1
 LABEL_VERSION = 1      # what the labels mean and how they are made; a dataset file records it
+METHODS = ("mesh", "accumulate")
 
 
 @dataclass
@@ -148,6 +160,68 @@ def build_scene_grid(scan: Scan, res: float = 0.05) -> SceneGrid:
     return SceneGrid(labels, lo, res)
 
 
+def _lattice_lo(p: np.ndarray, res: float) -> np.ndarray:
+    """The corner of a grid that holds `p` and whose voxel centres lie on multiples of res (as the scene grid)."""
+    return (np.floor(np.asarray(p, np.float64) / res) - 1.5) * res
+
+
+def accumulate_grid(points: np.ndarray, classes: np.ndarray, instances: np.ndarray, object_classes: np.ndarray,
+                    lo: np.ndarray, hi: np.ndarray, res: float = 0.05,
+                    min_points: int = 20) -> tuple[SceneGrid, dict[int, np.ndarray]]:
+    """The point-accumulation labels of the module docstring over the box [lo, hi] (world):
+    (grid, {object index: gravity-aligned box [7] of its points}). `object_classes[i]` is the class of
+    object i of the scan."""
+    from .fusion import nearest, principal_yaw
+
+    glo = _lattice_lo(lo, res)
+    nx, ny, nz = (int(n) for n in np.ceil((np.asarray(hi, np.float64) - glo) / res).astype(np.int64) + 2)
+    inside = np.all((points >= glo) & (points < glo + res * np.array([nx, ny, nz])), axis=1)
+    pts, cls, inst = points[inside], classes[inside].astype(np.int64), instances[inside].astype(np.int64)
+    ijk = np.floor((pts - glo) / res).astype(np.int64)
+    flat = (ijk[:, 2] * ny + ijk[:, 1]) * nx + ijk[:, 0]
+    labels = np.zeros(nz * ny * nx, np.uint8)
+    k, c = _majority(flat, cls, 256)
+    labels[k] = c
+    known = np.flatnonzero((labels != EMPTY) & (labels != IGNORE))       # the labelled voxels: the NN references
+    if len(known) == 0:
+        return SceneGrid(np.zeros((nz, ny, nx), np.uint8), glo, res), {}
+
+    def centres_of(cells):
+        return glo + (np.stack([cells % nx, (cells // nx) % ny, cells // (nx * ny)], 1) + 0.5) * res
+
+    ref = centres_of(known)
+    unl = np.flatnonzero(labels == IGNORE)      # voxels whose points have no class: the nearest labelled voxel's
+    if len(unl):
+        labels[unl] = labels[known[nearest(ref, centres_of(unl))]]
+    boxes: dict[int, np.ndarray] = {}
+    is_obj = inst >= 0
+    is_obj[is_obj] = np.isin(object_classes[inst[is_obj]], OBJECT_CLASSES)
+    ids, counts = np.unique(inst[is_obj], return_counts=True)
+    fill = []
+    for oid in ids[counts >= min_points]:
+        op = pts[inst == oid]
+        box = geometry.box_from_points(op, principal_yaw(op))
+        boxes[int(oid)] = box
+        # the cells of the box's bounding range whose centres lie in the box and hold no point
+        half = 0.5 * np.hypot(box[3], box[4])
+        a = np.clip(np.floor((box[:3] - [half, half, box[5] / 2] - glo) / res).astype(np.int64), 0, None)
+        b = np.minimum(np.ceil((box[:3] + [half, half, box[5] / 2] - glo) / res).astype(np.int64), [nx, ny, nz])
+        if np.any(b <= a):
+            continue
+        gx, gy, gz = (np.arange(a[i], b[i]) for i in range(3))
+        zz, yy, xx = np.meshgrid(gz, gy, gx, indexing="ij")
+        centres = glo + (np.stack([xx.ravel(), yy.ravel(), zz.ravel()], 1) + 0.5) * res
+        cells = (zz.ravel() * ny + yy.ravel()) * nx + xx.ravel()
+        sel = geometry.points_in_boxes(centres, box[None])[:, 0] & (labels[cells] == EMPTY)
+        fill.append((cells[sel], centres[sel]))
+    if fill:
+        cells = np.concatenate([f[0] for f in fill])
+        cells, first = np.unique(cells, return_index=True)
+        centres = np.concatenate([f[1] for f in fill])[first]
+        labels[cells] = labels[known[nearest(ref, centres)]]                # the remaining voxels: nearest label
+    return SceneGrid(labels.reshape(nz, ny, nx), glo, res), boxes
+
+
 @dataclass
 class ViewpointLabels:
     occupancy: dict[str, np.ndarray]      # grid key ('ZxYxX') -> [Z, Y, X] uint8
@@ -190,14 +264,19 @@ def _reduce_blocks(vals: np.ndarray, f: tuple[int, int, int]) -> np.ndarray:
 
 
 class LabelMaker:
-    """Labels of any viewpoint of a scan; the scan grid is built once (and cached on disk if asked)."""
+    """Labels of any viewpoint of a scan. `method="mesh"`: from the scan grid, built once (and cached on disk
+    if asked); `method="accumulate"`: from the rendered views passed to `viewpoint`/`at` (module docstring)."""
 
-    def __init__(self, scan: Scan, res: float = 0.05, cache_dir: str | Path | None = None, box_scope: str = "room"):
+    def __init__(self, scan: Scan, res: float = 0.05, cache_dir: str | Path | None = None, box_scope: str = "room",
+                 method: str = "mesh", min_points: int = 20, max_side: int | None = None):
         if box_scope not in ("room", "range"):
             raise ValueError(f"box_scope must be 'room' or 'range', got {box_scope!r}")
-        self.scan, self.res, self.box_scope = scan, res, box_scope
-        self.grid = self._load_or_build(cache_dir)
-        self._padded = np.pad(self.grid.labels, 1)
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        self.scan, self.res, self.box_scope, self.method = scan, res, box_scope, method
+        self.min_points, self.max_side = min_points, max_side
+        self.grid = self._load_or_build(cache_dir) if method == "mesh" else None
+        self._padded = np.pad(self.grid.labels, 1) if self.grid is not None else None
 
     def _load_or_build(self, cache_dir) -> SceneGrid:
         if cache_dir is None:
@@ -222,8 +301,11 @@ class LabelMaker:
                 stale.unlink(missing_ok=True)
         return g
 
-    def occupancy(self, centre: np.ndarray, spec: GridSpec) -> np.ndarray:
-        """[Z, Y, X] uint8 for a grid centred on `centre` (world)."""
+    def occupancy(self, centre: np.ndarray, spec: GridSpec, grid: SceneGrid | None = None,
+                  padded: np.ndarray | None = None) -> np.ndarray:
+        """[Z, Y, X] uint8 for a grid centred on `centre` (world), sampled from the scan grid (or `grid`)."""
+        g = self.grid if grid is None else grid
+        lab = self._padded if grid is None else (np.pad(g.labels, 1) if padded is None else padded)
         cell = spec.cell_size
         sub = np.maximum(1, np.round(cell / self.res)).astype(int)          # samples per axis (x, y, z)
         xs, ys, zs = spec.axis_centres()
@@ -231,19 +313,20 @@ class LabelMaker:
         px = (xs[:, None] + offs[0][None] * cell[0]).reshape(-1) + centre[0]
         py = (ys[:, None] + offs[1][None] * cell[1]).reshape(-1) + centre[1]
         pz = (zs[:, None] + offs[2][None] * cell[2]).reshape(-1) + centre[2]
-        g = self.grid
         ix = np.floor((px - g.lo[0]) / g.res).astype(np.int64)
         iy = np.floor((py - g.lo[1]) / g.res).astype(np.int64)
         iz = np.floor((pz - g.lo[2]) / g.res).astype(np.int64)
         nz, ny, nx = g.labels.shape
-        lab = self._padded          # one empty voxel on every side: out-of-range samples read EMPTY
+        # one empty voxel on every side: out-of-range samples read EMPTY
         ix, iy, iz = np.clip(ix + 1, 0, nx + 1), np.clip(iy + 1, 0, ny + 1), np.clip(iz + 1, 0, nz + 1)
         vals = lab[iz[:, None, None], iy[None, :, None], ix[None, None, :]]   # [Z*sz, Y*sy, X*sx]
         return _reduce_blocks(vals, (int(sub[2]), int(sub[1]), int(sub[0])))
 
-    def occupancy_levels(self, centre: np.ndarray, specs: tuple[GridSpec, ...]) -> dict[str, np.ndarray]:
+    def occupancy_levels(self, centre: np.ndarray, specs: tuple[GridSpec, ...],
+                         grid: SceneGrid | None = None) -> dict[str, np.ndarray]:
         """Occupancy of several grids: the finest of each family sampled, coarser ones pooled from it
         where ranges match and shapes divide (the same rule as sampling, applied to sub-cells)."""
+        padded = None if grid is None else np.pad(grid.labels, 1)
         out: dict[str, np.ndarray] = {}
         todo = sorted(specs, key=lambda s: -int(np.prod(s.shape)))
         done: list[tuple[GridSpec, np.ndarray]] = []
@@ -254,36 +337,66 @@ class LabelMaker:
                 f = tuple(n // m for n, m in zip(src[0].shape, spec.shape))
                 arr = _reduce_blocks(src[1], f)
             else:
-                arr = self.occupancy(centre, spec)
+                arr = self.occupancy(centre, spec, grid, padded)
             done.append((spec, arr))
             out[spec.key()] = arr
         return out
 
-    def boxes(self, centre: np.ndarray, region: int, spec: GridSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def boxes(self, centre: np.ndarray, region: int, spec: GridSpec,
+              point_boxes: dict[int, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Boxes in the volume frame of the objects in scope: their `.house` boxes, or, given `point_boxes`
+        (object index -> box from its accumulated points), those objects only, with those boxes."""
         objs = [o for o in self.scan.objects if o.class_id in OBJECT_CLASSES]
+        if point_boxes is not None:
+            objs = [o for o in objs if o.index in point_boxes]
         if self.box_scope == "room" and region >= 0:
             objs = [o for o in objs if o.region == region]
-        rel = [o for o in objs if spec.contains(o.box[:3] - centre)]
+        world = {o.index: (o.box if point_boxes is None else point_boxes[o.index]) for o in objs}
+        rel = [o for o in objs if spec.contains(world[o.index][:3] - centre)]
         if not rel:
             return np.zeros((0, 7)), np.zeros(0, np.uint8), np.zeros(0, np.int32)
-        b = np.stack([o.box for o in rel]).astype(np.float64)
+        b = np.stack([world[o.index] for o in rel]).astype(np.float64)
         b[:, :3] -= centre
         b[:, 6] = geometry.wrap_angle(b[:, 6])
         return b, np.array([o.class_id for o in rel], np.uint8), np.array([o.index for o in rel], np.int32)
 
-    def viewpoint(self, vid: str, grids: tuple[GridSpec, ...] = geometry.DEFAULT_LABEL_GRIDS) -> ViewpointLabels:
+    def viewpoint(self, vid: str, grids: tuple[GridSpec, ...] = geometry.DEFAULT_LABEL_GRIDS,
+                  views: dict | list[dict] | None = None) -> ViewpointLabels:
         centre = self.scan.viewpoint_position(vid)
-        return self.at(centre, grids)
+        return self.at(centre, grids, views)
 
-    def at(self, centre: np.ndarray, grids: tuple[GridSpec, ...] = geometry.DEFAULT_LABEL_GRIDS) -> ViewpointLabels:
+    def at(self, centre: np.ndarray, grids: tuple[GridSpec, ...] = geometry.DEFAULT_LABEL_GRIDS,
+           views: dict | list[dict] | None = None) -> ViewpointLabels:
+        """Labels of a volume centred on `centre`. `views` (Renderer.render dicts: this viewpoint's, and any
+        others to accumulate with them) are what `method="accumulate"` labels from; the mesh method ignores them."""
         centre = np.asarray(centre, dtype=np.float64)
-        occ = self.occupancy_levels(centre, grids)
         region = self.scan.region_of(centre)
         widest = max(grids, key=lambda s: np.prod(np.array(s.hi) - np.array(s.lo)))
-        boxes, cls, inst = self.boxes(centre, region, widest)
+        if self.method == "mesh":
+            occ = self.occupancy_levels(centre, grids)
+            boxes, cls, inst = self.boxes(centre, region, widest)
+        else:
+            grid, point_boxes = self.accumulate(centre, grids, views)
+            occ = self.occupancy_levels(centre, grids, grid)
+            boxes, cls, inst = self.boxes(centre, region, widest, point_boxes)
         if region >= 0:
             layout = self.scan.regions[region].layout()
             layout[:3] -= centre
         else:
             layout = np.zeros(7)
         return ViewpointLabels(occ, {g.key(): g for g in grids}, boxes, cls, inst, layout, region)
+
+    def accumulate(self, centre: np.ndarray, grids: tuple[GridSpec, ...],
+                   views: dict | list[dict] | None) -> tuple[SceneGrid, dict[int, np.ndarray]]:
+        """The point-accumulation grid over the union of the grids' volumes, and the boxes of the seen objects."""
+        from .fusion import labelled_points
+
+        if views is None or (isinstance(views, list) and not views):
+            raise ValueError("LabelMaker(method='accumulate') labels from rendered views: pass the viewpoint's "
+                             "Renderer.render(...) dict (or a list of them) as `views`")
+        parts = [labelled_points(v, self.max_side) for v in ([views] if isinstance(views, dict) else views)]
+        pts, cls, inst = (np.concatenate([p[i] for p in parts]) for i in range(3))
+        lo = centre + np.min([g.lo for g in grids], axis=0)
+        hi = centre + np.max([g.hi for g in grids], axis=0)
+        obj_cls = np.array([o.class_id for o in self.scan.objects] or [0], dtype=np.int64)
+        return accumulate_grid(pts, cls, inst, obj_cls, lo, hi, self.res, self.min_points)

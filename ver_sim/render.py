@@ -13,6 +13,7 @@ viewIndex. Depth is metres along the camera z axis, 0 = no hit.
 from __future__ import annotations
 
 import atexit
+import hashlib
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -24,6 +25,9 @@ from . import geometry
 from .categories import IGNORE, UNLABELED
 from .scene.errors import InputError
 from .scene.scan import Scan
+
+
+MESH_SOURCES = ("segmentation", "textured")
 
 
 class RenderDeviceError(InputError, RuntimeError):
@@ -155,34 +159,69 @@ def _quat_wxyz(r: np.ndarray) -> np.ndarray:
 class Renderer:
     """Renders the views of a rig at any viewpoint of a scan."""
 
-    def __init__(self, scan: Scan, rig: CameraRig = CameraRig(), ambient: float = 0.3):
+    def __init__(self, scan: Scan, rig: CameraRig = CameraRig(), ambient: float = 0.3, mesh: str = "segmentation"):
+        """`mesh`: what the colour pictures show. "segmentation": the house-segmentation PLY's vertex colours;
+        "textured": the scan's `matterport_mesh/` OBJ with its textures, drawn in a second scene from the
+        same cameras (depth, classes and instances always come from the segmentation mesh, which is
+        what the labels are made of)."""
         import sapien
 
-        self.scan, self.rig = scan, rig
+        if mesh not in MESH_SOURCES:
+            raise ValueError(f"mesh must be one of {MESH_SOURCES}, got {mesh!r}")
+        self.scan, self.rig, self.mesh = scan, rig, mesh
+        self.textured_obj = None
+        if mesh == "textured":
+            from .scene.textured import find_textured_mesh
+
+            self.textured_obj = find_textured_mesh(scan.root, scan.id) if scan.root is not None else None
+            if self.textured_obj is None:
+                where = scan.root / "v1" / "scans" / scan.id / "matterport_mesh" if scan.root else "(in memory)"
+                raise InputError(f"scan {scan.id}: no textured mesh ({where} is missing): copy the scan's "
+                                 "matterport_mesh folder there, or render with --mesh segmentation")
         try:
             sapien.render.set_camera_shader_dir(str(_vertex_colour_shader()))
             sapien.render.set_picture_format("Color", "r8g8b8a8unorm")      # uint8 straight from the GPU
             self.scene = sapien.Scene([sapien.render.RenderSystem()])
+            self.tex_scene = sapien.Scene([sapien.render.RenderSystem()]) if self.textured_obj else None
         except RuntimeError as e:
             if "device" in str(e).lower():
                 raise RenderDeviceError(f"{NO_DEVICE_HELP} (SAPIEN said: {e})") from None
             raise
         self._tmp = Path(tempfile.mkdtemp(prefix=f"ver_sim_{scan.id}_"))
         self._build(ambient)
-        self.camera = self.scene.add_camera("rig", rig.width, rig.height, float(np.deg2rad(rig.vfov)), rig.near, rig.far)
+        args = ("rig", rig.width, rig.height, float(np.deg2rad(rig.vfov)), rig.near, rig.far)
+        self.camera = self.scene.add_camera(*args)
+        self.tex_camera = None
+        if self.tex_scene is not None:
+            self._add_lights(self.tex_scene, ambient)
+            body = sapien.render.RenderBodyComponent()
+            body.attach(sapien.render.RenderShapeTriangleMesh(str(self.textured_obj), [1.0, 1.0, 1.0]))  # its .mtl
+            e = sapien.Entity()
+            e.name = "textured_mesh"
+            e.add_component(body)
+            self.tex_scene.add_entity(e)
+            self.tex_camera = self.tex_scene.add_camera(*args)
+
+    @property
+    def scene_digest(self) -> str:
+        """The scan's digest, and with a textured mesh the bytes of its OBJ, MTL and textures too."""
+        return pictures_digest(self.scan.digest, self.textured_obj)
 
     # ---- scene ------------------------------------------------------------------------
+    def _add_lights(self, scene, ambient: float) -> None:
+        scene.set_ambient_light([ambient] * 3)
+        scene.add_directional_light([0.3, 0.2, -1.0], [0.55, 0.55, 0.52], shadow=False)
+        scene.add_directional_light([-0.4, -0.3, -0.6], [0.2, 0.2, 0.22], shadow=False)
+        for r in self.scan.regions:
+            top = r.floor_z + (r.height if r.height > 0 else 2.5)
+            c = r.layout()[:2]
+            scene.add_point_light([float(c[0]), float(c[1]), float(top - 0.3)], [1.2, 1.15, 1.05], shadow=False)
+
     def _build(self, ambient: float) -> None:
         import sapien
 
         scan = self.scan
-        self.scene.set_ambient_light([ambient] * 3)
-        self.scene.add_directional_light([0.3, 0.2, -1.0], [0.55, 0.55, 0.52], shadow=False)
-        self.scene.add_directional_light([-0.4, -0.3, -0.6], [0.2, 0.2, 0.22], shadow=False)
-        for r in scan.regions:
-            top = r.floor_z + (r.height if r.height > 0 else 2.5)
-            c = r.layout()[:2]
-            self.scene.add_point_light([float(c[0]), float(c[1]), float(top - 0.3)], [1.2, 1.15, 1.05], shadow=False)
+        self._add_lights(self.scene, ambient)
         obj_cls = np.array([o.class_id for o in scan.objects], dtype=np.uint8)
         # entity per_scene_id -> instance / class (lights take ids too, so we keep our own map)
         max_id = 0
@@ -214,12 +253,14 @@ class Renderer:
         heads, elevs = self.rig.angles()
         return geometry.camera_matrices(np.asarray(position, np.float64), heads, elevs, self.rig.intrinsic)
 
-    def render(self, viewpoint: str | np.ndarray, heading_offset: float = 0.0) -> dict[str, np.ndarray]:
+    def render(self, viewpoint: str | np.ndarray, heading_offset: float = 0.0,
+               textured_depth: bool = False) -> dict[str, np.ndarray]:
         """All views at a viewpoint id (or a world position [3]).
 
         Returns rgb uint8 [V,H,W,3], depth float32 [V,H,W] (0 = no hit), semantic uint8 [V,H,W]
         (our classes, 0 where nothing was hit), instance int32 [V,H,W] (.house object index, -1 where
-        nothing was hit), intrinsic_cv [V,3,3], extrinsic_cv [V,3,4], cam2world_gl [V,4,4].
+        nothing was hit), intrinsic_cv [V,3,3], extrinsic_cv [V,3,4], cam2world_gl [V,4,4]; with
+        `textured_depth` (a textured renderer) also the textured mesh's own depth, depth_textured [V,H,W].
         """
         pos = self.scan.viewpoint_position(viewpoint) if isinstance(viewpoint, str) else np.asarray(viewpoint, np.float64)
         heads, elevs = self.rig.angles()
@@ -231,20 +272,30 @@ class Renderer:
         inst = np.empty((v, h, w), np.int32)
         semantic = np.empty((v, h, w), np.uint8)
         last = len(self._inst_lut) - 1
+        extra = {}
+        if textured_depth:
+            if self.tex_camera is None:
+                raise ValueError("textured_depth needs a Renderer(mesh='textured')")
+            extra["depth_textured"] = np.empty((v, h, w), np.float32)
         for i in range(v):
-            c2w = mats["cam2world_gl"][i] @ np.diag([1.0, -1.0, -1.0, 1.0])
-            self.camera.entity.set_pose(_sapien_pose(c2w))
+            pose = _sapien_pose(mats["cam2world_gl"][i] @ np.diag([1.0, -1.0, -1.0, 1.0]))
+            self.camera.entity.set_pose(pose)
             self.scene.update_render()           # a re-posed camera needs it (sim_render.md §1.4)
             self.camera.take_picture()
-            rgb[i] = self.camera.get_picture("Color")[..., :3]
-            # Position: OpenGL camera axes (depth = -z); w = z-buffer, 1 where nothing was hit
-            p = self.camera.get_picture("Position")
-            np.negative(p[..., 2], out=depth[i])
-            depth[i][p[..., 3] >= 1.0] = 0.0
+            if self.tex_camera is None:
+                rgb[i] = self.camera.get_picture("Color")[..., :3]
+            else:
+                self.tex_camera.entity.set_pose(pose)
+                self.tex_scene.update_render()
+                self.tex_camera.take_picture()
+                rgb[i] = self.tex_camera.get_picture("Color")[..., :3]
+                if textured_depth:
+                    _depth(self.tex_camera, extra["depth_textured"][i])
+            _depth(self.camera, depth[i])
             ids = np.minimum(self.camera.get_picture("Segmentation")[..., 1], last)
             np.take(self._inst_lut, ids, out=inst[i])      # entity id -> .house object index (0 -> -1)
             np.take(self._cls_lut, ids, out=semantic[i])   # entity id -> our class (0 -> 0)
-        return {"rgb": rgb, "depth": depth, "semantic": semantic, "instance": inst, **mats}
+        return {"rgb": rgb, "depth": depth, "semantic": semantic, "instance": inst, **mats, **extra}
 
     def sapien_camera_matrices(self) -> dict[str, np.ndarray]:
         """SAPIEN's own matrices of the camera as last posed (for checking our conventions)."""
@@ -259,6 +310,27 @@ class Renderer:
             self.close()
         except Exception:
             pass
+
+
+def pictures_digest(scene_digest: str, textured_obj: Path | None) -> str:
+    """What the pictures are made from: the scan's digest, and with a textured mesh the sha256 of it and
+    the bytes of its OBJ, MTL and textures."""
+    if textured_obj is None:
+        return scene_digest
+    from .scene.textured import textured_files
+
+    h = hashlib.sha256(scene_digest.encode())
+    for f in textured_files(Path(textured_obj)):
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()
+
+
+def _depth(camera, out: np.ndarray) -> None:
+    """Metres along the camera's z into `out`, 0 where nothing was hit. SAPIEN's Position picture is in
+    OpenGL camera axes (depth = -z); its w is the z-buffer, 1 where nothing was hit."""
+    p = camera.get_picture("Position")
+    np.negative(p[..., 2], out=out)
+    out[p[..., 3] >= 1.0] = 0.0
 
 
 def panorama(views: np.ndarray, rig: CameraRig, elevation_row: int | None = None) -> np.ndarray:

@@ -247,7 +247,7 @@ def generate_house(seed: int, index: int = 0, max_tries: int = 30) -> Procedural
         cam_z = float(np.round(rng.uniform(1.42, 1.5), 3))
         maps = Maps(plan, objects, cam_z)
         try:
-            for spacing in (1.5, 1.65, 1.8, 2.1, 2.4):
+            for spacing in (1.3, 1.4, 1.55, 1.8, 2.05):      # Poisson-disc radius: real-graph degree (graph_stats.py)
                 xy, vrooms = _viewpoints(rng, plan, maps, spacing)
                 if 20 <= len(xy) <= 60:
                     break
@@ -348,14 +348,33 @@ def to_formats(h: ProceduralHouse) -> tuple[House, SegmentationMesh, Connectivit
     return house, mesh, conn
 
 
-def write_house_files(h: ProceduralHouse, root: str | Path) -> None:
-    """Write one house in the real layout under `root`."""
+def write_house_files(h: ProceduralHouse, root: str | Path, textured: bool = True) -> None:
+    """Write one house in the real layout under `root`: .house, .ply, connectivity and (`textured`) the
+    textured mesh `matterport_mesh/<mesh id>/` (scene/textured.py)."""
     root = Path(root)
     house, mesh, conn = to_formats(h)
     seg_dir = root / "v1" / "scans" / h.scan / "house_segmentations"
     write_house(house, seg_dir / f"{h.scan}.house")
     write_ply(mesh, seg_dir / f"{h.scan}.ply")
+    if textured:
+        write_textured(h, mesh, root)
     write_connectivity(conn, root / "connectivity" / f"{h.scan}_connectivity.json")
+
+
+def write_textured(h: ProceduralHouse, mesh: SegmentationMesh, root: str | Path) -> Path:
+    """The house's textured mesh: its segmentation triangles, each textured by its object's category and room."""
+    import hashlib
+
+    from .textured import mesh_dir, texture_kind, write_textured_mesh
+
+    labels = {r.index: r.label for r in h.plan.rooms}
+    kinds_of = [texture_kind(o.category, labels.get(o.region, "")) for o in h.objects]
+    face_kinds = [kinds_of[i] for i in mesh.segment_id]
+    face_colours = mesh.colors[mesh.faces[:, 0]]
+    digest = hashlib.sha256(h.scan.encode()).hexdigest()
+    mesh_id = digest[:32]                      # Matterport's mesh ids are 32 hex digits
+    return write_textured_mesh(mesh.vertices, mesh.faces, face_colours, face_kinds, mesh_dir(root, h.scan), mesh_id,
+                               seed=int(digest[:8], 16))
 
 
 def update_scans_txt(root: str | Path, scans: list[str]) -> None:
