@@ -4,7 +4,8 @@
 
 Bare loop: set the camera pose, update_render, take_picture, and download Color, Position and
 Segmentation, nothing else. Ours: Renderer.render (the same, plus depth, instance and class maps
-and the camera matrices). Interleaved per viewpoint, after a warm-up, in one process.
+and the camera matrices). Textured: Renderer(mesh="textured"), the colour of the textured OBJ drawn in a
+second scene beside the segmentation one. Interleaved per viewpoint, after a warm-up, in one process.
 """
 from __future__ import annotations
 
@@ -39,10 +40,12 @@ def main(argv=None) -> None:
     h = generate_house(0, 0)
     write_house_files(h, root)
     scan = Scan.load(root, h.scan)
-    r = Renderer(scan, CameraRig(width=args.size, height=args.size))
+    rig = CameraRig(width=args.size, height=args.size)
+    r = Renderer(scan, rig)
+    tex = Renderer(scan, rig, mesh="textured")
     vids = scan.graph.viewpoints[: args.viewpoints]
-    r.render(vids[0]), bare(r, scan.viewpoint_position(vids[0]))          # warm-up (shader compile)
-    t_ours, t_bare = 0.0, 0.0
+    r.render(vids[0]), bare(r, scan.viewpoint_position(vids[0])), tex.render(vids[0])   # warm-up (shader compile)
+    t_ours, t_bare, t_tex = 0.0, 0.0, 0.0
     for vid in vids:
         t = time.perf_counter()
         r.render(vid)
@@ -50,9 +53,13 @@ def main(argv=None) -> None:
         t = time.perf_counter()
         bare(r, scan.viewpoint_position(vid))
         t_bare += time.perf_counter() - t
+        t = time.perf_counter()
+        tex.render(vid)
+        t_tex += time.perf_counter() - t
     n = len(vids) * r.rig.n_views
     print(f"{n} views at {args.size}x{args.size}: ours {n / t_ours:.1f} views/s, bare SAPIEN {n / t_bare:.1f} views/s, "
-          f"overhead {100 * (t_ours / t_bare - 1):.1f}%")
+          f"overhead {100 * (t_ours / t_bare - 1):.1f}%; textured {n / t_tex:.1f} views/s "
+          f"({t_tex / t_ours:.2f}x the time of the segmentation render)")
 
 
 if __name__ == "__main__":

@@ -97,3 +97,17 @@ def test_missing_textured_files_are_named(scenes_dir, houses, tmp_path):
     assert find_textured_mesh(root, h.scan) is None
     with pytest.raises(InputError, match="no textured mesh.*--mesh segmentation"):
         Renderer(Scan.load(root, h.scan), mesh="textured")
+
+
+def test_the_env_renders_the_textured_mesh_when_asked(benchmark_dir):
+    from ver_sim.env import VLNEnv
+    from ver_sim.render import CameraRig
+
+    rig = CameraRig(headings=4, elevations=(0.0,), width=32, height=24)
+    flat = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="rgbd", rig=rig)
+    tex = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="rgbd", rig=rig, mesh="textured")
+    a, _ = flat.reset(options={"episode": 0})
+    b, _ = tex.reset(options={"episode": 0})
+    assert np.array_equal(a["depth"], b["depth"]) and not np.array_equal(a["rgb"], b["rgb"])
+    with pytest.raises(ValueError, match="mesh must be one of"):
+        VLNEnv(benchmark_dir, "r2r", "val_unseen", mesh="glb")

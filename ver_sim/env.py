@@ -5,7 +5,8 @@
 Episodes come from DIR/R2R|REVERIE|R4R/<...>_<split>.json, scenes from DIR/v1/scans and
 DIR/connectivity (the real layout). At each step the agent is at a viewpoint and sees:
 - `rgbd`: the rig's views (`rgb` uint8 [V,H,W,3], `depth` float32 [V,H,W]) and their camera
-  matrices (`intrinsic_cv`, `extrinsic_cv`, `cam2world_gl`); `features`: the viewpoint's row of an
+  matrices (`intrinsic_cv`, `extrinsic_cv`, `cam2world_gl`), of the segmentation mesh's colours or, with
+  `mesh="textured"`, of the scan's textured matterport_mesh/; `features`: the viewpoint's row of an
   HDF5 feature cache (`features` float32, the exported VER of the frozen encoder); `graph`: no pictures
   (for agents that need none, such as the baselines).
 - its `position` and `heading`; the `candidates` (its neighbours: node index, position in the volume
@@ -63,11 +64,14 @@ class VLNEnv(gym.Env):
     def __init__(self, data: str | Path, dataset: str = "r2r", split: str = "val_unseen", obs_mode: str = "rgbd",
                  rig=None, features: str | Path | None = None, max_steps: int = 15, max_nodes: int = 100,
                  max_candidates: int = 16, max_instruction_tokens: int = 80, vocab: str | Path | Vocab | None = None,
-                 episodes: list[Episode] | None = None, max_objects: int = 32):
-        from .render import CameraRig
+                 episodes: list[Episode] | None = None, max_objects: int = 32, mesh: str = "segmentation"):
+        from .render import MESH_SOURCES, CameraRig
 
         if obs_mode not in ("rgbd", "features", "graph"):
             raise ValueError(f"obs_mode must be 'rgbd', 'features' or 'graph', got {obs_mode!r}")
+        if mesh not in MESH_SOURCES:
+            raise ValueError(f"mesh must be one of {MESH_SOURCES} (what rgbd pictures show), got {mesh!r}")
+        self.mesh = mesh
         self.root, self.dataset, self.split, self.obs_mode = Path(data), dataset, split, obs_mode
         self.episodes = episodes if episodes is not None else load_split(self.root, dataset, split)
         self._episodes_source = (f"{dataset} {split} episodes (given)" if episodes is not None
@@ -177,7 +181,7 @@ class VLNEnv(gym.Env):
         if self._renderer is None or self._renderer.scan.id != self.ep.scan:
             if self._renderer is not None:
                 self._renderer.close()
-            self._renderer = Renderer(Scan.load(self.root, self.ep.scan), self.rig)
+            self._renderer = Renderer(Scan.load(self.root, self.ep.scan), self.rig, mesh=self.mesh)
         return self._renderer.render(vid)
 
     # ---- episode state ----------------------------------------------------------------
