@@ -57,6 +57,26 @@ def test_a_query_outside_every_view_attends_to_nothing():
     assert torch.allclose(a[0, 0], b[0, 0])
 
 
+def test_blocked_recomputed_attention_equals_one_pass():
+    """Training samples the hit queries in small blocks recomputed in the backward pass, accumulated in place;
+    the output and every gradient equal one pass over all queries at once."""
+    torch.manual_seed(1)
+    attn = CrossViewAttention(16, heads=2, points=3, anchors=2, dropout=0.0, chunk=10_000, train_chunk=7)
+    q = torch.randn(2, 50, 16, requires_grad=True)
+    feats = torch.randn(2, 4, 16, 6, 8, requires_grad=True)
+    uv = torch.rand(2, 4, 50, 2, 2)
+    mask = torch.rand(2, 4, 50, 2) > 0.4
+    grads = []
+    for train_chunk in (7, 10_000):
+        attn.train_chunk = train_chunk
+        out = attn(q, None, feats, uv, mask)
+        g = torch.autograd.grad((out * torch.linspace(-1, 1, 16)).sum(), [q, feats, *attn.parameters()])
+        grads.append((out.detach(), g))
+    (a, ga), (b, gb) = grads
+    assert torch.allclose(a, b, atol=1e-6)
+    assert all(torch.allclose(x, y, atol=1e-5) for x, y in zip(ga, gb))
+
+
 @pytest.mark.parametrize("upsample", ["deconv", "trilinear", "none"])
 def test_every_level_has_its_shape(upsample):
     cfg = load_config("tiny", [f"model.upsample={upsample}", "model.levels=2"])

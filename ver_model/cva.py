@@ -53,11 +53,14 @@ class CrossViewAttention(nn.Module):
     A query that hits no view gets no attention update (only its residual)."""
 
     def __init__(self, dim: int, heads: int = 8, points: int = 6, anchors: int = 1, dropout: float = 0.1,
-                 chunk: int = 8192):
+                 chunk: int = 8192, train_chunk: int = 256):
         super().__init__()
         if dim % heads:
             raise ValueError(f"dim {dim} must be divisible by heads {heads}")
-        self.dim, self.heads, self.points, self.anchors, self.chunk = dim, heads, points, anchors, chunk
+        self.dim, self.heads, self.points, self.anchors = dim, heads, points, anchors
+        # queries sampled at once per view: in training small blocks, each recomputed in the backward pass, keep
+        # the live memory and the allocator's high-water mark low (benchmarks/RESULTS.md, CVA memory)
+        self.chunk, self.train_chunk = chunk, train_chunk
         self.sampling_offsets = nn.Linear(dim, heads * anchors * points * 2)
         self.attention_weights = nn.Linear(dim, heads * anchors * points)
         self.value_proj = nn.Linear(dim, dim)
@@ -102,7 +105,7 @@ class CrossViewAttention(nn.Module):
         max_len = int(lens.max()) if hit.numel() else 0
         order_all = torch.argsort((~hit).to(torch.int8), dim=-1, stable=True)       # hit queries first
         recompute = torch.is_grad_enabled() and self.training
-        chunk = self.chunk if not recompute else max(1, self.chunk // 4)
+        chunk = self.chunk if not recompute else self.train_chunk
         for start in range(0, max_len, chunk):
             stop = min(max_len, start + chunk)
             order = order_all[..., start:stop]
@@ -111,8 +114,9 @@ class CrossViewAttention(nn.Module):
             # the per-view samples (B*V*heads, d, L, A*P) are the largest tensor of the layer: in training they
             # are recomputed in the backward pass instead of kept (activation checkpointing of this block)
             out = checkpoint(self._sample, *args, use_reentrant=False) if recompute else self._sample(*args)
-            slots = slots.scatter_add(1, order.reshape(b, v * order.shape[-1])[..., None].expand(-1, -1, c),
-                                      out.reshape(b, -1, c))
+            # in place: a new (B, N, C) sum per block would be the layer's largest allocation, once per block
+            slots.scatter_add_(1, order.reshape(b, v * order.shape[-1])[..., None].expand(-1, -1, c),
+                               out.reshape(b, -1, c))
         slots = slots / count.clamp(min=1)[..., None]
         upd = self.dropout(self.output_proj(slots)) * (count > 0)[..., None]
         return query + upd
