@@ -194,15 +194,10 @@ def test_accumulation_fills_seen_objects_amodally_and_boxes_them_by_their_points
         assert box3d_iou(a.boxes[i:i + 1], m.boxes[j:j + 1])[0, 0] > 0.5, inst
 
 
-def test_accumulation_needs_the_views():
+def test_accumulation_needs_the_views(scan):
     from ver_sim.labels import LabelMaker
 
-    class _Scan:
-        objects = []
-
-    lm = LabelMaker.__new__(LabelMaker)
-    lm.scan, lm.method, lm.max_side, lm.res, lm.min_points = _Scan(), "accumulate", None, 0.05, 20
     with pytest.raises(ValueError, match="views"):
-        lm.accumulate(np.zeros(3), (), None)
+        LabelMaker(scan, method="accumulate").viewpoint(scan.graph.viewpoints[0])
     with pytest.raises(ValueError, match="method"):
-        LabelMaker(_Scan(), method="lidar")
+        LabelMaker(scan, method="lidar")

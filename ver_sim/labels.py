@@ -103,13 +103,19 @@ def _majority(keys: np.ndarray, values: np.ndarray, n_values: int) -> tuple[np.n
     return k[first], v[first]
 
 
+def _lattice_lo(p: np.ndarray, res: float) -> np.ndarray:
+    """The corner of a grid that holds `p` and whose voxel centres lie on multiples of res (the scene grid's and
+    the accumulated grids' common lattice)."""
+    return (np.floor(np.asarray(p, np.float64) / res) - 1.5) * res
+
+
 def build_scene_grid(scan: Scan, res: float = 0.05) -> SceneGrid:
     """Steps 1-3 of the module docstring."""
     v, f = scan.mesh.vertices, scan.mesh.faces
     lo_w = v.min(0).astype(np.float64)
     hi_w = v.max(0).astype(np.float64)
     # voxel centres on multiples of res: a floor at z = 0 lies on a centre, not on a boundary
-    lo = (np.floor(lo_w / res) - 1.5) * res
+    lo = _lattice_lo(lo_w, res)
     shape_xyz = np.ceil((hi_w - lo) / res).astype(np.int64) + 2
     nx, ny, nz = (int(s) for s in shape_xyz)
     pts, fid = sample_surface(v, f, res / 2)
@@ -158,11 +164,6 @@ def build_scene_grid(scan: Scan, res: float = 0.05) -> SceneGrid:
         else:
             labels[unl] = IGNORE
     return SceneGrid(labels, lo, res)
-
-
-def _lattice_lo(p: np.ndarray, res: float) -> np.ndarray:
-    """The corner of a grid that holds `p` and whose voxel centres lie on multiples of res (as the scene grid)."""
-    return (np.floor(np.asarray(p, np.float64) / res) - 1.5) * res
 
 
 def accumulate_grid(points: np.ndarray, classes: np.ndarray, instances: np.ndarray, object_classes: np.ndarray,
