@@ -1,12 +1,15 @@
 """CVA against dense cross-attention, and the forward cost of the tiny, small and paper configs.
 
-    python benchmarks/bench_cva.py [--views 36] [--feat 12] [--dim 64]
+    python benchmarks/bench_cva.py [--views 36] [--feat 12] [--dim 64] [--shapes 4x15x15,8x30x30] [--repeats 2]
 
-1. The same 15x15x4 volume queries and the same 2D features of V views: our cross-view deformable
-   attention (each query samples S points per head in the views it hits) against dense
+1. The same volume queries and the same 2D features of V views (B, V, C, h, w): our cross-view
+   deformable attention (each query samples S points per head in the views it hits) against dense
    cross-attention over all pixels of all views (nn.MultiheadAttention, queries x V*h*w keys), the
-   paper's reason for deformable attention (§3.1). Forward + backward time and peak memory, as
-   ratios; each variant runs in a fresh process so that its peak resident memory is its own.
+   paper's reason for deformable attention (§3.1). Forward + backward: the first call, then the
+   median of --repeats more; memory as the resident peak above the process before the layer ran (all
+   calls; glibc's retained heap included) and as the peak of live heap memory in one more call
+   (benchmarks/live_memory.py: what the layer holds, the CPU's max_memory_allocated). Each variant
+   runs in a fresh process so that its peaks are its own.
 2. Forward time and peak memory of VERPerception for the tiny, small and paper configs on one
    viewpoint (batch 1), each in a fresh process.
 """
@@ -14,13 +17,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 
-def _child(kind: str, views: int, feat: int, dim: int, size: int) -> dict:
+def _child(kind: str, views: int, feat: int, dim: int, size: int, repeats: int = 2) -> dict:
     import numpy as np
     import torch
 
@@ -36,26 +41,44 @@ def _child(kind: str, views: int, feat: int, dim: int, size: int) -> dict:
     E = torch.tensor(m["extrinsic_cv"], dtype=torch.float32)[None]
     t0 = time.perf_counter()
     if kind.split(":")[0] in ("cva", "dense"):
+        from live_memory import LivePeak, available
+
         kind, shape = kind.split(":")
         ref = cell_centres(tuple(int(x) for x in shape.split("x")), (-6, -6, -1.5), (6, 6, 2.0))
         q = torch.randn(1, ref.shape[0], dim, requires_grad=True)
+        # both layers start from the backbone's (B, V, C, h, w) maps: each lays them out as it needs inside the
+        # measured call (dense attention's key/value tokens are a copy of them, the CVA reads them in place)
         feats = torch.randn(1, len(heads), dim, feat, feat, requires_grad=True)
         if kind == "cva":
             uv, mask = project(ref, K, volume_frame_extrinsics(E, torch.zeros(1, 3)), (feat * 8, feat * 8))
             layer = CrossViewAttention(dim, heads=8, points=6)
-            base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-            t0 = time.perf_counter()
-            out = layer(q, None, feats, uv, mask)
+
+            def call():
+                layer(q, None, feats, uv, mask).sum().backward()
         else:
             layer = torch.nn.MultiheadAttention(dim, 8, batch_first=True)
-            kv = feats.permute(0, 1, 3, 4, 2).reshape(1, -1, dim)
-            base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+            def call():
+                kv = feats.permute(0, 1, 3, 4, 2).reshape(1, -1, dim)
+                layer(q, kv, kv, need_weights=False)[0].sum().backward()
+        base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        t0 = time.perf_counter()
+        call()                                   # the first call: thread pool, first touch of fresh pages
+        first = time.perf_counter() - t0
+        first_peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - base
+        times = []
+        for _ in range(repeats):
             t0 = time.perf_counter()
-            out = layer(q, kv, kv, need_weights=False)[0]
-        out.sum().backward()
-        dt = time.perf_counter() - t0
+            call()
+            times.append(time.perf_counter() - t0)
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        return {"time_s": dt, "peak_rss_mb": peak, "layer_peak_mb": peak - base}
+        live = None
+        if available():                          # one more call, slower under the dispatch mode: memory only
+            with LivePeak() as p:
+                call()
+            live = p.peak_bytes / 2 ** 20
+        return {"time_s": float(np.median(times)), "first_call_s": first, "peak_rss_mb": peak,
+                "layer_peak_mb": peak - base, "first_call_layer_peak_mb": first_peak, "live_peak_mb": live}
     else:
         from ver_model.config import load_config
         from ver_model.perception import VERPerception
@@ -73,8 +96,10 @@ def _child(kind: str, views: int, feat: int, dim: int, size: int) -> dict:
     return {"time_s": dt, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
-def run(kind, *args, timeout=1200) -> dict:
-    r = subprocess.run([sys.executable, __file__, "--child", kind, *map(str, args)], capture_output=True, text=True, timeout=timeout)
+def run(kind, *args, timeout=1800) -> dict:
+    r = subprocess.run([sys.executable, __file__, "--child", kind, *map(str, args)], capture_output=True, text=True,
+                       timeout=timeout, env={**os.environ, "PYTHONPATH": os.pathsep.join(
+                           [str(Path(__file__).resolve().parent), os.environ.get("PYTHONPATH", "")])})
     if r.returncode != 0:
         return {"error": (r.stderr.strip().splitlines() or ["killed"])[-1][:200]}
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -82,8 +107,8 @@ def run(kind, *args, timeout=1200) -> dict:
 
 def main(argv=None) -> None:
     if argv is None and len(sys.argv) > 1 and sys.argv[1] == "--child":
-        kind, views, feat, dim, size = sys.argv[2], *map(int, sys.argv[3:7])
-        print(json.dumps(_child(kind, views, feat, dim, size)))
+        kind, views, feat, dim, size, repeats = sys.argv[2], *map(int, sys.argv[3:8])
+        print(json.dumps(_child(kind, views, feat, dim, size, repeats)))
         return
     ap = argparse.ArgumentParser()
     ap.add_argument("--views", type=int, default=36)
@@ -92,20 +117,26 @@ def main(argv=None) -> None:
     ap.add_argument("--configs", default="tiny,small,paper")
     ap.add_argument("--size", type=int, default=96, help="image side for the config forward passes")
     ap.add_argument("--shapes", default="4x15x15,8x30x30,16x60x60", help="query grids to compare")
+    ap.add_argument("--repeats", type=int, default=2, help="timed calls after the first (median)")
+    ap.add_argument("--only", choices=["cva", "dense"], help="run one of the two layers (e.g. the CVA of another commit)")
     args = ap.parse_args(argv)
     for shape in args.shapes.split(","):
-        cva = run("cva:" + shape, args.views, args.feat, args.dim, args.size)
-        dense = run("dense:" + shape, args.views, args.feat, args.dim, args.size)
+        skip = {"error": "not run (--only)"}
+        cva = run("cva:" + shape, args.views, args.feat, args.dim, args.size, args.repeats) if args.only != "dense" else skip
+        dense = run("dense:" + shape, args.views, args.feat, args.dim, args.size, args.repeats) if args.only != "cva" else skip
         print(f"{shape} queries, {args.views} views of {args.feat}x{args.feat} features, dim {args.dim}, forward + backward:")
         print(f"  CVA   {cva}")
         print(f"  dense {dense}")
         if "error" not in cva and "error" not in dense:
-            print(f"  dense / CVA: time {dense['time_s'] / cva['time_s']:.1f}x, peak memory {dense['peak_rss_mb'] / cva['peak_rss_mb']:.2f}x "
-                  "(peak resident memory of the whole process, interpreter and torch included), "
-                  f"the layer's own peak (above the process before it) {dense['layer_peak_mb']:.0f} MB vs "
-                  f"{cva['layer_peak_mb']:.0f} MB = {dense['layer_peak_mb'] / max(cva['layer_peak_mb'], 1):.2f}x")
+            live = (f", live tensors {dense['live_peak_mb']:.0f} MB vs {cva['live_peak_mb']:.0f} MB = "
+                    f"{dense['live_peak_mb'] / max(cva['live_peak_mb'], 1):.2f}x") if cva["live_peak_mb"] else ""
+            print(f"  dense / CVA: time {dense['time_s'] / cva['time_s']:.1f}x (median of {args.repeats} calls after the first; "
+                  f"first calls {dense['first_call_s'] / cva['first_call_s']:.1f}x); "
+                  f"the layer's resident peak (max RSS above the process before it, all calls) {dense['layer_peak_mb']:.0f} MB vs "
+                  f"{cva['layer_peak_mb']:.0f} MB = {dense['layer_peak_mb'] / max(cva['layer_peak_mb'], 1):.2f}x" + live)
     for name in filter(None, args.configs.split(",")):
-        print(f"forward of {name} ({args.views} views at {args.size}x{args.size}, batch 1): {run(name, args.views, args.feat, args.dim, args.size)}")
+        print(f"forward of {name} ({args.views} views at {args.size}x{args.size}, batch 1): "
+              f"{run(name, args.views, args.feat, args.dim, args.size, args.repeats)}")
 
 
 if __name__ == "__main__":

@@ -58,8 +58,9 @@ def test_a_query_outside_every_view_attends_to_nothing():
 
 
 def test_blocked_recomputed_attention_equals_one_pass():
-    """Training samples the hit queries in small blocks recomputed in the backward pass, accumulated in place;
-    the output and every gradient equal one pass over all queries at once."""
+    """Training samples the (batch, view) rows in small groups sampled again in the backward pass, accumulated in
+    place; the output and every gradient equal one pass over all rows at once, whatever the grouping (7 pairs: a
+    row alone; 60: two or three rows; 10,000: one group)."""
     torch.manual_seed(1)
     attn = CrossViewAttention(16, heads=2, points=3, anchors=2, dropout=0.0, chunk=10_000, train_chunk=7)
     q = torch.randn(2, 50, 16, requires_grad=True)
@@ -67,14 +68,112 @@ def test_blocked_recomputed_attention_equals_one_pass():
     uv = torch.rand(2, 4, 50, 2, 2)
     mask = torch.rand(2, 4, 50, 2) > 0.4
     grads = []
-    for train_chunk in (7, 10_000):
+    for train_chunk in (7, 60, 10_000):
         attn.train_chunk = train_chunk
         out = attn(q, None, feats, uv, mask)
         g = torch.autograd.grad((out * torch.linspace(-1, 1, 16)).sum(), [q, feats, *attn.parameters()])
         grads.append((out.detach(), g))
-    (a, ga), (b, gb) = grads
-    assert torch.allclose(a, b, atol=1e-6)
-    assert all(torch.allclose(x, y, atol=1e-5) for x, y in zip(ga, gb))
+    b, gb = grads[-1]
+    for a, ga in grads[:-1]:
+        assert torch.allclose(a, b, atol=1e-6)
+        assert all(torch.allclose(x, y, atol=1e-5) for x, y in zip(ga, gb))
+
+
+def _plain_cva(attn, q, feats, uv, mask):
+    """The layer written the plain way, view by view over all queries, differentiated by autograd: the
+    reference for DeformableSum's own backward pass."""
+    b, n, c = q.shape
+    v, fh, fw = feats.shape[1], feats.shape[3], feats.shape[4]
+    hd, d, ap = attn.heads, c // attn.heads, attn.anchors * attn.points
+    value = attn.value_proj(feats.permute(0, 1, 3, 4, 2))                         # (B, V, h, w, C)
+    off = attn.sampling_offsets(q).view(b, n, hd, attn.anchors, attn.points, 2) / torch.tensor([fw, fh], dtype=q.dtype)
+    att = attn.attention_weights(q).view(b, n, hd, ap).softmax(-1)
+    hit = mask.any(-1)
+    rows = []
+    for i in range(b):
+        terms = []
+        for j in range(v):
+            val = value[i, j].permute(2, 0, 1).reshape(hd, d, fh, fw)
+            loc = uv[i, j][:, None, :, None, :] + off[i]                             # (N, heads, A, P, 2)
+            grid = (2 * loc - 1).permute(1, 0, 2, 3, 4).reshape(hd, n, ap, 2)
+            smp = torch.nn.functional.grid_sample(val, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+            o = (smp * att[i].permute(1, 0, 2)[:, None]).sum(-1)                   # (heads, d, N)
+            terms.append(o.permute(2, 0, 1).reshape(n, c) * hit[i, j][:, None])
+        rows.append(sum(terms))
+    count = hit.sum(1)
+    slots = torch.stack(rows) / count.clamp(min=1)[..., None]
+    return q + attn.output_proj(slots) * (count > 0)[..., None]
+
+
+def test_cva_backward_equals_autograd_of_the_plain_layer():
+    """DeformableSum computes its own gradients (samples recomputed per block, nothing kept): they equal autograd's
+    through the plain per-view layer, for the queries, the features, the reference points and every parameter."""
+    torch.manual_seed(2)
+    attn = CrossViewAttention(16, heads=2, points=3, anchors=2, dropout=0.0, train_chunk=5)
+    with torch.no_grad():                        # non-trivial offsets and weights (the initialisation zeroes them)
+        attn.sampling_offsets.weight.normal_(0, 0.3)
+        attn.attention_weights.weight.normal_(0, 0.3)
+    q = torch.randn(2, 30, 16, requires_grad=True)
+    feats = torch.randn(2, 3, 16, 6, 8, requires_grad=True)
+    uv = (torch.rand(2, 3, 30, 2, 2) * 1.2 - 0.1).requires_grad_()
+    mask = torch.rand(2, 3, 30, 2) > 0.5
+    mask[:, :, 0] = False                        # a query that hits no view
+    wrt = [q, feats, uv, *attn.parameters()]
+    probe = torch.randn(2, 30, 16)
+    got = attn(q, None, feats, uv, mask)
+    g_got = torch.autograd.grad((got * probe).sum(), wrt)
+    want = _plain_cva(attn, q, feats, uv, mask)
+    g_want = torch.autograd.grad((want * probe).sum(), wrt)
+    assert torch.allclose(got, want, atol=1e-5)
+    names = ["query", "feats", "uv"] + [k for k, _ in attn.named_parameters()]
+    for name, x, y in zip(names, g_got, g_want):
+        assert torch.allclose(x, y, atol=1e-4, rtol=1e-4), name
+    assert g_got[2].abs().sum() > 0 and g_got[1].abs().sum() > 0
+
+
+def test_rows_are_grouped_within_the_budget():
+    from ver_model.cva import _groups
+    groups = _groups([3, 0, 2, 5, 1, 1, 1, 9, 0, 0, 4], 8)
+    assert groups == [(0, 1, 3), (2, 3, 2), (3, 4, 5), (4, 7, 1), (7, 8, 9), (10, 11, 4)]
+    # every non-empty row in exactly one group; a group fits the budget unless it is one row longer than it
+    assert all((stop - first) * longest <= 8 or stop - first == 1 for first, stop, longest in groups)
+    assert _groups([0, 0], 8) == [] and _groups([20, 1], 8) == [(0, 1, 20), (1, 2, 1)]
+
+
+def test_deformable_sum_passes_gradcheck():
+    from ver_model.cva import DeformableSum
+    torch.manual_seed(3)
+    b, v, n, hd, d, A, P = 1, 2, 6, 2, 3, 1, 2
+    value = torch.randn(b * v * hd, d, 4, 5, dtype=torch.double, requires_grad=True)
+    uv = (torch.rand(b, v, n, A, 2, dtype=torch.double) * 0.8 + 0.1).requires_grad_()
+    off = (torch.randn(b, n, hd, A, P, 2, dtype=torch.double) * 0.05).requires_grad_()
+    att = torch.rand(b, n, hd, A * P, dtype=torch.double, requires_grad=True)
+    hit = torch.rand(b, v, n) > 0.3
+    order = torch.argsort((~hit).to(torch.int8), dim=-1, stable=True)
+    fn = lambda *x: DeformableSum.apply(*x, order, hit.sum(-1), (hd, A, P), 2)   # noqa: E731
+    assert torch.autograd.gradcheck(fn, (value, uv, off, att), atol=1e-6)
+
+
+def test_memory_decoder_layer_is_the_stock_decoder_layer():
+    """The detection and layout heads' decoder layer moves the queries into the memory's space instead of
+    projecting every memory token: the same outputs and gradients as nn.TransformerDecoderLayer with the same
+    state dict (which loads into either)."""
+    from torch import nn
+
+    from ver_model.heads.query import MemoryDecoderLayer
+    torch.manual_seed(4)
+    stock = nn.TransformerDecoderLayer(16, 4, 32, 0.0, batch_first=True)
+    with torch.no_grad():
+        stock.multihead_attn.in_proj_bias.normal_()          # the key and value biases are not zero
+    ours = MemoryDecoderLayer(16, 4, 32, 0.0, batch_first=True)
+    ours.load_state_dict(stock.state_dict(), strict=True)
+    x = torch.randn(2, 5, 16, requires_grad=True)
+    mem = torch.randn(2, 16, 40).transpose(1, 2).requires_grad_()   # (B, N, C) as the heads get it: a transposed view
+    probe = torch.randn(2, 5, 16)
+    outs = [layer(x, mem) for layer in (stock, ours)]
+    grads = [torch.autograd.grad((o * probe).sum(), [x, mem, *layer.parameters()]) for o, layer in zip(outs, (stock, ours))]
+    assert torch.allclose(outs[0], outs[1], atol=1e-5)
+    assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(*grads))
 
 
 @pytest.mark.parametrize("upsample", ["deconv", "trilinear", "none"])

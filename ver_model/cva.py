@@ -4,9 +4,10 @@ Supplementary "Environment Encoder", Eq. (CVA) and (DA), after BEVFormer's spati
 (reference/perception.md §1): each query's reference point(s) are projected into every view with
 `intrinsic_cv` and `extrinsic_cv`; a query attends only to the views it hits; per head it samples S
 learned offsets around its reference point with bilinear interpolation (`grid_sample`) and mixes
-them with learned softmax weights; the result is the mean over the views hit. Pure PyTorch; in
-training the per-view samples are recomputed in the backward pass rather than stored (the copy that
-made this layer need more memory than a fused dense-attention kernel, benchmarks/RESULTS.md).
+them with learned softmax weights; the result is the mean over the views hit. Pure PyTorch, with
+its own backward pass (`DeformableSum`): the per-view samples are recomputed block by block rather
+than stored, so that training needs no more memory than a fused dense-attention kernel
+(benchmarks/RESULTS.md, CVA memory).
 """
 from __future__ import annotations
 
@@ -15,7 +16,6 @@ import math
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch.utils.checkpoint import checkpoint
 
 
 def volume_frame_extrinsics(extrinsic: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
@@ -53,12 +53,12 @@ class CrossViewAttention(nn.Module):
     A query that hits no view gets no attention update (only its residual)."""
 
     def __init__(self, dim: int, heads: int = 8, points: int = 6, anchors: int = 1, dropout: float = 0.1,
-                 chunk: int = 8192, train_chunk: int = 256):
+                 chunk: int = 8192, train_chunk: int = 2048):
         super().__init__()
         if dim % heads:
             raise ValueError(f"dim {dim} must be divisible by heads {heads}")
         self.dim, self.heads, self.points, self.anchors = dim, heads, points, anchors
-        # queries sampled at once per view: in training small blocks, each recomputed in the backward pass, keep
+        # query-view pairs sampled at once: in training small groups, each sampled again in the backward pass, keep
         # the live memory and the allocator's high-water mark low (benchmarks/RESULTS.md, CVA memory)
         self.chunk, self.train_chunk = chunk, train_chunk
         self.sampling_offsets = nn.Linear(dim, heads * anchors * points * 2)
@@ -88,54 +88,137 @@ class CrossViewAttention(nn.Module):
     def forward(self, query, query_pos, feats, uv, mask):
         b, n, c = query.shape
         v, fh, fw = feats.shape[1], feats.shape[3], feats.shape[4]
-        hd, d = self.heads, c // self.heads
-        ap = self.anchors * self.points
+        hd = self.heads
         q = query if query_pos is None else query + query_pos
-        value = self.value_proj(feats.permute(0, 1, 3, 4, 2))                        # (B, V, h, w, C)
-        value = value.view(b, v, fh, fw, hd, d).permute(0, 1, 4, 5, 2, 3).reshape(b * v * hd, d, fh, fw)
+        # the value projection as one matrix product over the channel axis of (B*V, C, h*w): its output is already
+        # grid_sample's (B*V*heads, d, h, w) layout, so neither the input nor the output is permuted into a copy
+        x = feats.reshape(b * v, c, fh * fw)
+        value = torch.baddbmm(self.value_proj.bias[None, :, None], self.value_proj.weight.expand(b * v, c, c), x)
+        value = value.view(b * v * hd, c // hd, fh, fw)
         # offsets and weights depend on the query alone: computed once per query, not once per view it hits
         norm = torch.tensor([fw, fh], dtype=q.dtype, device=q.device)
         off = self.sampling_offsets(q).view(b, n, hd, self.anchors, self.points, 2) / norm
-        att = self.attention_weights(q).view(b, n, hd, ap).softmax(-1)
+        att = self.attention_weights(q).view(b, n, hd, self.anchors * self.points).softmax(-1)
         hit = mask.any(-1)                                                           # (B, V, N)
-        slots = query.new_zeros(b, n, c)
         count = hit.sum(1)                                                           # (B, N)
         # queries are re-batched per view: only the hit ones are sampled (the views they do not hit cost nothing)
         lens = hit.sum(-1)                                                           # (B, V)
-        max_len = int(lens.max()) if hit.numel() else 0
-        order_all = torch.argsort((~hit).to(torch.int8), dim=-1, stable=True)       # hit queries first
-        recompute = torch.is_grad_enabled() and self.training
-        chunk = self.chunk if not recompute else self.train_chunk
-        for start in range(0, max_len, chunk):
-            stop = min(max_len, start + chunk)
-            order = order_all[..., start:stop]
-            valid = torch.arange(start, stop, device=q.device)[None, None] < lens[..., None]     # (B, V, L)
-            args = (value, uv, off, att, order, valid)
-            # the per-view samples (B*V*heads, d, L, A*P) are the largest tensor of the layer: in training they
-            # are recomputed in the backward pass instead of kept (activation checkpointing of this block)
-            out = checkpoint(self._sample, *args, use_reentrant=False) if recompute else self._sample(*args)
-            # in place: a new (B, N, C) sum per block would be the layer's largest allocation, once per block
-            slots.scatter_add_(1, order.reshape(b, v * order.shape[-1])[..., None].expand(-1, -1, c),
-                               out.reshape(b, -1, c))
-        slots = slots / count.clamp(min=1)[..., None]
+        order = torch.argsort((~hit).to(torch.int8), dim=-1, stable=True)           # hit queries first
+        grad = torch.is_grad_enabled() and any(t.requires_grad for t in (value, uv, off, att))
+        chunk = self.train_chunk if grad else self.chunk
+        slots = DeformableSum.apply(value, uv, off, att, order, lens, (hd, self.anchors, self.points), chunk)
+        slots = slots.to(q.dtype) / count.clamp(min=1)[..., None]
         upd = self.dropout(self.output_proj(slots)) * (count > 0)[..., None]
         return query + upd
 
-    def _sample(self, value, uv, off, att, order, valid):
-        """The deformable samples of the queries `order` (B, V, L) in their views, weighted and summed over
-        the points: (B, V, L, C), zero where not `valid`."""
-        b, v, L = order.shape
-        hd, ap = self.heads, self.anchors * self.points
+
+def _groups(lens: list[int], budget: int) -> list[tuple[int, int, int]]:
+    """Consecutive (batch, view) rows in groups (first, stop, longest) whose padded size rows x longest is at most
+    `budget` query-view pairs (a row longer than the budget is a group of its own); empty rows are skipped."""
+    groups, first, longest = [], None, 0
+    for r, n in enumerate(lens + [0]):
+        if first is not None and (n == 0 or (r - first + 1) * max(longest, n) > budget):
+            groups.append((first, r, longest))
+            first, longest = None, 0
+        if n and r < len(lens):
+            first = r if first is None else first
+            longest = max(longest, n)
+    return groups
+
+
+def _rows(uv, off, att, order, lens, group, shape):
+    """For the rows first..stop of a group: the sampling grid (rows*heads, L, A*P, 2), the weights (rows*heads, 1, L,
+    A*P), the flat (batch, query) index (rows*L) of each sample and the flat (batch, view, query) index of its
+    reference point, and validity (rows, L)."""
+    hd, anchors, points = shape
+    first, stop, L = group
+    b, v, n = order.shape
+    rows = stop - first
+    ap = anchors * points
+    o_ = order.view(b * v, n)[first:stop, :L]                                        # (rows, L)
+    valid = torch.arange(L, device=order.device)[None] < lens.view(-1)[first:stop, None]
+    r = torch.arange(first, stop, device=order.device)[:, None]
+    q_idx = ((r // v) * n + o_).reshape(-1)                                          # into (B*N)
+    p_idx = (r * n + o_).reshape(-1)                                                 # into (B*V*N)
+    ref = uv.reshape(b * v * n, anchors, 2).index_select(0, p_idx).view(rows, L, anchors, 2)
+    o = off.reshape(b * n, -1).index_select(0, q_idx).view(rows, L, hd, anchors, points, 2)
+    w = att.reshape(b * n, -1).index_select(0, q_idx).view(rows, L, hd, ap)
+    loc = ref[:, :, None, :, None, :] + o                                            # (rows, L, heads, A, P, 2)
+    grid = (2 * loc - 1).permute(0, 2, 1, 3, 4, 5).reshape(rows * hd, L, ap, 2)
+    w = w.permute(0, 2, 1, 3).reshape(rows * hd, 1, L, ap)
+    return grid, w, q_idx, p_idx, valid
+
+
+class DeformableSum(torch.autograd.Function):
+    """Per query, the sum over the views it hits of its attention-weighted deformable samples: (B, N, C).
+
+    value (B*V*heads, d, h, w); uv (B, V, N, A, 2) reference points in [0, 1]; off (B, N, heads, A, P, 2) offsets
+    in the same unit; att (B, N, heads, A*P) softmax weights; order (B, V, N) the queries of each view, the `lens`
+    (B, V) hit ones first. The (batch, view) rows are sampled in groups of at most `chunk` query-view pairs (each
+    row padded to the longest of its group, not of the batch) and summed in place; nothing of a group is kept for
+    the backward pass, which samples each group again and adds its value gradient into the group's slice. So the
+    layer's training memory is its inputs, their gradients and one group, the cost one more `grid_sample` per
+    group (benchmarks/RESULTS.md, CVA memory). The backward pass is checked against plain autograd and by
+    gradcheck in tests/test_perception.py.
+    """
+
+    @staticmethod
+    @torch.amp.custom_fwd(device_type="cuda", cast_inputs=torch.float32)
+    def forward(ctx, value, uv, off, att, order, lens, shape, chunk):
+        b, v, n = order.shape
+        hd = shape[0]
+        c = value.shape[1] * hd
+        slots = value.new_zeros(b * n, c)
+        groups = _groups(lens.view(-1).tolist(), chunk)
+        for g in groups:
+            grid, w, q_idx, _, valid = _rows(uv, off, att, order, lens, g, shape)
+            val = value[g[0] * hd:g[1] * hd]
+            smp = F.grid_sample(val, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # (rows*h, d, L, AP)
+            # a multiply and a sum over the points: einsum would run this as rows*heads*L products of (d, P) x (P, 1)
+            out = (smp * w).sum(-1)                                                  # (rows*heads, d, L)
+            del smp
+            out = out.view(g[1] - g[0], hd, -1, g[2]).permute(0, 3, 1, 2) * valid[..., None, None]   # (rows, L, heads, d)
+            slots.index_add_(0, q_idx, out.reshape(-1, c))
+        ctx.save_for_backward(value, uv, off, att, order, lens)
+        ctx.shape, ctx.groups = shape, groups
+        return slots.view(b, n, c)
+
+    @staticmethod
+    @torch.amp.custom_bwd(device_type="cuda")
+    def backward(ctx, grad_slots):
+        value, uv, off, att, order, lens = ctx.saved_tensors
+        need_value, need_uv, need_off, need_att = ctx.needs_input_grad[:4]
+        need_grid = need_uv or need_off
+        hd, anchors, points = ctx.shape
+        b, v, n = order.shape
         d = value.shape[1]
-        ref = torch.gather(uv, 2, order[..., None, None].expand(-1, -1, -1, self.anchors, 2))        # (B, V, L, A, 2)
-        idx = order.reshape(b, v * L)
-        o = torch.gather(off.flatten(2), 1, idx[..., None].expand(-1, -1, off[0, 0].numel()))
-        o = o.view(b, v, L, hd, self.anchors, self.points, 2)
-        w = torch.gather(att.flatten(2), 1, idx[..., None].expand(-1, -1, hd * ap)).view(b, v, L, hd, ap)
-        loc = ref[:, :, :, None, :, None, :] + o                                     # (B, V, L, heads, A, P, 2)
-        grid = (2 * loc - 1).permute(0, 1, 3, 2, 4, 5, 6).reshape(b * v * hd, L, ap, 2)
-        smp = F.grid_sample(value, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # (BVh, d, L, AP)
-        w = w.permute(0, 1, 3, 2, 4).reshape(b * v * hd, 1, L, ap)
-        # a multiply and a sum over the points: einsum would run this as B*V*heads*L matrix products of (d, P) x (P, 1)
-        out = (smp * w).sum(-1).view(b, v, hd, d, L).permute(0, 1, 4, 2, 3).reshape(b, v, L, hd * d)
-        return out * valid[..., None]
+        c = d * hd
+        grad_slots = grad_slots.reshape(b * n, c)
+        g_value = torch.zeros_like(value) if need_value else None
+        g_uv = torch.zeros_like(uv) if need_uv else None
+        g_off = torch.zeros_like(off) if need_off else None
+        g_att = torch.zeros_like(att) if need_att else None
+        for g in ctx.groups:
+            rows, L = g[1] - g[0], g[2]
+            grid, w, q_idx, p_idx, valid = _rows(uv, off, att, order, lens, g, ctx.shape)
+            val = value[g[0] * hd:g[1] * hd]
+            go = grad_slots.index_select(0, q_idx).view(rows, L, hd, d) * valid[..., None, None]
+            go = go.permute(0, 2, 3, 1).reshape(rows * hd, d, L, 1)
+            if need_att:
+                smp = F.grid_sample(val, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+                g_w = (smp * go).sum(1).view(rows, hd, L, -1).permute(0, 2, 1, 3)     # (rows, L, heads, AP)
+                del smp
+                g_att.view(b * n, -1).index_add_(0, q_idx, g_w.reshape(rows * L, -1))
+            g_smp = (go * w).contiguous()                                            # (rows*heads, d, L, AP)
+            gv, gg = torch.ops.aten.grid_sampler_2d_backward(g_smp, val, grid, 0, 0, False, [need_value, need_grid])
+            del g_smp
+            if need_value:
+                g_value[g[0] * hd:g[1] * hd] += gv
+            del gv
+            if need_grid:
+                g_loc = (2 * gg).view(rows, hd, L, anchors, points, 2).permute(0, 2, 1, 3, 4, 5)   # (rows, L, heads, A, P, 2)
+                if need_off:
+                    g_off.view(b * n, -1).index_add_(0, q_idx, g_loc.reshape(rows * L, -1))
+                if need_uv:
+                    g_uv.view(b * v * n, -1).index_add_(0, p_idx, g_loc.sum((2, 4)).reshape(rows * L, -1))
+        return g_value, g_uv, g_off, g_att, None, None, None, None
