@@ -155,3 +155,30 @@ def test_egocentric_frame_follows_the_simulator_heading():
     cells = egocentric_cells((4, 15, 15), (-6, -6, -1.5), (6, 6, 2.0), torch.tensor([0.0, math.pi]))
     assert cells.shape == (2, 4, 15, 15, 3)
     torch.testing.assert_close(cells[1, ..., :2], -cells[0, ..., :2])   # turning round mirrors forward and right
+
+
+def test_encoder_layer_is_the_stock_encoder_layer():
+    """The agent's transformer layer (self-attention on views of one packed projection) computes what
+    nn.TransformerEncoderLayer computes with the same state dict: outputs and gradients, with padded keys."""
+    from torch import nn
+
+    from ver_model.layers import EncoderLayer
+    torch.manual_seed(5)
+    stock = nn.TransformerEncoder(nn.TransformerEncoderLayer(16, 4, 32, 0.0, batch_first=True, norm_first=True), 2,
+                                  enable_nested_tensor=False)
+    ours = nn.TransformerEncoder(EncoderLayer(16, 4, 32, 0.0, batch_first=True, norm_first=True), 2,
+                                 enable_nested_tensor=False)
+    ours.load_state_dict(stock.state_dict(), strict=True)
+    x = torch.randn(3, 9, 16, requires_grad=True)
+    pad = torch.zeros(3, 9, dtype=torch.bool)
+    pad[0, 6:] = True
+    pad[2, 8] = True
+    probe = torch.randn(3, 9, 16)
+    outs = [m.train()(x, src_key_padding_mask=pad) for m in (stock, ours)]
+    grads = [torch.autograd.grad((o * probe).sum(), [x, *m.parameters()]) for o, m in zip(outs, (stock, ours))]
+    assert torch.allclose(outs[0], outs[1], atol=1e-5)
+    assert all(torch.allclose(a, b, atol=1e-4, rtol=1e-4) for a, b in zip(*grads))
+    # a padded key changes nothing: the real tokens' outputs do not depend on it
+    x2 = x.detach().clone()
+    x2[0, 7] = 100.0
+    assert torch.allclose(ours(x2, src_key_padding_mask=pad)[0, :6], outs[1][0, :6].detach(), atol=1e-5)

@@ -16,13 +16,15 @@ import math
 import torch
 from torch import nn
 
+from .layers import EncoderLayer
+
 
 class MLT(nn.Module):
     """Multi-layer transformer over the concatenation [E; F]: (B, L, C), (B, N, C) -> (B, N, C)."""
 
     def __init__(self, dim: int, layers: int, heads: int, ffn: int, dropout: float = 0.1):
         super().__init__()
-        layer = nn.TransformerEncoderLayer(dim, heads, ffn, dropout, batch_first=True, norm_first=True)
+        layer = EncoderLayer(dim, heads, ffn, dropout, batch_first=True, norm_first=True)
         layer.self_attn.dropout = 0.0    # dropout on the residual paths only: attention-probability dropout
         self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)   # takes SDPA's slow math path (bench_nav)
         self.token_type = nn.Embedding(2, dim)           # text vs. volume tokens
