@@ -160,7 +160,7 @@ def test_memory_decoder_layer_is_the_stock_decoder_layer():
     state dict (which loads into either)."""
     from torch import nn
 
-    from ver_model.heads.query import MemoryDecoderLayer
+    from ver_model.layers import MemoryDecoderLayer
     torch.manual_seed(4)
     stock = nn.TransformerDecoderLayer(16, 4, 32, 0.0, batch_first=True)
     with torch.no_grad():

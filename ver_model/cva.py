@@ -5,7 +5,7 @@ Supplementary "Environment Encoder", Eq. (CVA) and (DA), after BEVFormer's spati
 `intrinsic_cv` and `extrinsic_cv`; a query attends only to the views it hits; per head it samples S
 learned offsets around its reference point with bilinear interpolation (`grid_sample`) and mixes
 them with learned softmax weights; the result is the mean over the views hit. Pure PyTorch, with
-its own backward pass (`DeformableSum`): the per-view samples are recomputed block by block rather
+its own backward pass (`DeformableSum`): the per-view samples are recomputed group by group rather
 than stored, so that training needs no more memory than a fused dense-attention kernel
 (benchmarks/RESULTS.md, CVA memory).
 """

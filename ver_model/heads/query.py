@@ -7,38 +7,9 @@ yaw = atan2(sin, cos). Boxes come out as [cx, cy, cz, dx, dy, dz, yaw] (DESIGN.m
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-
-class MemoryDecoderLayer(nn.TransformerDecoderLayer):
-    """nn.TransformerDecoderLayer whose cross-attention never projects the memory.
-
-    Per head h, the logit of query q against memory token m_j is q_h . (Wk_h m_j + bk_h) = (Wk_h^T q_h) . m_j
-    plus a term that does not depend on j (the softmax cancels it), and the output sum_j p_j (Wv_h m_j + bv_h)
-    is Wv_h (sum_j p_j m_j) + bv_h. So the queries are moved into the
-    memory's space instead of the N memory tokens into the key and value spaces: the same function, the same
-    parameters (state dicts load either way), but work and memory in heads x queries x N instead of
-    2 x dim x N plus the packed key/value copies (the cost of the detection and layout heads over the 57,600
-    cells of the 16x60x60 level; benchmarks/RESULTS.md). Masks are not supported (the heads use none).
-    """
-
-    def _mha_block(self, x, mem, attn_mask, key_padding_mask, is_causal=False):
-        if attn_mask is not None or key_padding_mask is not None or not self.multihead_attn.batch_first:
-            return super()._mha_block(x, mem, attn_mask, key_padding_mask, is_causal)
-        a = self.multihead_attn
-        e, h = a.embed_dim, a.num_heads
-        d = e // h
-        b, nq, _ = x.shape
-        wq, wk, wv = a.in_proj_weight.split(e)
-        bq, _, bv = a.in_proj_bias.split(e)
-        q = F.linear(x, wq, bq).view(b, nq, h, d).transpose(1, 2) * d ** -0.5       # (B, heads, Q, d)
-        qm = q @ wk.view(h, d, e)                                                    # (B, heads, Q, E): in memory space
-        p = (qm.reshape(b, h * nq, e) @ mem.transpose(1, 2)).softmax(-1)              # (B, heads*Q, N)
-        p = F.dropout(p, a.dropout, self.training)
-        ctx = (p @ mem).view(b, h, nq, e)                                             # (B, heads, Q, E)
-        out = ctx @ wv.view(h, d, e).transpose(1, 2) + bv.view(h, 1, d)               # (B, heads, Q, d)
-        return self.dropout2(a.out_proj(out.transpose(1, 2).reshape(b, nq, e)))
+from ..layers import MemoryDecoderLayer
 
 
 class QueryHead(nn.Module):
