@@ -1,9 +1,11 @@
 """Navigation-graph statistics of procedural houses against the real Matterport3D graphs of ../shared/data/mp3d.
 
-    python benchmarks/graph_stats.py [--houses 20] [--seed 0] [--bench out/nav40]
+    python benchmarks/graph_stats.py [--houses 20] [--seed 0] [--bench out/nav40] [--pass-through 0.1]
 
-Per source: viewpoints per scan, mean degree (and the lowest scan's), edge length, and, from R2R episode files,
-the reference paths' hops and metres (the real R2R train subset beside the procedural benchmark's train split).
+Per source: viewpoints per scan, mean degree (and the lowest scan's), the share of pass-through edges (an edge
+walking within 0.1 m / 0.3 m of a viewpoint joined to both its ends), edge length, and, from R2R episode files, the
+reference paths' hops and metres and the share of tied steps (also on 300 random shortest paths of 3-6 hops) (another neighbour on a path to the goal at most
+5 cm longer: an ambiguous teacher) (the real R2R train subset beside the procedural benchmark's train split).
 """
 from __future__ import annotations
 
@@ -18,13 +20,67 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "mp3d"
 
 
+def pass_through_share(g, radius: float) -> float:
+    """Share of a graph's edges that walk within `radius` of a common neighbour (viewpoints.pass_through)."""
+    from ver_sim.scene.viewpoints import pass_through
+
+    nodes = list(g.graph.nodes)
+    index = {v: i for i, v in enumerate(nodes)}
+    adj = np.zeros((len(nodes), len(nodes)), dtype=bool)
+    for a, b in g.graph.edges:
+        adj[index[a], index[b]] = adj[index[b], index[a]] = True
+    pos = np.array([g.position(v) for v in nodes])
+    return pass_through(pos, adj, radius).sum() / max(adj.sum(), 1)
+
+
 def graph_row(graphs) -> dict:
     deg = [2 * g.graph.number_of_edges() / g.graph.number_of_nodes() for g in graphs]
     lengths = np.concatenate([[d["weight"] for _, _, d in g.graph.edges(data=True)] for g in graphs])
     nodes = [g.graph.number_of_nodes() for g in graphs]
     return {"scans": len(graphs), "viewpoints": f"{np.mean(nodes):.1f}", "mean_degree": f"{np.mean(deg):.2f}",
             "lowest_scan_degree": f"{np.min(deg):.2f}",
-            "edge_m": f"{np.mean(lengths):.2f} (median {np.median(lengths):.2f})"}
+            "pass_through_edges": " / ".join(f"{100 * np.mean([pass_through_share(g, r) for g in graphs]):.1f}%"
+                                             for r in (0.1, 0.3)),
+            "edge_m": f"{np.mean(lengths):.2f} (median {np.median(lengths):.2f})",
+            "tied_random_paths": f"{100 * random_path_ties(graphs):.1f}%"}
+
+
+def tied_steps(records, graphs, tol: float = 0.05) -> float:
+    """Share of reference-path steps where another neighbour is on a path to the goal at most `tol` metres
+    longer: a teacher that may as well have gone there (an ambiguous label)."""
+    import networkx as nx
+
+    tied = total = 0
+    for r in records:
+        if r["scan"] not in graphs:
+            continue
+        g = graphs[r["scan"]].graph
+        dist = nx.single_source_dijkstra_path_length(g, r["path"][-1], weight="weight")
+        for a, b in zip(r["path"][:-1], r["path"][1:]):
+            total += 1
+            tied += any(c != b and dist[c] + g.edges[a, c]["weight"] <= dist[a] + tol for c in g.neighbors(a))
+    return tied / max(total, 1)
+
+
+def random_path_ties(graphs, n: int = 300, tol: float = 0.05, seed: int = 0) -> float:
+    """tied_steps on n random shortest paths of 3-6 hops (R2R's lengths), for graphs without episodes."""
+    import networkx as nx
+
+    rng = np.random.default_rng(seed)
+    tied = total = 0
+    for g in graphs:
+        G, nodes = g.graph, list(g.graph.nodes)
+        for _ in range(n // len(graphs) + 1):
+            paths = nx.single_source_dijkstra_path(G, nodes[rng.integers(len(nodes))], weight="weight")
+            ends = [t for t, p in paths.items() if 3 <= len(p) - 1 <= 6]
+            if not ends:
+                continue
+            p = paths[ends[rng.integers(len(ends))]]
+            dist = nx.single_source_dijkstra_path_length(G, p[-1], weight="weight")
+            for a, b in zip(p[:-1], p[1:]):
+                total += 1
+                tied += any(c != b and dist[c] + G.edges[a, c]["weight"] <= dist[a] + tol for c in G.neighbors(a))
+    return tied / max(total, 1)
 
 
 def path_row(records, graphs) -> dict:
@@ -32,7 +88,8 @@ def path_row(records, graphs) -> dict:
     metres = [sum(graphs[r["scan"]].graph.edges[a, b]["weight"] for a, b in zip(r["path"][:-1], r["path"][1:]))
               for r in records if r["scan"] in graphs]
     return {"paths": len(records), "hops": f"{np.mean(hops):.2f} ({min(hops)}-{max(hops)})",
-            "path_m": f"{np.mean(metres):.2f} (median {np.median(metres):.2f})"}
+            "path_m": f"{np.mean(metres):.2f} (median {np.median(metres):.2f})",
+            "tied_steps": f"{100 * tied_steps(records, graphs):.1f}%"}
 
 
 def main(argv=None) -> None:
@@ -40,7 +97,14 @@ def main(argv=None) -> None:
     ap.add_argument("--houses", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--bench", default="out/nav40", help="a procedural benchmark for the R2R path statistics")
+    ap.add_argument("--pass-through", type=float, help="the generator's pass-through radius, metres (default "
+                                                         "viewpoints.PASS_THROUGH; 0 keeps every edge)")
     args = ap.parse_args(argv)
+    if args.pass_through is not None:
+        import ver_sim.scene.procedural as procedural
+        from ver_sim.scene.viewpoints import pass_through
+
+        procedural.pass_through = lambda pos, adj: pass_through(pos, adj, args.pass_through)
     from ver_sim.graph import NavGraph
     from ver_sim.scene.connectivity import read_connectivity
     from ver_sim.scene.procedural import generate_house, to_formats
@@ -63,7 +127,8 @@ def main(argv=None) -> None:
                   for s in sorted({r["scan"] for r in recs})}
         rows[f"procedural, {bench.name} train ({len(graphs)} houses)"] = {**graph_row(list(graphs.values())),
                                                                         **path_row(recs, graphs)}
-    cols = ["scans", "viewpoints", "mean_degree", "lowest_scan_degree", "edge_m", "paths", "hops", "path_m"]
+    cols = ["scans", "viewpoints", "mean_degree", "lowest_scan_degree", "pass_through_edges", "edge_m",
+            "tied_random_paths", "paths", "hops", "path_m", "tied_steps"]
     print("| source | " + " | ".join(cols) + " |")
     print("|---|" + "---|" * len(cols))
     for name, r in rows.items():

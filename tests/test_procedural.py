@@ -106,6 +106,22 @@ def test_navigation_graphs_are_connected_and_sized_like_the_real_ones(twenty):
     assert 3.6 <= np.mean(degrees) <= 5.0 and min(degrees) >= 2.8, (np.mean(degrees), min(degrees))
 
 
+def test_no_edge_walks_through_a_common_neighbour(twenty):
+    """An edge i-j passing within PASS_THROUGH of a viewpoint joined to both is two hops made one: a
+    shortest path may take either (on the graphs of before, 22% of the steps of random shortest paths
+    had such a tie within 5 cm; real scans 4.6%, benchmarks/RESULTS.md). None is left; the rule itself
+    on a hand-made graph: a line a-b-c with b 5 cm off it, and d 1 m off."""
+    from ver_sim.scene.viewpoints import PASS_THROUGH, pass_through
+
+    for h, _, _, conn in twenty:
+        adj = conn.unobstructed
+        assert not pass_through(conn.positions[:, :2], adj, PASS_THROUGH).any(), h.scan
+    pos = np.array([[0.0, 0.0], [1.3, 0.05], [2.6, 0.0], [1.3, 1.0]])
+    adj = np.ones((4, 4), dtype=bool) & ~np.eye(4, dtype=bool)
+    got = pass_through(pos, adj, 0.1)
+    assert got[0, 2] and got[2, 0] and got.sum() == 2                 # a-c only: d is 1 m off the line
+
+
 def test_poses_follow_the_simulator_convention(twenty):
     for h, _, _, conn in twenty:
         m = conn.poses.reshape(-1, 4, 4)

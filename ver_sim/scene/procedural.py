@@ -20,7 +20,7 @@ from .house import Category, House, HouseObject, Level, Panorama, Portal, Region
 from .layout import WALL_T, Plan, Room, make_plan, structure
 from .ply import SegmentationMesh, write_ply
 from .primitives import Part, part_area, part_mesh
-from .viewpoints import Maps, _bridge, _connected, _edges, _Retry, _thin, _viewpoints
+from .viewpoints import Maps, _bridge, _connected, _edges, _Retry, _thin, _viewpoints, pass_through
 
 # Our category_mapping.tsv: raw category name -> mapping index (stable; real scans use theirs).
 CATEGORY_MAPPING = {name: i + 1 for i, name in enumerate((
@@ -262,6 +262,8 @@ def generate_house(seed: int, index: int = 0, max_tries: int = 30) -> Procedural
             unob, vis = _edges(maps, xy)
         if _connected(unob):
             xy, vrooms, unob, vis = _thin(plan, maps, xy, vrooms, unob, vis, n_fixed=len(plan.doors()))
+        if _connected(unob):              # an edge through a common neighbour: its two hops made one (graph_stats.py)
+            unob = unob & ~pass_through(xy, unob)
         if not _connected(unob) or not 20 <= len(xy) <= 60:
             last = "navigation graph not connected"
             continue

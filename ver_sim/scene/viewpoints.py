@@ -5,7 +5,10 @@ sight at camera height. Viewpoints: one in each doorway and one straight in fron
 side, then Poisson-disc samples in every room; edges join viewpoints up to 3.5 m apart when the
 straight line between them is walkable; components are joined by waypoints along a walkable
 grid path (string pulling); viewpoints closer than 1 m to another are dropped where the graph stays
-connected. `visible` is the line of sight at camera height.
+connected; last, an edge that walks within 0.1 m of a viewpoint joined to both its ends is dropped (its
+two hops remain: the graph stays connected). Without that rule 15% of the edges passed within 0.3 m of
+a common neighbour and 22% of the steps of shortest paths had a second way within 5 cm; the real
+scans: 6.1% and 4.6% (benchmarks/graph_stats.py). `visible` is the line of sight at camera height.
 """
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ from .layout import Plan
 
 AGENT_RADIUS = 0.3
 MAX_EDGE = 3.5
+PASS_THROUGH = 0.1                      # an edge passing this close to a common neighbour is dropped (graph_stats.py)
 MAP_RES = 0.05
 
 
@@ -147,6 +151,26 @@ def _edges(maps: Maps, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             if d[i, j] <= MAX_EDGE - 0.03 and maps.sample(walk, xy[i], xy[j]).all():   # 3D: z differs by 2 cm at most
                 base[i, j] = base[j, i] = True
     return base, visible
+
+
+def pass_through(pos: np.ndarray, adj: np.ndarray, radius: float = PASS_THROUGH) -> np.ndarray:
+    """(N, N) bool: the edges (i, j) of `adj` whose straight walk passes within `radius` of a viewpoint k
+    joined to both i and j (k projects inside the segment). Such an edge is the two hops i-k-j made
+    one, with a length equal to theirs to within centimetres: a shortest path may take either, and
+    the Matterport3D graphs have almost none (benchmarks/graph_stats.py). pos (N, 2 or 3)."""
+    n = len(pos)
+    out = np.zeros((n, n), dtype=bool)
+    for i, j in zip(*np.nonzero(np.triu(adj, 1))):
+        ks = np.flatnonzero(adj[i] & adj[j])
+        if not len(ks):
+            continue
+        a, b = pos[i], pos[j]
+        ab = b - a
+        t = (pos[ks] - a) @ ab / (ab @ ab)
+        d = np.linalg.norm(a + t[:, None] * ab - pos[ks], axis=1)
+        if ((t > 0) & (t < 1) & (d < radius)).any():
+            out[i, j] = out[j, i] = True
+    return out
 
 
 def _components(adj: np.ndarray) -> np.ndarray:
