@@ -9,14 +9,15 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 BENCH=${BENCH:-out/nav10}
+FEATURES=${FEATURES:-oracle}          # or oracle+rooms
 SWEEP=${SWEEP:-out/sweep}
 name=$1; shift
 read -r T H < <($PY -c "import json,sys; s=json.load(open('$BENCH/splits.json'))['train']; print(','.join(s[:-4]), ','.join(s[-4:]))")
 mkdir -p $SWEEP
-[ -f $SWEEP/$name/checkpoint.pt ] || $PY scripts/train_nav.py --data $BENCH --features oracle --scans $T \
+[ -f $SWEEP/$name/checkpoint.pt ] || $PY scripts/train_nav.py --data $BENCH --features $FEATURES --scans $T \
     --out $SWEEP/$name --dataset r2r --steps 0 "$@" > $SWEEP/$name.log 2>&1
 $PY scripts/evaluate.py --data $BENCH --dataset r2r --split train --scans $H --agent ver \
-    --ckpt $SWEEP/$name/checkpoint.pt --features oracle --out $SWEEP/$name/eval >> $SWEEP/$name.log 2>&1
-$PY benchmarks/diag_nav.py --ckpt $SWEEP/$name/checkpoint.pt --data $BENCH --features oracle --scans $H \
+    --ckpt $SWEEP/$name/checkpoint.pt --features $FEATURES --out $SWEEP/$name/eval >> $SWEEP/$name.log 2>&1
+$PY benchmarks/diag_nav.py --ckpt $SWEEP/$name/checkpoint.pt --data $BENCH --features $FEATURES --scans $H \
     --episodes 400 > $SWEEP/$name/diag.txt 2>/dev/null
 echo "$name $* :: $(tail -1 $SWEEP/$name/eval/metrics.md) :: $(cat $SWEEP/$name/diag.txt)" >> $SWEEP/summary.txt

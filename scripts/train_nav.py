@@ -29,7 +29,7 @@ from pathlib import Path
 
 import torch
 
-from ver_model.agent import AgentConfig, VERAgent
+from ver_model.agent import LOCAL_SCORES, AgentConfig, VERAgent
 from ver_model.memory import FUSIONS
 from ver_model.train import checkpoint
 from ver_model.train.navigation import LossConfig, OptimConfig, feature_stats, resolve_device, train_nav
@@ -41,10 +41,10 @@ from ver_sim.vector_env import VectorVLNEnv
 PRESETS = {
     "small": dict(dim=64, layers=2, text_layers=2, heads=4, dropout=0.0, batch=16, pretrain_batch=16,
                   lr=3e-4, pretrain_lr=1e-3, warmup=20, schedule="cosine", fusion="masked", feature_norm="cell",
-                  focal_weight=0.1, sigma=1.0, tasks=["sap", "og"]),
+                  focal_weight=0.1, sigma=1.0, tasks=["sap", "og"], step_embedding=False, local_scores="heatmap"),
     "paper": dict(dim=768, layers=4, text_layers=4, heads=12, dropout=0.1, batch=8, pretrain_batch=64,
                   lr=1e-5, pretrain_lr=1e-4, warmup=0, schedule="constant", fusion="paper", feature_norm="none",
-                  focal_weight=1.0, sigma=3.0, tasks=["mlm", "sap", "og"]),
+                  focal_weight=1.0, sigma=3.0, tasks=["mlm", "sap", "og"], step_embedding=False, local_scores="heatmap"),
 }
 
 
@@ -62,16 +62,24 @@ def agent_config(env: VLNEnv, args, perception=None) -> AgentConfig:
                        text_layers=args.text_layers, state_layers=args.layers, global_layers=args.layers,
                        heads=args.heads, dropout=args.dropout, omega=args.neighbourhood,
                        use_volume_state=not args.no_volume_state, use_memory=not args.no_episodic_memory,
-                       zero_visual=args.zero_visual, fusion=args.fusion, bert=args.bert)
+                       zero_visual=args.zero_visual, fusion=args.fusion, bert=args.bert,
+                       step_embedding=args.step_embedding, local_scores=args.local_scores)
 
 
-def oracle_features(data: str | Path, scans: list[str], shape=(4, 15, 15)) -> Path:
-    """The oracle feature cache of these scans (written where missing): DATA/cache/oracle_ZxYxX/."""
+ORACLES = ("oracle", "oracle+rooms")
+
+
+def oracle_features(data: str | Path, scans: list[str], shape=(4, 15, 15), kind: str = "oracle") -> Path:
+    """The oracle feature cache of these scans (written where missing): DATA/cache/oracle_ZxYxX/ (kind
+    'oracle'), or with the room channels DATA/cache/oracle_rooms_ZxYxX/ (kind 'oracle+rooms')."""
     from ver_sim.oracle import write_oracle_features
 
+    if kind not in ORACLES:
+        raise ValueError(f"oracle kind must be one of {ORACLES}, got {kind!r}")
+    rooms = kind == "oracle+rooms"
     root = Path(data)
-    out = root / "cache" / f"oracle_{'x'.join(map(str, shape))}"
-    return write_oracle_features(root, scans, out, shape, cache_dir=root / "cache")
+    out = root / "cache" / f"oracle{'_rooms' if rooms else ''}_{'x'.join(map(str, shape))}"
+    return write_oracle_features(root, scans, out, shape, cache_dir=root / "cache", rooms=rooms)
 
 
 def split_scans(data, datasets, split, scans=None) -> list[str]:
@@ -90,6 +98,10 @@ def add_agent_flags(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--dropout", type=float)
     ap.add_argument("--fusion", choices=FUSIONS, help="Eq. (9): masked (DUET's legal set) or paper (as written)")
     ap.add_argument("--neighbourhood", type=int, default=9, help="|Omega_n|: 4, 9, 16 or 25")
+    ap.add_argument("--step-embedding", action=argparse.BooleanOptionalAction,
+                    help="memory nodes carry the step of their last visit (DUET's graph step ids; not in the paper)")
+    ap.add_argument("--local-scores", choices=LOCAL_SCORES,
+                    help="Eq. (6): heatmap (p3d summed over Omega_n, the paper) or pillar (an MLP over the pillars of F~3d)")
     ap.add_argument("--no-volume-state", action="store_true")
     ap.add_argument("--no-episodic-memory", action="store_true")
     ap.add_argument("--zero-visual", action="store_true", help="replace the VER by zeros (a diagnostic)")
@@ -115,7 +127,8 @@ def apply_preset(args) -> None:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True)
-    ap.add_argument("--features", help="exported VER features, or 'oracle' (or give --perception for live mode)")
+    ap.add_argument("--features", help="exported VER features, or 'oracle' (ground-truth occupancy), or "
+                                       "'oracle+rooms' (and room types; a diagnostic), or give --perception (live mode)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--dataset", nargs="+", default=["r2r"], choices=["r2r", "reverie", "r4r"])
     ap.add_argument("--split", default="train")
@@ -130,7 +143,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--schedule", choices=["constant", "cosine"])
     ap.add_argument("--focal-weight", type=float, help="weight of the volume-state heatmap focal term")
     ap.add_argument("--sigma", type=float, help="heatmap sigma in cells (paper: 3)")
-    ap.add_argument("--feature-norm", choices=["cell", "none"], help="standardise the VER per (channel, cell)")
+    ap.add_argument("--feature-norm", choices=["cell", "cell_std", "none"],
+                    help="cell: subtract the training mean of every (channel, cell), divide by each channel's std; "
+                         "cell_std: divide by every (channel, cell)'s own std (before 2026-12-16); none: raw")
     ap.add_argument("--time-limit", type=float, help="minutes per stage (stops early, checkpoint kept)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
@@ -158,8 +173,8 @@ def _run(args) -> dict:
         perception = load_perception(args.perception)
     scans = args.scans.split(",") if args.scans else None
     features = args.features
-    if features == "oracle":
-        features = oracle_features(args.data, split_scans(args.data, args.dataset, args.split, scans))
+    if features in ORACLES:
+        features = oracle_features(args.data, split_scans(args.data, args.dataset, args.split, scans), kind=features)
     mode = "features" if features else "rgbd"
     from ver_sim.episodes import load_split
     from ver_sim.render import CameraRig
@@ -179,9 +194,10 @@ def _run(args) -> dict:
     agent = VERAgent(cfg).to(device)
     if perception is not None:
         agent.attach_encoder(perception, args.level)
-    if args.feature_norm == "cell" and mode == "features":
+    if args.feature_norm in ("cell", "cell_std") and mode == "features":
         vps = {s: first.graph(s).viewpoints for s in sorted({e.scan for env in envs.values() for e in env.episodes})}
-        agent.set_feature_stats(*feature_stats(first._features, vps))
+        agent.set_feature_stats(*feature_stats(first._features, vps, scale="cell" if args.feature_norm == "cell_std"
+                                               else "channel"))
     out = Path(args.out)
     meta = {"agent": dataclasses.asdict(cfg), "args": vars(args), "vocab": list(first.vocab.words),
             "features": str(args.features)}

@@ -68,11 +68,15 @@ def test_a_decision_covers_the_memory_nodes(env):
         assert venv.envs[b].legal_actions()[actions[b]] == 1
 
 
-def test_no_tensor_of_a_step_is_made_off_the_model_device(env, reverie_env):
+OPTIONS = [{}, {"step_embedding": True, "local_scores": "pillar"}]
+
+
+@pytest.mark.parametrize("kw", OPTIONS, ids=["paper", "step_ids_pillar"])
+def test_no_tensor_of_a_step_is_made_off_the_model_device(env, reverie_env, kw):
     """Every tensor the step makes lives on the model's device: with the default device set to 'meta',
     a tensor created without device= would land there and mix with the CPU model (an error)."""
     for e in (env, reverie_env):
-        agent = _agent(e)
+        agent = _agent(e, **kw)
         venv = VectorVLNEnv(e, 2)
         obs = agent.inputs(venv.reset([0, 1]))
         with torch.device("meta"):
@@ -94,11 +98,12 @@ def test_a_step_runs_on_cuda(env):
     assert all(v.is_cuda for v in d.values() if torch.is_tensor(v))
 
 
-@pytest.mark.parametrize("dataset", ["r2r", "reverie"])
-def test_one_batch_decides_as_its_episodes_alone(benchmark_dir, features, dataset):
+@pytest.mark.parametrize("dataset,kw", [("r2r", {}), ("reverie", {}), ("r2r", OPTIONS[1])],
+                         ids=["r2r", "reverie", "r2r_step_ids_pillar"])
+def test_one_batch_decides_as_its_episodes_alone(benchmark_dir, features, dataset, kw):
     """B = 3 and three runs of B = 1 give the same probabilities: padding and masks change nothing."""
     e = VLNEnv(benchmark_dir, dataset, "val_unseen", obs_mode="features", features=features)
-    agent = _agent(e).eval()
+    agent = _agent(e, **kw).eval()
     eps = [0, 3, 5]
     with torch.no_grad():
         big = VectorVLNEnv(e, 3)
@@ -168,7 +173,8 @@ def test_sampled_rollouts_end_at_the_goal(env):
 
 
 @pytest.mark.parametrize("flags", [{"use_volume_state": False}, {"use_memory": False}, {"omega": 25},
-                                   {"zero_visual": True}, {"fusion": "paper"}, {"height_groups": False}])
+                                   {"zero_visual": True}, {"fusion": "paper"}, {"height_groups": False},
+                                   {"local_scores": "pillar"}, {"step_embedding": True}])
 def test_ablations_run(env, flags):
     agent = _agent(env, **flags)
     venv = VectorVLNEnv(env, 2)
@@ -212,6 +218,43 @@ def test_the_agent_overfits_sixteen_episodes(benchmark_dir, oracle_train):
     assert fit["p_stop_at_goal"] > 0.5 > fit["p_stop_elsewhere"]
 
 
+def test_feature_stats_scale_each_channel_so_an_unseen_class_stays_bounded():
+    """A one-hot class seen at one cell only in training: per-(channel, cell) std is 0 elsewhere (clamped
+    to 1e-3 by the agent: a 1000 in an unseen house), the per-channel scale is the cells' mean variance."""
+    from ver_model.train.navigation import feature_stats
+
+    rng = np.random.default_rng(0)
+    feats = {}
+    for i in range(50):
+        f = np.zeros((2, 1, 3, 3), np.float32)
+        f[0, 0, 0, 0] = i % 2                                       # class 0 only ever at cell (0, 0)
+        f[1] = rng.normal(size=(1, 3, 3))
+        feats[str(i)] = f
+
+    class Cache:
+        def get(self, scan, v):
+            return feats[v]
+
+    vps = {"s": list(feats)}
+    m, sd = feature_stats(Cache(), vps)
+    mc, sdc = feature_stats(Cache(), vps, scale="cell")
+    np.testing.assert_allclose(m, mc)
+    np.testing.assert_allclose(sdc[0, 0, 0, 0], 0.5, rtol=1e-5)
+    assert sdc[0, 0, 1, 1] == 0
+    np.testing.assert_allclose(sd[0], np.sqrt(0.25 / 9), rtol=1e-5)       # one cell of nine has variance 0.25
+    assert np.ptp(sd[1]) == 0
+    agent = VERAgent(AgentConfig(dim=8, feat_dim=2, volume_shape=(1, 3, 3), vocab_size=4, state_layers=1,
+                                 global_layers=1, text_layers=1, heads=2))
+    one = torch.zeros(2, 1, 3, 3)
+    one[0, 0, 1, 1] = 1.0                                               # the class at a cell never seen in training
+    agent.set_feature_stats(m, sd)
+    assert float(((one - agent.feat_mean) / agent.feat_std)[0, 0, 1, 1]) < 10
+    agent.set_feature_stats(mc, sdc)
+    assert float(((one - agent.feat_mean) / agent.feat_std)[0, 0, 1, 1]) > 999
+    with pytest.raises(ValueError, match="scale"):
+        feature_stats(Cache(), vps, scale="pixel")
+
+
 def test_dagger_steps_lower_the_teacher_loss(env, tmp_path):
     agent = _agent(env)
     env.episodes = env.episodes[:4]
@@ -236,8 +279,12 @@ def test_grounding_scores_the_visible_objects_and_trains(reverie_env, tmp_path):
     assert d["obj_logits"].shape == obs["obj_mask"].shape
     assert torch.isinf(d["obj_logits"][~obs["obj_mask"]]).all() and torch.isfinite(d["obj_logits"][obs["obj_mask"]]).all()
     assert (k > 0).any()
-    env.episodes = env.episodes[:2]
-    with torch.no_grad():
+    with torch.no_grad():                   # two episodes whose target has a rival object in view (else CE = 0)
+        pair = [i for i in range(len(env.episodes))
+                if rollout(agent, VectorVLNEnv(env, 1), [i], "teacher", action_loss=False)[0].mean("og") > 0][:2]
+        assert len(pair) == 2
+        env.episodes = [env.episodes[i] for i in pair]
+        venv = VectorVLNEnv(env, 2)
         before = rollout(agent, venv, [0, 1], "teacher", action_loss=False)[0].mean("og")
     train_nav(agent, {"reverie": venv}, tmp_path / "og", steps=6, stage="pretrain", lr=3e-3, tasks=("og",),
               log=lambda *_: None)
@@ -401,6 +448,39 @@ def test_oracle_features_are_the_ground_truth_classes(benchmark_dir, oracle_trai
     np.testing.assert_array_equal(feat.argmax(0)[known], occ[known])
     assert (feat.sum(0)[known] == 1).all() and (feat.sum(0)[~known] == 0).all()
     assert (occ == 2).any()                                                       # the floor is in the volume
+
+
+def test_oracle_room_channels_name_the_region_of_every_viewpoint(benchmark_dir, tmp_path):
+    """oracle+rooms: the 17 class channels unchanged, then one-hot room types; the cell under each
+    viewpoint carries the room word of the region Scan.region_of finds there."""
+    sys.path.insert(0, "scripts")
+    from train_nav import oracle_features, split_scans
+    from ver_sim.episodes.instructions import room_word
+    from ver_sim.oracle import ROOM_CHANNELS, points_in_polygon
+    from ver_sim.scene.scan import Scan
+
+    scan_id = split_scans(benchmark_dir, ["r2r"], "train")[0]
+    plain = oracle_features(benchmark_dir, [scan_id])
+    rooms = oracle_features(benchmark_dir, [scan_id], kind="oracle+rooms")
+    assert rooms != plain
+    scan = Scan.load(benchmark_dir, scan_id)
+    hits = 0
+    with h5py.File(plain / f"{scan_id}.h5", "r") as fp, h5py.File(rooms / f"{scan_id}.h5", "r") as fr:
+        for vid in scan.graph.viewpoints:
+            a, b = fp[vid][()], fr[vid][()]
+            assert b.shape == (17 + len(ROOM_CHANNELS), 4, 15, 15)
+            np.testing.assert_array_equal(b[:17], a)
+            r = b[17:]
+            assert (r.sum(0) <= 1).all() and (r == r[:, :1]).all()              # one room a column, every z
+            region = scan.region_of(scan.viewpoint_position(vid))
+            if region >= 0:
+                hits += 1
+                assert ROOM_CHANNELS[int(r[:, 0, 7, 7].argmax())] == room_word(scan.regions[region].label)
+    assert hits >= len(scan.graph.viewpoints) // 2
+    square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+    assert points_in_polygon(np.array([[1.0, 1.0], [3.0, 1.0], [1.0, -0.5]]), square).tolist() == [True, False, False]
+    with pytest.raises(ValueError, match="oracle kind"):
+        oracle_features(benchmark_dir, [scan_id], kind="rooms")
 
 
 def test_train_and_evaluate_scripts(benchmark_dir, tmp_path):

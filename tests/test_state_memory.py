@@ -182,3 +182,16 @@ def test_encoder_layer_is_the_stock_encoder_layer():
     x2 = x.detach().clone()
     x2[0, 7] = 100.0
     assert torch.allclose(ours(x2, src_key_padding_mask=pad)[0, :6], outs[1][0, :6].detach(), atol=1e-5)
+
+
+def test_the_memory_keeps_each_nodes_last_visit_step():
+    """DUET's graph step ids: a node's last visit (1-based), 0 for one never visited; a finished episode's
+    step count stops; a refilled slot starts again from 0."""
+    m = BatchMemory(2, 4)
+    m.visit(torch.tensor([0, 1]), torch.tensor([True, True]), 3)
+    m.visit(torch.tensor([2, 0]), torch.tensor([True, False]), 3)       # episode 1 has ended
+    m.visit(torch.tensor([0, 0]), torch.tensor([True, False]), 4)       # episode 0 returns to node 0
+    assert m.visit_steps(4).tolist() == [[3, 0, 2, 0], [0, 1, 0, 0]]
+    m.reset_rows(torch.tensor([False, True]))
+    m.visit(torch.tensor([0, 3]), torch.tensor([True, True]), 4)
+    assert m.visit_steps(4).tolist() == [[4, 0, 2, 0], [0, 0, 0, 1]]

@@ -23,8 +23,19 @@ position in the agent's egocentric frame (forward, right, up) at the current hea
 
 Feature normalisation: the exported VER of a viewpoint-centred, world-aligned volume carries a strong
 per-cell constant (issue 10: 0.1-9% of its variance differs between viewpoints), so the agent can
-standardise every (channel, cell) with the training split's mean and standard deviation
-(`set_feature_stats`; buffers saved with the weights). Identity until stats are set.
+subtract the training split's mean of every (channel, cell) and divide by a standard deviation, each
+channel's by default (train_nav.py --feature-norm; `set_feature_stats`, buffers of shape (C, Z, Y, X)
+saved with the weights). Identity until stats are set.
+
+Two options depart from the paper (both off by default, named in README; issue 10's diagnosis):
+`step_embedding` adds to every memory node an embedding of the step of its last visit (0 = never
+visited), DUET's graph step ids: without it the global branch knows which nodes were visited but not
+in which order, so it cannot tell how far along the instruction the agent is. `local_scores="pillar"`
+scores [STOP] + candidates by an MLP over their pillar embeddings of the text-conditioned F~3d (Eq. 7)
+instead of summing p3d over Omega_n (Eq. 6): on the 0.8 m grid the 3 x 3 regions of the current node
+and of a neighbour 1.5-2 m away overlap, and the teacher-forced replays of the oracle agent picked the
+teacher's action from p2d on 41% of steps against 65% from p_g (19% at STOP). The heatmap is still
+supervised by the focal term.
 
 Ablations (table_overalldesign): `use_volume_state=False` scores the candidates from their pooled
 pillars with an MLP instead of p3d; `use_memory=False` keeps only the local probabilities (W_g = 0).
@@ -62,14 +73,21 @@ class AgentConfig:
     dropout: float = 0.1
     grounding: bool = True             # REVERIE object grounding head
     fusion: str = "masked"             # Eq. (9): "masked" (DUET's legal set) or "paper" (see memory.py)
+    step_embedding: bool = False       # memory nodes carry the step of their last visit (DUET's gmap step ids)
+    local_scores: str = "heatmap"      # Eq. (6): "heatmap" (p3d summed over Omega_n) or "pillar" (see step)
     bert: str | None = None            # a local BERT folder (transformers' save_pretrained) for the text encoder
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if self.fusion not in FUSIONS:
             raise ValueError(f"AgentConfig.fusion must be one of {FUSIONS}, got {self.fusion!r}")
+        if self.local_scores not in LOCAL_SCORES:
+            raise ValueError(f"AgentConfig.local_scores must be one of {LOCAL_SCORES}, got {self.local_scores!r}")
         self.volume_shape, self.lo, self.hi = tuple(self.volume_shape), tuple(self.lo), tuple(self.hi)
 
+
+LOCAL_SCORES = ("heatmap", "pillar")
+MAX_STEP_ID = 31                       # visit steps beyond this share the last step embedding
 
 # keys of a vector-env batch the agent reads, and their dtypes on the device
 _FLOAT = ("features", "position", "heading", "cand_pos", "node_pos", "obj_box", "intrinsic_cv", "extrinsic_cv", "depth")
@@ -102,6 +120,10 @@ class VERAgent(nn.Module):
         self.mlm_head = nn.Linear(cfg.dim, n_words)
         self.obj_geom = nn.Linear(11, cfg.dim)        # box centre/6 m, size, sin/cos yaw, sin/cos heading, sin/cos elevation
         self.obj_mlp = nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
+        if cfg.step_embedding:                         # 0 = never visited, t = last visited at step t (1-based)
+            self.step_emb = nn.Embedding(MAX_STEP_ID + 1, cfg.dim)
+        if cfg.local_scores == "pillar" and cfg.use_volume_state:
+            self.pillar_mlp = nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
 
     @property
     def device(self) -> torch.device:
@@ -198,7 +220,10 @@ class VERAgent(nn.Module):
         heading = obs["heading"]
         off = obs["node_pos"] - obs["position"][:, None]
         npos = torch.cat([egocentric(off, heading[:, None]) / 6.0, obs["node_visited"][..., None].float()], -1)
-        return state["memory"].embeddings(nm.shape[1]) + self.node_pos(npos), nm
+        tok = state["memory"].embeddings(nm.shape[1]) + self.node_pos(npos)
+        if self.cfg.step_embedding:
+            tok = tok + self.step_emb(state["memory"].visit_steps(nm.shape[1]).clamp(max=MAX_STEP_ID))
+        return tok, nm
 
     def mlm_logits(self, state: dict, obs: dict) -> torch.Tensor:
         """MLM (§3.5): word logits (B, L, vocab) from the text outputs of the global MLT over [E; G]."""
@@ -279,12 +304,15 @@ class VERAgent(nn.Module):
             logits, vol_t = res[0], res[1]
             if obj_tok is not None:
                 obj_logits = self.obj_mlp(res[2].sum(1))[..., 0]                             # O~ = sum over z
-            p2d = local_action_probs(logits.float().flatten(1).softmax(-1).view_as(logits), cells, valid, cfg.omega)  # Eq. (4), (6)
+            if cfg.local_scores == "heatmap":
+                p2d = local_action_probs(logits.float().flatten(1).softmax(-1).view_as(logits), cells, valid, cfg.omega)  # Eq. (4), (6)
         else:
             logits, vol_t = None, vol
             if obj_tok is not None:
                 obj_logits = self.obj_mlp(obj_tok.mean(1) + t_mean[:, None])[..., 0]
         emb = pillar_embeddings(vol_t, cells, cfg.omega)                                  # Eq. (7)
+        if cfg.use_volume_state and cfg.local_scores == "pillar":   # a departure from Eq. (6), see the module text
+            p2d = self.pillar_mlp(emb)[..., 0].float().masked_fill(~valid, float("-inf")).softmax(-1)
         if not cfg.use_volume_state:            # the ablation scores the candidates from their pillars
             ego = egocentric(rel, heading[:, None]) / 6.0
             s = self.cand_mlp(torch.cat([emb + self.cand_pos(ego), t_mean[:, None].expand(-1, emb.shape[1], -1)], -1))[..., 0]
@@ -294,6 +322,7 @@ class VERAgent(nn.Module):
         mem = state["memory"]
         nm = obs["node_mask"]
         mem.update(slots, valid & active[:, None], emb, nm.shape[1])
+        mem.visit(current, active, nm.shape[1])
         visited = obs["node_visited"]
         if cfg.use_memory:
             nodes, _ = self.node_tokens(state, obs)

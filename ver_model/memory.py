@@ -48,12 +48,15 @@ class BatchMemory:
     def __init__(self, batch: int, dim: int, device=None, dtype=torch.float32):
         self.sum = torch.zeros(batch, 0, dim, device=device, dtype=dtype)
         self.count = torch.zeros(batch, 0, device=device, dtype=dtype)
+        self.last_visit = torch.zeros(batch, 0, dtype=torch.long, device=device)   # 1-based step, 0 = never
+        self.steps = torch.zeros(batch, dtype=torch.long, device=device)          # decisions made so far
 
     def _grow(self, v: int) -> None:
         have = self.sum.shape[1]
         if v > have:
             self.sum = nn.functional.pad(self.sum, (0, 0, 0, v - have))
             self.count = nn.functional.pad(self.count, (0, v - have))
+            self.last_visit = nn.functional.pad(self.last_visit, (0, v - have))
 
     def update(self, slots: torch.Tensor, valid: torch.Tensor, emb: torch.Tensor, n_nodes: int) -> None:
         """slots (B, N) node slots of [current] + candidates (anything where invalid), valid (B, N) bool
@@ -66,6 +69,20 @@ class BatchMemory:
         self.sum = self.sum + add.to(self.sum.dtype)
         self.count = self.count + cnt
 
+    def visit(self, current: torch.Tensor, active: torch.Tensor, n_nodes: int) -> None:
+        """The active episodes (B,) bool make a decision at node slot current (B,): it is marked as
+        visited at this step (1-based)."""
+        self._grow(n_nodes)
+        self.steps = self.steps + active.long()
+        rows = torch.arange(len(current), device=current.device)
+        cur = self.last_visit[rows, current]
+        self.last_visit = self.last_visit.index_put((rows, current), torch.where(active, self.steps, cur))
+
+    def visit_steps(self, n_nodes: int) -> torch.Tensor:
+        """(B, n_nodes) long: the step of each node's last visit, 0 for a node never visited."""
+        self._grow(n_nodes)
+        return self.last_visit[:, :n_nodes]
+
     def embeddings(self, n_nodes: int) -> torch.Tensor:
         """(B, n_nodes, C): the mean of every embedding a node received (zeros for one never seen)."""
         self._grow(n_nodes)
@@ -76,6 +93,8 @@ class BatchMemory:
         keep = (~rows).to(self.sum.dtype)
         self.sum = self.sum * keep[:, None, None]
         self.count = self.count * keep[:, None]
+        self.last_visit = self.last_visit * keep.long()[:, None]
+        self.steps = self.steps * keep.long()
 
 
 def slot_mask(n_nodes: int, slots: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:

@@ -3,7 +3,11 @@ of the exported VER (C, Z, Y, X), so that the navigation agent can be trained an
 perception. It is the upper bound that separates navigation from perception (issue 10).
 
 Channels: one per class id 0..16 (0 = empty); a cell labelled 255 (a category outside our classes) is
-all zeros. The grid is the agent's level (default 15 x 15 x 4 over the VER range, 0.8 m cells), with the
+all zeros. With `rooms`, 12 more channels (ROOM_CHANNELS, the room words of the instructions): the room
+type of the region holding each cell's column at the viewpoint's height, the same at every z, all zeros
+outside every region. Occupancy alone names rooms only through their objects; the room channels are the
+upper bound of an agent that also knows which room every cell belongs to (a diagnostic: the paper's
+perception predicts room layouts, not room types). The grid is the agent's level (default 15 x 15 x 4 over the VER range, 0.8 m cells), with the
 label maker's rule: a cell is occupied if any of its sub-samples is, and takes their majority class.
 
     write_oracle_features(root, scans, out)      # out/<scan>.h5, one dataset per viewpoint, as the export
@@ -16,10 +20,47 @@ import h5py
 import numpy as np
 
 from .categories import NUM_CLASSES
+from .episodes.instructions import ROOM_WORDS, room_word
 from .geometry import GridSpec
 from .io import atomic_path
 
 ORACLE_VERSION = 1
+ROOM_CHANNELS: tuple[str, ...] = tuple(sorted(set(ROOM_WORDS.values())))
+
+
+def points_in_polygon(xy: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Even-odd rule for many points: xy (N, 2), poly (K, 2) -> (N,) bool."""
+    x, y = xy[:, 0:1], xy[:, 1:2]
+    x0, y0 = poly[:, 0][None], poly[:, 1][None]
+    x1, y1 = np.roll(poly[:, 0], -1)[None], np.roll(poly[:, 1], -1)[None]
+    crosses = (y0 > y) != (y1 > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xc = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+    return ((crosses & (xc > x)).sum(1) % 2).astype(bool)
+
+
+def room_channels(scan, position: np.ndarray, spec: GridSpec) -> np.ndarray:
+    """(len(ROOM_CHANNELS), Y, X) float32: one-hot room type of the region holding each cell column's
+    centre (at the viewpoint's height; the first region in the file's order wins, as Scan.region_of)."""
+    xs, ys, _ = spec.axis_centres()
+    gx, gy = np.meshgrid(xs + position[0], ys + position[1])
+    xy = np.stack([gx.ravel(), gy.ravel()], 1)
+    out = np.zeros((len(ROOM_CHANNELS), len(xy)), np.float32)
+    free = np.ones(len(xy), bool)
+    z = float(position[2])
+    for r in scan.regions:
+        top = r.floor_z + (r.height if r.height > 0 else r.bbox[5] - r.bbox[2])
+        if not r.floor_z - 0.5 <= z <= top + 0.5:
+            continue
+        if len(r.polygon) >= 3:
+            inside = points_in_polygon(xy, np.asarray(r.polygon, float))
+        else:
+            b = r.bbox
+            inside = (xy[:, 0] >= b[0]) & (xy[:, 0] <= b[3]) & (xy[:, 1] >= b[1]) & (xy[:, 1] <= b[4])
+        inside &= free
+        out[ROOM_CHANNELS.index(room_word(r.label)), inside] = 1.0
+        free &= ~inside
+    return out.reshape(len(ROOM_CHANNELS), len(ys), len(xs))
 
 
 def one_hot(occupancy: np.ndarray) -> np.ndarray:
@@ -32,8 +73,9 @@ def one_hot(occupancy: np.ndarray) -> np.ndarray:
 
 def write_oracle_features(root: str | Path, scans: list[str], out: str | Path,
                           shape: tuple[int, int, int] = (4, 15, 15), cache_dir: str | Path | None = None,
-                          log=print) -> Path:
-    """Oracle features of every viewpoint of `scans` into out/<scan>.h5 (skipping complete files)."""
+                          log=print, rooms: bool = False) -> Path:
+    """Oracle features of every viewpoint of `scans` into out/<scan>.h5 (skipping complete files);
+    `rooms` adds the room channels."""
     from .labels import LabelMaker
     from .scene.scan import Scan
 
@@ -43,7 +85,8 @@ def write_oracle_features(root: str | Path, scans: list[str], out: str | Path,
         path = out / f"{scan_id}.h5"
         if path.exists():
             with h5py.File(path, "r") as f:
-                if f.attrs.get("oracle_version") == ORACLE_VERSION and tuple(f.attrs.get("shape", ())) == tuple(shape):
+                if (f.attrs.get("oracle_version") == ORACLE_VERSION and tuple(f.attrs.get("shape", ())) == tuple(shape)
+                        and bool(f.attrs.get("rooms", False)) == rooms):
                     continue
         scan = Scan.load(root, scan_id)
         lm = LabelMaker(scan, cache_dir=cache_dir)
@@ -51,9 +94,14 @@ def write_oracle_features(root: str | Path, scans: list[str], out: str | Path,
             with h5py.File(tmp, "w") as f:
                 f.attrs["oracle_version"] = ORACLE_VERSION
                 f.attrs["shape"] = np.asarray(shape)
+                f.attrs["rooms"] = rooms
                 f.attrs["source"] = "ground-truth occupancy (ver_sim.oracle)"
                 for vid in scan.graph.viewpoints:
-                    occ = lm.occupancy(scan.viewpoint_position(vid), spec)
-                    f.create_dataset(vid, data=one_hot(occ), compression="gzip", compression_opts=1)
+                    pos = scan.viewpoint_position(vid)
+                    feat = one_hot(lm.occupancy(pos, spec))
+                    if rooms:
+                        r = room_channels(scan, pos, spec)
+                        feat = np.concatenate([feat, np.broadcast_to(r[:, None], (len(r), *feat.shape[1:]))])
+                    f.create_dataset(vid, data=feat, compression="gzip", compression_opts=1)
         log(f"[oracle] {scan_id}: {len(scan.graph.viewpoints)} viewpoints -> {path}")
     return out
