@@ -266,6 +266,8 @@ def main(argv=None) -> int:
                     res.get()                  # re-raises a worker's error
                     while not q.empty():
                         bar.update(q.get())
+                    pool.close()               # the workers end by themselves: the pool's exit would SIGTERM
+                    pool.join()                # them, and one in its atexit clean-up printed a SystemExit
     except BaseException:
         # the pool's workers have been ended (SIGTERM: each removes its own temporary); sweep what is left
         _sweep(out)
