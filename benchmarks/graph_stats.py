@@ -45,21 +45,22 @@ def graph_row(graphs) -> dict:
             "tied_random_paths": f"{100 * random_path_ties(graphs):.1f}%"}
 
 
+def _ties(G, path: list[str], tol: float) -> tuple[int, int]:
+    """(tied steps, steps) of one path on the networkx graph G: a step is tied when another neighbour is on
+    a path to the path's end at most `tol` metres longer."""
+    import networkx as nx
+
+    dist = nx.single_source_dijkstra_path_length(G, path[-1], weight="weight")
+    tied = sum(any(c != b and dist[c] + G.edges[a, c]["weight"] <= dist[a] + tol for c in G.neighbors(a))
+               for a, b in zip(path[:-1], path[1:]))
+    return tied, len(path) - 1
+
+
 def tied_steps(records, graphs, tol: float = 0.05) -> float:
     """Share of reference-path steps where another neighbour is on a path to the goal at most `tol` metres
     longer: a teacher that may as well have gone there (an ambiguous label)."""
-    import networkx as nx
-
-    tied = total = 0
-    for r in records:
-        if r["scan"] not in graphs:
-            continue
-        g = graphs[r["scan"]].graph
-        dist = nx.single_source_dijkstra_path_length(g, r["path"][-1], weight="weight")
-        for a, b in zip(r["path"][:-1], r["path"][1:]):
-            total += 1
-            tied += any(c != b and dist[c] + g.edges[a, c]["weight"] <= dist[a] + tol for c in g.neighbors(a))
-    return tied / max(total, 1)
+    counts = [_ties(graphs[r["scan"]].graph, r["path"], tol) for r in records if r["scan"] in graphs]
+    return sum(c[0] for c in counts) / max(sum(c[1] for c in counts), 1)
 
 
 def random_path_ties(graphs, n: int = 300, tol: float = 0.05, seed: int = 0) -> float:
@@ -67,20 +68,15 @@ def random_path_ties(graphs, n: int = 300, tol: float = 0.05, seed: int = 0) -> 
     import networkx as nx
 
     rng = np.random.default_rng(seed)
-    tied = total = 0
+    counts = []
     for g in graphs:
         G, nodes = g.graph, list(g.graph.nodes)
         for _ in range(n // len(graphs) + 1):
             paths = nx.single_source_dijkstra_path(G, nodes[rng.integers(len(nodes))], weight="weight")
             ends = [t for t, p in paths.items() if 3 <= len(p) - 1 <= 6]
-            if not ends:
-                continue
-            p = paths[ends[rng.integers(len(ends))]]
-            dist = nx.single_source_dijkstra_path_length(G, p[-1], weight="weight")
-            for a, b in zip(p[:-1], p[1:]):
-                total += 1
-                tied += any(c != b and dist[c] + G.edges[a, c]["weight"] <= dist[a] + tol for c in G.neighbors(a))
-    return tied / max(total, 1)
+            if ends:
+                counts.append(_ties(G, paths[ends[rng.integers(len(ends))]], tol))
+    return sum(c[0] for c in counts) / max(sum(c[1] for c in counts), 1)
 
 
 def path_row(records, graphs) -> dict:

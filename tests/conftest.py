@@ -62,3 +62,14 @@ def benchmark_dir(tmp_path_factory) -> Path:
     make_benchmark.main(["--out", str(root), "--seed", "3", "--train-houses", "2", "--val-unseen-houses", "1",
                          "--test-houses", "1", "--paths-per-house", "6"])
     return root
+
+
+@pytest.fixture(scope="session")
+def oracle_train(benchmark_dir) -> Path:
+    """The oracle VER (ground-truth occupancy, one-hot) of the tiny benchmark's training scans."""
+    import sys
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    from train_nav import oracle_features, split_scans
+
+    return oracle_features(benchmark_dir, split_scans(benchmark_dir, ["r2r"], "train"))
