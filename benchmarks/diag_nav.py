@@ -53,8 +53,8 @@ def main(argv=None) -> dict:
     step = max(1, len(eps) // args.episodes)
     episodes = list(range(0, len(eps), step))
     if args.by_branch:
-        return by_branch(agent, VectorVLNEnv(env, args.batch), episodes)
-    res = teacher_replay(agent, VectorVLNEnv(env, args.batch), episodes)
+        return by_branch(agent, VectorVLNEnv(env, args.batch, pair_walks=agent.cfg.graph_attention), episodes)
+    res = teacher_replay(agent, VectorVLNEnv(env, args.batch, pair_walks=agent.cfg.graph_attention), episodes)
     print(" ".join(f"{k} {v:.3f}" for k, v in res.items()))
     return res
 

@@ -9,7 +9,7 @@
 #      oracle VER; learned VER; learned VER without volume state; learned VER without episodic memory
 #      (WHAT picks among oracle full no_state no_memory oracle_no_state oracle_no_memory);
 #   5. closed-loop evaluation on val_unseen: R2R, REVERIE, R4R, with random, shortest-path and the
-#      features-zeroed rows.
+#      features-zeroed rows (the oracle's on R2R).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -43,6 +43,7 @@ for d in r2r reverie r4r; do
   [ -f $RUNS/baselines_$d/random_metrics.json ] || $PY scripts/evaluate.py --data $BENCH --dataset $d \
       --split val_unseen --agent random shortest --out $RUNS/baselines_$d
   [ -f $RUNS/nav_oracle/checkpoint.pt ] && ev nav_oracle oracle $d ver_oracle
+  [ -f $RUNS/nav_oracle/checkpoint.pt ] && [ $d = r2r ] && ev nav_oracle oracle $d ver_oracle_zero_visual --zero-visual
   if [ -f $RUNS/nav_full/checkpoint.pt ]; then
     ev nav_full $FEATURES/val_unseen $d ver
     ev nav_full $FEATURES/val_unseen $d ver_zero_visual --zero-visual

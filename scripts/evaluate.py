@@ -115,7 +115,7 @@ def _run(args) -> dict:
             from ver_sim.vector_env import VectorVLNEnv
 
             name = args.name or ("ver_zero_visual" if args.zero_visual else "ver")
-            runner = ClosedLoopVER(ver[0], VectorVLNEnv(env, args.batch), trace=args.trace, amp=args.amp)
+            runner = ClosedLoopVER(ver[0], VectorVLNEnv(env, args.batch, pair_walks=ver[0].cfg.graph_attention), trace=args.trace, amp=args.amp)
             results = runner.run(args.limit, desc=f"{name} on {args.split}")
             traces = runner.traces
         else:

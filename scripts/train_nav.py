@@ -29,8 +29,8 @@ from pathlib import Path
 
 import torch
 
-from ver_model.agent import LOCAL_SCORES, AgentConfig, VERAgent
-from ver_model.memory import FUSIONS
+from ver_model.agent import LOCAL_SCORES, NODE_FEATURES, AgentConfig, VERAgent
+from ver_model.memory import FUSIONS, PILLAR_POOLS
 from ver_model.train import checkpoint
 from ver_model.train.navigation import LossConfig, OptimConfig, feature_stats, resolve_device, train_nav
 from ver_sim.dataset import DatasetError
@@ -41,10 +41,12 @@ from ver_sim.vector_env import VectorVLNEnv
 PRESETS = {
     "small": dict(dim=64, layers=2, text_layers=2, heads=4, dropout=0.0, batch=16, pretrain_batch=16,
                   lr=3e-4, pretrain_lr=1e-3, warmup=20, schedule="cosine", fusion="masked", feature_norm="cell",
-                  focal_weight=0.1, sigma=1.0, tasks=["sap", "og"], step_embedding=False, local_scores="heatmap"),
+                  focal_weight=0.1, sigma=1.0, tasks=["sap", "og"], step_embedding=False, local_scores="heatmap",
+                  node_features="duet", graph_attention=False, pillar_pool="mean"),
     "paper": dict(dim=768, layers=4, text_layers=4, heads=12, dropout=0.1, batch=8, pretrain_batch=64,
                   lr=1e-5, pretrain_lr=1e-4, warmup=0, schedule="constant", fusion="paper", feature_norm="none",
-                  focal_weight=1.0, sigma=3.0, tasks=["mlm", "sap", "og"], step_embedding=False, local_scores="heatmap"),
+                  focal_weight=1.0, sigma=3.0, tasks=["mlm", "sap", "og"], step_embedding=False, local_scores="heatmap",
+                  node_features="offset", graph_attention=False, pillar_pool="mean"),
 }
 
 
@@ -63,7 +65,9 @@ def agent_config(env: VLNEnv, args, perception=None) -> AgentConfig:
                        heads=args.heads, dropout=args.dropout, omega=args.neighbourhood,
                        use_volume_state=not args.no_volume_state, use_memory=not args.no_episodic_memory,
                        zero_visual=args.zero_visual, fusion=args.fusion, bert=args.bert,
-                       step_embedding=args.step_embedding, local_scores=args.local_scores)
+                       step_embedding=args.step_embedding, local_scores=args.local_scores,
+                       node_features=args.node_features, graph_attention=args.graph_attention,
+                       pillar_pool=args.pillar_pool)
 
 
 ORACLES = ("oracle", "oracle+rooms")
@@ -102,6 +106,14 @@ def add_agent_flags(ap: argparse.ArgumentParser) -> None:
                     help="memory nodes carry the step of their last visit (DUET's graph step ids; not in the paper)")
     ap.add_argument("--local-scores", choices=LOCAL_SCORES,
                     help="Eq. (6): heatmap (p3d summed over Omega_n, the paper) or pillar (an MLP over the pillars of F~3d)")
+    ap.add_argument("--node-features", choices=NODE_FEATURES,
+                    help="memory node positions: offset (egocentric offset / 6 m) or duet (DUET's bearing, elevation, "
+                         "distance and observed-graph walk features)")
+    ap.add_argument("--graph-attention", action=argparse.BooleanOptionalAction,
+                    help="DUET's graph-aware attention in the global MLT: a learnt linear map of the walk between two "
+                         "memory nodes biases their attention (not in the paper)")
+    ap.add_argument("--pillar-pool", choices=PILLAR_POOLS,
+                    help="Eq. (7): mean (the paper) or max over a node's pillar of F~3d")
     ap.add_argument("--no-volume-state", action="store_true")
     ap.add_argument("--no-episodic-memory", action="store_true")
     ap.add_argument("--zero-visual", action="store_true", help="replace the VER by zeros (a diagnostic)")
@@ -204,7 +216,7 @@ def _run(args) -> dict:
     loss = LossConfig(focal_weight=args.focal_weight, sigma=args.sigma)
     res = {}
     if args.pretrain_steps:
-        venvs = {d: VectorVLNEnv(e, args.pretrain_batch) for d, e in envs.items()}
+        venvs = {d: VectorVLNEnv(e, args.pretrain_batch, pair_walks=cfg.graph_attention) for d, e in envs.items()}
         oc = OptimConfig(lr=args.pretrain_lr, warmup=args.warmup, schedule=args.schedule)
         res["pretrain"] = train_nav(agent, venvs, out / "pretrain", args.pretrain_steps, "pretrain", oc, args.seed,
                                     config=meta, tasks=tuple(args.tasks), loss_cfg=loss, amp=args.amp,
@@ -212,7 +224,7 @@ def _run(args) -> dict:
         # the agent now holds the pretrained weights (trained, or loaded from OUT/pretrain on a resume);
         # DAgger starts from them unless OUT/checkpoint.pt resumes it
     if args.steps:
-        venvs = {d: VectorVLNEnv(e, args.batch) for d, e in envs.items()}
+        venvs = {d: VectorVLNEnv(e, args.batch, pair_walks=cfg.graph_attention) for d, e in envs.items()}
         oc = OptimConfig(lr=args.lr, warmup=args.warmup, schedule=args.schedule)
         res["dagger"] = train_nav(agent, venvs, out, args.steps, "dagger", oc, args.seed, config=meta, loss_cfg=loss,
                                   amp=args.amp, check_sync=args.check_sync, time_limit_min=args.time_limit)

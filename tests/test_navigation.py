@@ -68,16 +68,17 @@ def test_a_decision_covers_the_memory_nodes(env):
         assert venv.envs[b].legal_actions()[actions[b]] == 1
 
 
-OPTIONS = [{}, {"step_embedding": True, "local_scores": "pillar"}]
+OPTIONS = [{}, {"step_embedding": True, "local_scores": "pillar", "node_features": "duet",
+                                "graph_attention": True}]
 
 
-@pytest.mark.parametrize("kw", OPTIONS, ids=["paper", "step_ids_pillar"])
+@pytest.mark.parametrize("kw", OPTIONS, ids=["paper", "options"])
 def test_no_tensor_of_a_step_is_made_off_the_model_device(env, reverie_env, kw):
     """Every tensor the step makes lives on the model's device: with the default device set to 'meta',
     a tensor created without device= would land there and mix with the CPU model (an error)."""
     for e in (env, reverie_env):
         agent = _agent(e, **kw)
-        venv = VectorVLNEnv(e, 2)
+        venv = VectorVLNEnv(e, 2, pair_walks=agent.cfg.graph_attention)
         obs = agent.inputs(venv.reset([0, 1]))
         with torch.device("meta"):
             state = agent.start(obs)
@@ -99,14 +100,14 @@ def test_a_step_runs_on_cuda(env):
 
 
 @pytest.mark.parametrize("dataset,kw", [("r2r", {}), ("reverie", {}), ("r2r", OPTIONS[1])],
-                         ids=["r2r", "reverie", "r2r_step_ids_pillar"])
+                         ids=["r2r", "reverie", "r2r_options"])
 def test_one_batch_decides_as_its_episodes_alone(benchmark_dir, features, dataset, kw):
     """B = 3 and three runs of B = 1 give the same probabilities: padding and masks change nothing."""
     e = VLNEnv(benchmark_dir, dataset, "val_unseen", obs_mode="features", features=features)
     agent = _agent(e, **kw).eval()
     eps = [0, 3, 5]
     with torch.no_grad():
-        big = VectorVLNEnv(e, 3)
+        big = VectorVLNEnv(e, 3, pair_walks=agent.cfg.graph_attention)
         obs = agent.inputs(big.reset(eps))
         st = agent.start(obs)
         together = []
@@ -115,7 +116,7 @@ def test_one_batch_decides_as_its_episodes_alone(benchmark_dir, features, datase
             together.append((d["p_hat"], d["obj_logits"], obs["node_mask"]))
             obs = agent.inputs(big.step(agent.to_env_actions(obs["teacher"].clamp(min=0), obs["current"])))
         for b, i in enumerate(eps):
-            one = VectorVLNEnv(e, 1)
+            one = VectorVLNEnv(e, 1, pair_walks=agent.cfg.graph_attention)
             o = agent.inputs(one.reset([i]))
             s1 = agent.start(o)
             for t in range(3):
@@ -153,6 +154,49 @@ def test_finished_rows_skip_the_volume_state_and_change_nothing(env):
     assert all(p.grad is None or torch.isfinite(p.grad).all() for p in agent.parameters())
 
 
+def test_node_walks_are_shortest_walks_on_the_observed_graph(env):
+    """node_dist / node_hops: the shortest walk from the current viewpoint over the edges of the visited
+    viewpoints only, checked against a Dijkstra of our own on those edges after three teacher steps."""
+    import heapq
+
+    venv = VectorVLNEnv(env, 2, pair_walks=True)
+    batch = venv.reset([0, 1])
+    assert "node_pair_dist" not in VectorVLNEnv(env, 2).reset([0, 1])                 # only when asked for
+    for _ in range(3):
+        batch = venv.step(np.where(batch["teacher"] == batch["current"], 0, batch["teacher"] + 1))
+    for b, e in enumerate(venv.envs):
+        adj = {}
+        for v in e.visited:
+            for nb in e.g.graph.neighbors(v):
+                w = float(np.linalg.norm(e.g.position(v) - e.g.position(nb)))
+                adj.setdefault(v, []).append((nb, w))
+                adj.setdefault(nb, []).append((v, w))
+        best, heap = {}, [(0.0, 0, e.cur)]
+        while heap:
+            d, h, v = heapq.heappop(heap)
+            if v in best:
+                continue
+            best[v] = (d, h)
+            heap += [(d + w, h + 1, nb) for nb, w in adj.get(v, []) if nb not in best]
+        for k, v in enumerate(e.nodes):
+            np.testing.assert_allclose(batch["node_dist"][b, k], best[v][0], rtol=1e-5, atol=1e-5)
+            assert batch["node_hops"][b, k] == best[v][1]
+        cur, n = e.node_index[e.cur], len(e.nodes)
+        assert batch["node_dist"][b, cur] == 0 and batch["node_hops"][b, cur] == 0
+        pair = batch["node_pair_dist"][b, :n, :n]                                 # every pair; the current row
+        np.testing.assert_allclose(pair, pair.T, atol=1e-5)
+        np.testing.assert_allclose(pair[cur], batch["node_dist"][b, :n], rtol=1e-5, atol=1e-5)
+        for nb in e.g.graph.neighbors(e.cur):                                # a neighbour: one edge away
+            assert batch["node_hops"][b, e.node_index[nb]] == 1
+
+
+def test_graph_attention_without_the_walks_is_a_clear_error(env):
+    agent = _agent(env, graph_attention=True)
+    obs = agent.inputs(VectorVLNEnv(env, 2).reset([0, 1]))
+    with pytest.raises(ValueError, match="pair_walks=True"):
+        agent.step(agent.start(obs), obs)
+
+
 def test_teacher_forcing_walks_the_reference_paths(env):
     agent = _agent(env)
     venv = VectorVLNEnv(env, 3)
@@ -174,10 +218,11 @@ def test_sampled_rollouts_end_at_the_goal(env):
 
 @pytest.mark.parametrize("flags", [{"use_volume_state": False}, {"use_memory": False}, {"omega": 25},
                                    {"zero_visual": True}, {"fusion": "paper"}, {"height_groups": False},
-                                   {"local_scores": "pillar"}, {"step_embedding": True}])
+                                   {"local_scores": "pillar"}, {"step_embedding": True}, {"node_features": "duet"},
+                                   {"graph_attention": True}, {"pillar_pool": "max"}])
 def test_ablations_run(env, flags):
     agent = _agent(env, **flags)
-    venv = VectorVLNEnv(env, 2)
+    venv = VectorVLNEnv(env, 2, pair_walks=agent.cfg.graph_attention)
     st = rollout(agent, venv, [0, 1], "sample", generator=torch.Generator().manual_seed(0))[0]
     assert torch.isfinite(action_total(st)) and venv.envs[0].path()[0] == env.episodes[0].start
 
@@ -191,7 +236,7 @@ def test_the_agent_overfits_sixteen_episodes(benchmark_dir, oracle_train):
     e.episodes = e.episodes[:16]
     torch.manual_seed(0)
     agent = VERAgent(AgentConfig(dim=32, feat_dim=17, vocab_size=len(e.vocab), state_layers=1, global_layers=1,
-                                 text_layers=1, heads=2, dropout=0.0))
+                                 text_layers=1, heads=2, dropout=0.0, node_features="duet"))   # the preset's
     vps = {s: e.graph(s).viewpoints for s in {x.scan for x in e.episodes}}
     agent.set_feature_stats(*feature_stats(e._features, vps))
     venv = VectorVLNEnv(e, 16)

@@ -60,6 +60,10 @@ def test_memory_averages_a_node_seen_again_and_pools_pillars():
     e = pillar_embeddings(vol, torch.tensor([[[7, 7], [0, 0]]]), omega=9)
     assert e.shape == (1, 2, 4)
     assert torch.allclose(e[0, 0], torch.ones(4)) and torch.allclose(e[0, 1], torch.zeros(4))   # 9 / 9 cells; corner: 0
+    vol[0, :, 0, 8, 8], vol[0, :, 1, 0, 1] = -50.0, 3.0          # max: over the cells inside Omega and all heights
+    e = pillar_embeddings(vol, torch.tensor([[[7, 7], [0, 0]]]), omega=9, pool="max")
+    assert torch.allclose(e[0, 0], torch.full((4,), 9.0)) and torch.allclose(e[0, 1], torch.full((4,), 3.0))
+    assert (pillar_embeddings(vol, torch.tensor([[[40, 40]]]), pool="max") == 0).all()   # wholly outside: zeros
     m = BatchMemory(2, 1)
     # episode 0 sees nodes 0 (current), 1, 2; episode 1 sees 0, 1 (its third entry is padding)
     m.update(torch.tensor([[0, 1, 2], [0, 1, -1]]), torch.tensor([[True, True, True], [True, True, False]]),
@@ -195,3 +199,29 @@ def test_the_memory_keeps_each_nodes_last_visit_step():
     m.reset_rows(torch.tensor([False, True]))
     m.visit(torch.tensor([0, 3]), torch.tensor([True, True]), 4)
     assert m.visit_steps(4).tolist() == [[4, 0, 2, 0], [0, 0, 0, 1]]
+
+
+def test_graph_attention_bias_of_zero_is_the_plain_mlt_and_a_bias_moves_attention():
+    """The graph-aware path (the layers' own blocks with an additive mask) computes what the encoder
+    computes when the bias is zero, padding included, in training (gradients) and in evaluation; a
+    bias against one node changes the others' outputs."""
+    from ver_model.state import MLT
+
+    torch.manual_seed(0)
+    mlt = MLT(16, layers=2, heads=2, ffn=32, dropout=0.0)
+    text, tmask = torch.randn(2, 5, 16), torch.tensor([[True] * 5, [True] * 3 + [False] * 2])
+    nodes, nmask = torch.randn(2, 4, 16), torch.tensor([[True] * 4, [True] * 3 + [False]])
+    zero = torch.zeros(2, 4, 4)
+    for train in (True, False):
+        mlt.train(train)
+        with torch.set_grad_enabled(train):
+            plain = mlt(text, tmask, nodes, nmask)
+            biased = mlt(text, tmask, nodes, nmask, token_bias=zero)
+        torch.testing.assert_close(biased[nmask], plain[nmask], rtol=1e-5, atol=1e-5)
+    bias = zero.clone()
+    bias[:, :, 0] = -30.0                        # no node attends to node 0
+    moved = mlt(text, tmask, nodes, nmask, token_bias=bias)
+    assert not torch.allclose(moved[:, 1:3], plain[:, 1:3], atol=1e-3)
+    head = GlobalActionHead(16, layers=1, heads=2, graph_attention=True)
+    assert head.bias(torch.ones(2, 4, 4)).abs().max() == 0        # starts neutral: weight and bias zero
+    assert GlobalActionHead(16, layers=1, heads=2).bias(torch.ones(2, 4, 4)) is None

@@ -27,6 +27,13 @@ subtract the training split's mean of every (channel, cell) and divide by a stan
 channel's by default (train_nav.py --feature-norm; `set_feature_stats`, buffers of shape (C, Z, Y, X)
 saved with the weights). Identity until stats are set.
 
+Memory node positions: the paper's node tokens are the pillar embeddings (Eq. 7); ours add each node's
+position relative to the agent, by default DUET's gmap position features (`node_features="duet"`: bearing,
+elevation, distance and the walk on the observed graph, see node_tokens; the `small` preset's default,
+RESULTS "Do the instructions determine the goal?"), or its egocentric offset ("offset", the form before).
+`graph_attention` adds DUET's graph-aware attention to the global MLT (memory.GlobalActionHead; off), and
+`pillar_pool="max"` pools a node's pillar by its maximum instead of Eq. 7's mean (off): neither helped (RESULTS).
+
 Two options depart from the paper (both off by default, named in README; issue 10's diagnosis):
 `step_embedding` adds to every memory node an embedding of the step of its last visit (0 = never
 visited), DUET's graph step ids: without it the global branch knows which nodes were visited but not
@@ -48,7 +55,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .memory import FUSIONS, BatchMemory, GlobalActionHead, legal_nodes, pillar_embeddings, slot_mask
+from .memory import FUSIONS, PILLAR_POOLS, BatchMemory, GlobalActionHead, legal_nodes, pillar_embeddings, slot_mask
 from .state import VolumeStateEstimator, candidate_cells, egocentric, local_action_probs
 from .text import TextEncoder
 
@@ -75,22 +82,32 @@ class AgentConfig:
     fusion: str = "masked"             # Eq. (9): "masked" (DUET's legal set) or "paper" (see memory.py)
     step_embedding: bool = False       # memory nodes carry the step of their last visit (DUET's gmap step ids)
     local_scores: str = "heatmap"      # Eq. (6): "heatmap" (p3d summed over Omega_n) or "pillar" (see step)
+    node_features: str = "offset"      # memory node positions: "offset" (egocentric offset) or "duet" (see node_tokens)
+    graph_attention: bool = False      # DUET's graph-aware attention in the global MLT (memory.GlobalActionHead)
+    pillar_pool: str = "mean"          # Eq. (7): "mean" over Omega_n x heights (the paper) or "max"
     bert: str | None = None            # a local BERT folder (transformers' save_pretrained) for the text encoder
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if self.fusion not in FUSIONS:
             raise ValueError(f"AgentConfig.fusion must be one of {FUSIONS}, got {self.fusion!r}")
+        if self.pillar_pool not in PILLAR_POOLS:
+            raise ValueError(f"AgentConfig.pillar_pool must be one of {PILLAR_POOLS}, got {self.pillar_pool!r}")
+        if self.node_features not in NODE_FEATURES:
+            raise ValueError(f"AgentConfig.node_features must be one of {NODE_FEATURES}, got {self.node_features!r}")
         if self.local_scores not in LOCAL_SCORES:
             raise ValueError(f"AgentConfig.local_scores must be one of {LOCAL_SCORES}, got {self.local_scores!r}")
         self.volume_shape, self.lo, self.hi = tuple(self.volume_shape), tuple(self.lo), tuple(self.hi)
 
 
 LOCAL_SCORES = ("heatmap", "pillar")
+NODE_FEATURES = ("offset", "duet")
+MAX_HOPS = 10.0                        # DUET's MAX_STEP: the hop count's scale in the "duet" node features
 MAX_STEP_ID = 31                       # visit steps beyond this share the last step embedding
 
 # keys of a vector-env batch the agent reads, and their dtypes on the device
-_FLOAT = ("features", "position", "heading", "cand_pos", "node_pos", "obj_box", "intrinsic_cv", "extrinsic_cv", "depth")
+_FLOAT = ("features", "position", "heading", "cand_pos", "node_pos", "node_dist", "node_hops", "node_pair_dist", "obj_box",
+          "intrinsic_cv", "extrinsic_cv", "depth")
 _LONG = ("current", "cand_node", "tokens", "teacher", "obj_id", "obj_target")
 _BOOL = ("active", "cand_mask", "node_visited", "node_mask", "obj_mask")
 
@@ -114,9 +131,11 @@ class VERAgent(nn.Module):
         self.state = VolumeStateEstimator(cfg.dim, cfg.state_layers, cfg.heads, dropout=cfg.dropout,
                                           height_groups=cfg.height_groups, volume_shape=cfg.volume_shape)
         self.cand_mlp = nn.Sequential(nn.Linear(2 * cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
-        self.node_pos = nn.Linear(4, cfg.dim)          # egocentric position (forward, right, up) / 6 m and visited flag
+        # "offset": egocentric (forward, right, up) / 6 m and the visited flag; "duet": see node_tokens
+        self.node_pos = nn.Linear(4 if cfg.node_features == "offset" else 8, cfg.dim)
         self.cand_pos = nn.Linear(3, cfg.dim)          # the no-volume-state ablation's candidate positions (egocentric)
-        self.global_head = GlobalActionHead(cfg.dim, cfg.global_layers, cfg.heads, dropout=cfg.dropout)
+        self.global_head = GlobalActionHead(cfg.dim, cfg.global_layers, cfg.heads, dropout=cfg.dropout,
+                                            graph_attention=cfg.graph_attention)
         self.mlm_head = nn.Linear(cfg.dim, n_words)
         self.obj_geom = nn.Linear(11, cfg.dim)        # box centre/6 m, size, sin/cos yaw, sin/cos heading, sin/cos elevation
         self.obj_mlp = nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
@@ -214,21 +233,46 @@ class VERAgent(nn.Module):
         state["memory"].reset_rows(rows)
 
     def node_tokens(self, state: dict, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        """Memory node tokens G (B, V, C): the node embeddings (Eq. 7) plus each node's egocentric position
-        and visited flag; and the node mask (B, V)."""
+        """Memory node tokens G (B, V, C): the node embeddings (Eq. 7) plus each node's position features
+        and visited flag; and the node mask (B, V). Position features ("node_features"): "offset", the
+        egocentric offset (forward, right, up) / 6 m; "duet", DUET's gmap position features (its
+        graph_utils.get_pos_fts: sin and cos of the bearing and elevation relative to the agent, the
+        straight-line distance, the shortest walk on the observed graph in m and in edges), distances
+        over 6 m (the volume's half-size) instead of DUET's 30, edges over DUET's 10. The offset form
+        carries the bearing only as a ratio of two small numbers (a node 1.5 m away is at 0.25)."""
         nm = obs["node_mask"]
         heading = obs["heading"]
-        off = obs["node_pos"] - obs["position"][:, None]
-        npos = torch.cat([egocentric(off, heading[:, None]) / 6.0, obs["node_visited"][..., None].float()], -1)
+        off = egocentric(obs["node_pos"] - obs["position"][:, None], heading[:, None])
+        visited = obs["node_visited"][..., None].float()
+        if self.cfg.node_features == "offset":
+            npos = torch.cat([off / 6.0, visited], -1)
+        else:
+            flat = off[..., :2].norm(dim=-1).clamp(min=1e-6)
+            dist = off.norm(dim=-1).clamp(min=1e-6)
+            here = (dist > 1e-3).float()                              # the current node: all angle terms 0, as DUET's STOP
+            sin_e = off[..., 2] / dist
+            ang = torch.stack([off[..., 1] / flat, off[..., 0] / flat, sin_e, (1 - sin_e ** 2).clamp(min=0).sqrt()], -1)
+            npos = torch.cat([ang * here[..., None], dist[..., None] / 6.0, obs["node_dist"][..., None] / 6.0,
+                              obs["node_hops"][..., None] / MAX_HOPS, visited], -1)
         tok = state["memory"].embeddings(nm.shape[1]) + self.node_pos(npos)
         if self.cfg.step_embedding:
             tok = tok + self.step_emb(state["memory"].visit_steps(nm.shape[1]).clamp(max=MAX_STEP_ID))
         return tok, nm
 
+    def _pair_dist(self, obs: dict) -> torch.Tensor | None:
+        """The walks between memory nodes (B, V, V) that graph attention needs; None without it."""
+        if not self.cfg.graph_attention:
+            return None
+        if "node_pair_dist" not in obs:
+            raise ValueError("this agent has graph attention (AgentConfig.graph_attention) and needs the walks between "
+                             "memory nodes: make its env with VectorVLNEnv(env, n, pair_walks=True)")
+        return obs["node_pair_dist"]
+
     def mlm_logits(self, state: dict, obs: dict) -> torch.Tensor:
         """MLM (§3.5): word logits (B, L, vocab) from the text outputs of the global MLT over [E; G]."""
         nodes, nm = self.node_tokens(state, obs)
-        _, txt = self.global_head.mlt(state["text"], state["text_mask"], nodes, nm, return_text=True)
+        _, txt = self.global_head.mlt(state["text"], state["text_mask"], nodes, nm, return_text=True,
+                                      token_bias=self.global_head.bias(self._pair_dist(obs)))
         return self.mlm_head(txt)
 
     def _object_tokens(self, vol: torch.Tensor, box: torch.Tensor, mask: torch.Tensor, heading: torch.Tensor):
@@ -310,7 +354,7 @@ class VERAgent(nn.Module):
             logits, vol_t = None, vol
             if obj_tok is not None:
                 obj_logits = self.obj_mlp(obj_tok.mean(1) + t_mean[:, None])[..., 0]
-        emb = pillar_embeddings(vol_t, cells, cfg.omega)                                  # Eq. (7)
+        emb = pillar_embeddings(vol_t, cells, cfg.omega, cfg.pillar_pool)                 # Eq. (7)
         if cfg.use_volume_state and cfg.local_scores == "pillar":   # a departure from Eq. (6), see the module text
             p2d = self.pillar_mlp(emb)[..., 0].float().masked_fill(~valid, float("-inf")).softmax(-1)
         if not cfg.use_volume_state:            # the ablation scores the candidates from their pillars
@@ -327,7 +371,7 @@ class VERAgent(nn.Module):
         if cfg.use_memory:
             nodes, _ = self.node_tokens(state, obs)
             legal = legal_nodes(nm, visited, current, cfg.fusion)
-            p_g = self.global_head.global_probs(text, tmask, nodes, nm, legal)            # Eq. (8)
+            p_g = self.global_head.global_probs(text, tmask, nodes, nm, legal, self._pair_dist(obs))  # Eq. (8)
             p_hat, legal = self.global_head.fuse(p_g, p2d, slots, valid, nm, visited, current, cfg.fusion)  # Eq. (9)
         else:                                   # local actions only: [STOP] + candidates on their node slots
             p_g = None

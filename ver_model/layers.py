@@ -19,12 +19,13 @@ class EncoderLayer(nn.TransformerEncoderLayer):
 
     def _sa_block(self, x, attn_mask, key_padding_mask, is_causal=False):
         a = self.self_attn
-        if attn_mask is not None or not a.batch_first or not a._qkv_same_embed_dim:
+        additive = attn_mask is not None and attn_mask.dim() == 4 and key_padding_mask is None   # (B, 1|H, L, L) float
+        if (attn_mask is not None and not additive) or not a.batch_first or not a._qkv_same_embed_dim:
             return super()._sa_block(x, attn_mask, key_padding_mask, is_causal)
         b, n, e = x.shape
         h = a.num_heads
         qkv = F.linear(x, a.in_proj_weight, a.in_proj_bias).view(b, n, 3, h, e // h).permute(2, 0, 3, 1, 4)
-        mask = None
+        mask = attn_mask if additive else None
         if key_padding_mask is not None:      # the encoder turns a bool mask (True = pad) into an additive float one
             kp = key_padding_mask[:, None, None, :]
             mask = ~kp if kp.dtype == torch.bool else kp.to(x.dtype)

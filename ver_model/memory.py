@@ -23,21 +23,32 @@ from torch import nn
 from .state import MLT, neighbourhood
 
 FUSIONS = ("masked", "paper")
+PILLAR_POOLS = ("mean", "max")
 
 
-def pillar_embeddings(vol: torch.Tensor, cells: torch.Tensor, omega: int = 9) -> torch.Tensor:
+def pillar_embeddings(vol: torch.Tensor, cells: torch.Tensor, omega: int = 9, pool: str = "mean") -> torch.Tensor:
     """Eq. (7): vol F~3d (B, C, Z, Y, X), cells (B, N, 2) (iy, ix) -> (B, N, C): the mean over
-    Omega_n x all heights (cells of Omega outside the volume are left out)."""
+    Omega_n x all heights (cells of Omega outside the volume are left out). pool="max": the maximum
+    over the same cells instead (a departure: a chair in one of the 36 cells of a 3 x 3 x 4 pillar is
+    1/36 of its mean)."""
+    if pool not in PILLAR_POOLS:
+        raise ValueError(f"pool must be one of {PILLAR_POOLS}, got {pool!r}")
     b, c, z, ny, nx = vol.shape
-    col = vol.mean(2).flatten(2)                                          # (B, C, Y*X): mean over z
-    feats = vol.new_zeros(b, c, cells.shape[1])
+    col = (vol.mean(2) if pool == "mean" else vol.amax(2)).flatten(2)        # (B, C, Y*X): over z
+    feats = vol.new_zeros(b, c, cells.shape[1]) if pool == "mean" else vol.new_full((b, c, cells.shape[1]), float("-inf"))
     count = vol.new_zeros(b, 1, cells.shape[1])
     for dy, dx in neighbourhood(omega):
         iy, ix = cells[..., 0] + dy, cells[..., 1] + dx
         inside = ((iy >= 0) & (iy < ny) & (ix >= 0) & (ix < nx)).to(vol.dtype)[:, None]
         idx = (iy.clamp(0, ny - 1) * nx + ix.clamp(0, nx - 1))[:, None].expand(-1, c, -1)
-        feats = feats + torch.gather(col, 2, idx) * inside
+        got = torch.gather(col, 2, idx)
+        if pool == "mean":
+            feats = feats + got * inside
+        else:
+            feats = torch.maximum(feats, got.masked_fill(inside == 0, float("-inf")))
         count = count + inside
+    if pool == "max":                  # a pillar wholly outside the volume: zeros, as the mean gives
+        return torch.where(count > 0, feats, torch.zeros_like(feats)).transpose(1, 2)
     return (feats / count.clamp(min=1)).transpose(1, 2)
 
 
@@ -120,17 +131,29 @@ def legal_nodes(node_mask: torch.Tensor, visited: torch.Tensor, current: torch.T
 class GlobalActionHead(nn.Module):
     """Eq. (8) and (9). text (B, L, C), text_mask (B, L), nodes (B, V, C), legal (B, V) bool."""
 
-    def __init__(self, dim: int, layers: int = 4, heads: int = 8, ffn: int | None = None, dropout: float = 0.1):
+    def __init__(self, dim: int, layers: int = 4, heads: int = 8, ffn: int | None = None, dropout: float = 0.1,
+                 graph_attention: bool = False):
         super().__init__()
         self.mlt = MLT(dim, layers, heads, ffn or 2 * dim, dropout)
         self.mlp = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(inplace=True), nn.Linear(dim, 1))
         self.w_g = nn.Parameter(torch.zeros(()))                  # W_g = sigmoid(w_g): learnable, starts at 0.5
+        if graph_attention:        # DUET's graph-aware self-attention: a linear map of the walk between two nodes
+            self.pair_bias = nn.Linear(1, 1)
+            nn.init.zeros_(self.pair_bias.weight)
+            nn.init.zeros_(self.pair_bias.bias)
 
-    def global_probs(self, text, text_mask, nodes, node_mask, legal=None):
+    def bias(self, pair_dist: torch.Tensor | None) -> torch.Tensor | None:
+        """The attention bias (B, V, V) of node pairs from their walk in m (B, V, V); None without the option."""
+        if pair_dist is None or not hasattr(self, "pair_bias"):
+            return None
+        return self.pair_bias(pair_dist[..., None])[..., 0]
+
+    def global_probs(self, text, text_mask, nodes, node_mask, legal=None, pair_dist=None):
         """Eq. (8): p_g (B, V), zero outside `legal` (default: every real node). The MLT attends to every
-        real node (node_mask), visited ones included."""
+        real node (node_mask), visited ones included; pair_dist (B, V, V), the walk between two nodes,
+        biases it where the head has graph attention."""
         legal = node_mask if legal is None else legal
-        logits = self.mlp(self.mlt(text, text_mask, nodes, node_mask))[..., 0].float()
+        logits = self.mlp(self.mlt(text, text_mask, nodes, node_mask, token_bias=self.bias(pair_dist)))[..., 0].float()
         return logits.masked_fill(~legal, float("-inf")).softmax(-1)
 
     def fuse(self, p_g: torch.Tensor, p2d: torch.Tensor, slots: torch.Tensor, valid: torch.Tensor,

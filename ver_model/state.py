@@ -29,13 +29,24 @@ class MLT(nn.Module):
         self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)   # takes SDPA's slow math path (bench_nav)
         self.token_type = nn.Embedding(2, dim)           # text vs. volume tokens
 
-    def forward(self, text, text_mask, tokens, token_mask=None, return_text: bool = False):
-        """token_mask (B, N) bool, True = a real token (default: all)."""
+    def forward(self, text, text_mask, tokens, token_mask=None, return_text: bool = False, token_bias=None):
+        """token_mask (B, N) bool, True = a real token (default: all). token_bias (B, N, N): added to the
+        attention logits between tokens, every head, every layer (DUET's graph-aware self-attention)."""
         b, n, _ = tokens.shape
         x = torch.cat([text + self.token_type.weight[0], tokens + self.token_type.weight[1]], 1)
         tok_pad = torch.zeros(b, n, dtype=torch.bool, device=tokens.device) if token_mask is None else ~token_mask
         pad = torch.cat([~text_mask, tok_pad], 1)
-        y = self.encoder(x, src_key_padding_mask=pad)
+        if token_bias is None:
+            y = self.encoder(x, src_key_padding_mask=pad)
+        else:                  # an additive (B, 1, S, S) mask: the layers' own blocks, not the encoder's fast path
+            l = text.shape[1]
+            mask = x.new_zeros(b, 1, l + n, l + n)
+            mask[:, 0, l:, l:] = token_bias.to(x.dtype)
+            mask = mask.masked_fill(pad[:, None, None, :], float("-inf"))
+            y = x
+            for layer in self.encoder.layers:                                   # norm_first, as built above
+                y = y + layer._sa_block(layer.norm1(y), mask, None)
+                y = y + layer._ff_block(layer.norm2(y))
         l = text.shape[1]
         return (y[:, l:], y[:, :l]) if return_text else y[:, l:]
 

@@ -18,6 +18,11 @@ k + 1. Keys:
   position (B, 3), heading (B,)
   cand_node (B, N) int64 (-1 = padding), cand_pos (B, N, 3) volume frame, cand_mask (B, N) bool
   node_pos (B, V, 3) world, node_visited (B, V) bool, node_mask (B, V) bool
+  node_dist (B, V) float32, node_hops (B, V) float32: the shortest walk from the current viewpoint to
+    each node on the graph observed so far (`VLNEnv.seen`: the edges of the visited viewpoints), in m
+    and in edges (DUET's gmap position features)
+  node_pair_dist (B, V, V) float32 (only with pair_walks=True): the same walk between every two observed
+    nodes (DUET's gmap_pair_dists, for its graph-aware attention); 0 on padding
   tokens (B, L) int64 (0 = padding), instruction: list of B strings
   teacher (B,) int64: the expert's node slot (see `teacher_node`); -1 for an idle slot
   features (B, C, Z, Y, X) float32 (obs_mode 'features'); rgb, depth, intrinsic_cv, extrinsic_cv (obs_mode 'rgbd')
@@ -29,6 +34,7 @@ from __future__ import annotations
 import copy
 from typing import Sequence
 
+import networkx as nx
 import numpy as np
 
 from .env import VLNEnv
@@ -55,13 +61,36 @@ def teacher_node(env: VLNEnv, exclude_visited: bool = True) -> int:
     return best
 
 
+def observed_walks(env: VLNEnv) -> tuple[np.ndarray, np.ndarray]:
+    """(length in m, edges) of the shortest walk from the current viewpoint to each observed node
+    (`env.nodes` order) on the observed graph `env.seen`; every observed node is a neighbour of a
+    visited one, so every one is reached."""
+    n = len(env.nodes)
+    d, h = np.zeros(n, np.float32), np.zeros(n, np.float32)
+    if env.cur not in env.seen:          # a viewpoint without edges: it is the only node
+        return d, h
+    dist, path = nx.single_source_dijkstra(env.seen, env.cur, weight="weight")
+    for k, v in enumerate(env.nodes):
+        d[k], h[k] = dist[v], len(path[v]) - 1
+    return d, h
+
+
+def pair_walks(env: VLNEnv) -> np.ndarray:
+    """(n, n) float32: the shortest walk in m between every two observed nodes on `env.seen`."""
+    n = len(env.nodes)
+    if env.cur not in env.seen:
+        return np.zeros((n, n), np.float32)
+    return nx.floyd_warshall_numpy(env.seen, nodelist=env.nodes, weight="weight").astype(np.float32)
+
+
 class VectorVLNEnv:
-    def __init__(self, env: VLNEnv, num_envs: int, exclude_visited: bool = True):
+    def __init__(self, env: VLNEnv, num_envs: int, exclude_visited: bool = True, pair_walks: bool = False):
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
         self.single = env
         self.num_envs = num_envs
         self.exclude_visited = exclude_visited
+        self.pair_walks = pair_walks            # node_pair_dist in the batch (an agent with graph attention)
         self.envs = [copy.copy(env) for _ in range(num_envs)]
         self.active = np.zeros(num_envs, bool)
         self.episode = np.full(num_envs, -1, np.int64)
@@ -132,8 +161,11 @@ class VectorVLNEnv:
             "cand_mask": np.zeros((B, nc), bool),
             "node_pos": np.zeros((B, nv, 3), np.float32), "node_visited": np.zeros((B, nv), bool),
             "node_mask": np.zeros((B, nv), bool),
+            "node_dist": np.zeros((B, nv), np.float32), "node_hops": np.zeros((B, nv), np.float32),
             "tokens": np.zeros((B, nl), np.int64), "instruction": [""] * B, "teacher": np.full(B, -1, np.int64),
         }
+        if self.pair_walks:
+            out["node_pair_dist"] = np.zeros((B, nv, nv), np.float32)
         feats = "features" in obs0
         if feats:
             out["features"] = np.zeros((B, *obs0["features"].shape), np.float32)
@@ -159,6 +191,9 @@ class VectorVLNEnv:
             out["node_pos"][i, :n] = o["nodes"]["position"][:n]
             out["node_visited"][i, :n] = o["nodes"]["visited"][:n].astype(bool)
             out["node_mask"][i, :n] = True
+            out["node_dist"][i, :n], out["node_hops"][i, :n] = observed_walks(env)
+            if self.pair_walks:
+                out["node_pair_dist"][i, :n, :n] = pair_walks(env)
             t = o["instruction_tokens"]
             out["tokens"][i, : min(nl, len(t))] = t[:nl]
             out["instruction"][i] = o["instruction"]
