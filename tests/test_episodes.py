@@ -97,3 +97,27 @@ def test_vocab_maps_unknown_words_and_refuses_empty_text():
     assert ids[3] == 1 and ids[4:].tolist() == [0, 0, 0, 0] and tokenize("Turn left.") == ["turn", "left", "."]
     with pytest.raises(ValueError, match="empty"):
         v.encode("   ", 8)
+
+
+def test_the_instruction_ceiling_parses_every_instruction_back_to_its_path(benchmark_dir):
+    """benchmarks/instruction_ceiling.py reads the mentions of every generated instruction back (it stops
+    if the reference path does not fit its own text), and a wrong first turn or goal object rules the
+    reference path out."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import instruction_ceiling as ic
+
+    out = ic.main(["--data", str(benchmark_dir), "--split", "train"])
+    assert out["instructions"] > 0 and 0 < out["ceiling_sr"] <= 100 and out["consistent_goals_mean"] >= 1
+    e = load_split(benchmark_dir, "r2r", "train")[0]
+    house = ic.House(benchmark_dir, e.scan)
+    first, events, obj, room = ic.parse(e.instruction)
+    facts = house.facts(e.path, e.heading)
+    assert ic.consistent(facts, first, events, obj, room)
+    other = next(t for t in ("left", "right", "straight", "around") if t != first)
+    assert not ic.consistent(facts, other, events, obj, room)
+    assert not ic.consistent(facts, first, events, "no such object", room)
+    with pytest.raises(ValueError, match="clause"):
+        ic.parse("Turn left, fly over the sofa and stop in the kitchen.")
