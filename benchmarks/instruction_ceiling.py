@@ -57,7 +57,7 @@ def parse(text: str) -> tuple[str, list[tuple[str, str]], str | None, str]:
     if not m:
         raise ValueError(f"no stop clause in {text!r}")
     head, stop = s[: m.start()], m.group(1).rstrip(".")
-    clauses = [c for c in head.split(", ")] if head else []
+    clauses = head.split(", ") if head else []
     if not clauses:
         raise ValueError(f"no start clause in {text!r}")
     first = clauses[0]
@@ -67,10 +67,9 @@ def parse(text: str) -> tuple[str, list[tuple[str, str]], str | None, str]:
         raise ValueError(f"start clause {clauses[0]!r} of {text!r}")
     events = []
     for c in clauses[1:]:
-        hit = next(((k, p.match(c)) for k, p in EVENTS if p.match(c)), None)
-        if hit is None:
+        kind, mm = next(((k, m) for k, p in EVENTS if (m := p.match(c))), (None, None))
+        if mm is None:
             raise ValueError(f"clause {c!r} of {text!r}")
-        kind, mm = hit
         if kind == "exit":
             continue
         word = mm.groupdict().get("r") or mm.groupdict().get("o") or kind.split(":")[1]
@@ -166,35 +165,43 @@ def main(argv=None) -> dict:
     if not eps:
         raise SystemExit(f"no R2R episodes in {data} split {args.split!r}" + (f" for scans {args.scans}" if args.scans else ""))
     houses: dict[str, House] = {}
-    ceil, ceil_nr, n_goals, unique, first_unique = [], [], [], 0, 0
+    ceil, ceil_nr, n_goals, unique, first_unique, sector_alone = [], [], [], 0, 0, 0
     for e in eps:
         h = houses.get(e.scan) or houses.setdefault(e.scan, House(data, e.scan))
         first, events, gobj, groom = parse(e.instruction)
         cands = h.candidates(e.path[0])
-        ok = [p for p in cands if consistent(h.facts(p, e.heading), first, events, gobj, groom)]
+        facts = [h.facts(p, e.heading) for p in cands]
+        ok = [p for p, f in zip(cands, facts) if consistent(f, first, events, gobj, groom)]
         if e.path not in ok:
             raise SystemExit(f"{e.scan} {e.instr_id}: the reference path does not fit its own instruction "
                              f"{e.instruction!r} (parsed: {first}, {events}, {gobj}, {groom}): the parser is wrong")
         near = [p for p in ok if h.g.distance(p[-1], e.goal) <= SUCCESS_M]
         ceil.append(len(near) / len(ok))
-        ok_nr = [p for p in cands if consistent(h.facts(p, e.heading), first, events, gobj, groom, rooms_known=False)]
+        ok_nr = [p for p, f in zip(cands, facts) if consistent(f, first, events, gobj, groom, rooms_known=False)]
         ceil_nr.append(sum(h.g.distance(p[-1], e.goal) <= SUCCESS_M for p in ok_nr) / len(ok_nr))
         n_goals.append(len(ok))
         unique += len(near) == len(ok)
         # the first step alone: do the paths of the rule whose first turn is the instruction's share their first edge
-        firsts = {p[1] for p in cands if h.facts(p, e.heading)[2] == first}
+        firsts = {p[1] for p, f in zip(cands, facts) if f[2] == first}
         first_unique += len(firsts) == 1
+        # and among all of the start's edges, without the rule: is the reference's edge alone in that sector
+        start = h.pos[e.path[0]]
+        in_sector = [nb for nb in h.g.graph.neighbors(e.path[0])
+                     if _turn(float(geometry.direction_to_heading(h.pos[nb] - start)) - e.heading) == first]
+        sector_alone += in_sector == [e.path[1]]
     out = {"data": str(data), "split": args.split, "instructions": len(eps), "scans": len(houses),
            "ceiling_sr": 100 * float(np.mean(ceil)), "ceiling_sr_room_names_unknown": 100 * float(np.mean(ceil_nr)),
            "determined": 100 * unique / len(eps),
            "consistent_goals_mean": float(np.mean(n_goals)), "consistent_goals_median": float(np.median(n_goals)),
-           "first_step_determined_by_turn": 100 * first_unique / len(eps)}
+           "first_step_determined_by_turn": 100 * first_unique / len(eps),
+           "first_edge_alone_in_its_sector": 100 * sector_alone / len(eps)}
     print("| split | instructions | ceiling SR | the same, room names unknown | goal determined | consistent goals, "
-          "mean / median | first edge named by its turn |")
-    print("|---|---|---|---|---|---|---|")
+          "mean / median | first edge named by its turn | first edge alone in its sector |")
+    print("|---|---|---|---|---|---|---|---|")
     print(f"| {args.split} | {len(eps)} | {out['ceiling_sr']:.1f} | {out['ceiling_sr_room_names_unknown']:.1f} | "
           f"{out['determined']:.1f}% | "
-          f"{out['consistent_goals_mean']:.2f} / {out['consistent_goals_median']:.0f} | {out['first_step_determined_by_turn']:.1f}% |")
+          f"{out['consistent_goals_mean']:.2f} / {out['consistent_goals_median']:.0f} | {out['first_step_determined_by_turn']:.1f}% | "
+          f"{out['first_edge_alone_in_its_sector']:.1f}% |")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     return out

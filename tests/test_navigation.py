@@ -69,7 +69,7 @@ def test_a_decision_covers_the_memory_nodes(env):
 
 
 OPTIONS = [{}, {"step_embedding": True, "local_scores": "pillar", "node_features": "duet",
-                                "graph_attention": True}]
+                                "graph_attention": True, "pillar_pool": "max"}]
 
 
 @pytest.mark.parametrize("kw", OPTIONS, ids=["paper", "options"])
