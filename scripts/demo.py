@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -48,6 +49,21 @@ STEPS = 8
 
 def stage(i: int, text: str) -> None:
     print(f"[demo] {i}/{STEPS} {text}", flush=True)
+
+
+def stale_perception(ck: Path) -> str | None:
+    """Why the demo's perception checkpoint `ck` cannot be resumed with today's tiny config (None if it can,
+    or if there is none): a checkpoint of an older model config would stop the demo with an error."""
+    from ver_model.config import load_config
+    from ver_model.train import checkpoint
+
+    if not ck.exists():
+        return None
+    try:
+        checkpoint.load(ck, "perception", load_config("tiny").to_dict()["model"])
+    except checkpoint.CheckpointError as e:
+        return str(e).split(";")[0]
+    return None
 
 
 def main(argv=None) -> None:
@@ -107,6 +123,11 @@ def main(argv=None) -> None:
 
     stage(4, "training the tiny perception model, evaluating it, exporting its VER")
     pdir = out / "runs" / "perception"
+    stale = stale_perception(pdir / "checkpoint.pt")
+    if stale:      # a model of an older version of the config: what was made from it goes with it
+        print(f"  {stale}: training it again (its evaluation, VER export, learned-VER agent and evaluations are remade)")
+        for d in (pdir, out / "features", out / "runs" / "navigation", out / "eval"):
+            shutil.rmtree(d, ignore_errors=True)
     train_perception.main(["--config", "tiny", "--data", str(out / "dataset" / "train"), "--out", str(pdir),
                            f"train.steps={args.perception_steps}", "train.log_every=20", "train.ckpt_every=100"])
     ck = pdir / "checkpoint.pt"

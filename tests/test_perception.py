@@ -176,6 +176,70 @@ def test_memory_decoder_layer_is_the_stock_decoder_layer():
     assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(*grads))
 
 
+def test_volume_deformable_attention_samples_where_its_reference_point_is():
+    """With zero offsets and identity projections the 3D deformable attention returns the volume at its
+    reference point: a volume whose channels are its cells' x, y and z (normalised) gives back the point."""
+    from ver_model.heads.query import VolumeDeformableAttention
+
+    shape = (4, 6, 8)                                                   # (Z, Y, X)
+    att = VolumeDeformableAttention(3, 1, 2, shape)
+    with torch.no_grad():
+        att.offsets.bias.zero_()
+        for lin in (att.value, att.out):
+            lin.weight.copy_(torch.eye(3))
+    c = cell_centres(shape, (0.0, 0.0, 0.0), (1.0, 1.0, 1.0))[:, 0]      # (Z*Y*X, 3) x, y, z in [0, 1]
+    volume = c.T.reshape(1, 3, *shape)
+    ref = torch.tensor([[[0.30, 0.55, 0.40], [c[17, 0], c[17, 1], c[17, 2]]]])   # between centres, and on one
+    out = att(torch.randn(1, 2, 3), ref, volume)
+    assert torch.allclose(out, ref, atol=1e-5)                          # trilinear is exact for a linear field
+    with torch.no_grad():                                               # an offset of one cell along +x, in cells
+        att.offsets.bias.copy_(torch.tensor([1.0, 0, 0, 1.0, 0, 0]))
+    out = att(torch.randn(1, 2, 3), ref, volume)
+    assert torch.allclose(out[..., 0], ref[..., 0] + 1 / shape[2], atol=1e-5)
+    assert torch.allclose(out[..., 1:], ref[..., 1:], atol=1e-5)
+
+
+def test_deformable_head_refines_its_boxes_and_reads_the_volume():
+    """Every decoder layer gives boxes inside the volume; each layer's centre starts from the previous
+    layer's; different volumes give different boxes; the loss reaches the volume."""
+    from ver_model.heads.query import DeformableQueryHead
+
+    torch.manual_seed(0)
+    head = DeformableQueryHead(16, 5, 11, 3, 2, 2, 32, (-6.0, -6.0, -1.5), (6.0, 6.0, 2.0), (4, 15, 15))
+    vol = torch.randn(2, 16, 4, 15, 15, requires_grad=True)
+    outs = head(vol)
+    assert len(outs) == 3 and all(lg.shape == (2, 5, 11) and bx.shape == (2, 5, 7) for lg, bx in outs)
+    for _, bx in outs:
+        assert (bx[..., 0].abs() <= 6).all() and (bx[..., 2] >= -1.5).all() and (bx[..., 2] <= 2).all()
+        assert (bx[..., 3:6] > 0).all()
+    assert not torch.allclose(outs[-1][1][0], outs[-1][1][1], atol=1e-3)   # two volumes, two sets of boxes
+    sum(bx.sum() + lg.sum() for lg, bx in outs).backward()
+    assert vol.grad.abs().sum() > 0
+
+
+def test_checkpoints_from_before_the_box_head_option_load_with_the_dense_head(tmp_path):
+    from ver_model.perception import load_perception
+
+    cfg = load_config("tiny", ["model.box_head=dense"])
+    model = VERPerception(cfg)
+    d = cfg.to_dict()
+    del d["model"]["box_head"]
+    checkpoint.save(tmp_path / "old.pt", kind="perception", config=d, model=model.state_dict(), step=1)
+    assert load_perception(tmp_path / "old.pt").cfg.model.box_head == "dense"
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from demo import stale_perception                   # make demo retrains such a model instead of failing
+
+    assert "another model config (box_head" in stale_perception(tmp_path / "old.pt")
+    now = load_config("tiny")
+    checkpoint.save(tmp_path / "now.pt", kind="perception", config=now.to_dict(), model=VERPerception(now).state_dict(),
+                    step=1)
+    assert stale_perception(tmp_path / "now.pt") is None and stale_perception(tmp_path / "none.pt") is None
+    with pytest.raises(ValueError, match="model.box_head must be deformable or dense"):
+        VERPerception(load_config("tiny", ["model.box_head=detr"]))
+
+
 @pytest.mark.parametrize("upsample", ["deconv", "trilinear", "none"])
 def test_every_level_has_its_shape(upsample):
     cfg = load_config("tiny", [f"model.upsample={upsample}", "model.levels=2"])
@@ -364,21 +428,23 @@ def test_detection_and_layout_are_supervised_at_every_level_and_the_weights_appl
     model = VERPerception(cfg)
     batch = _batch(cfg)
     out = model(batch)
-    assert model.box_levels == [0, 1, 2] and len(out["det_boxes_levels"]) == 3
-    assert out["det_boxes"] is out["det_boxes_levels"][-1]                       # the finest is the one evaluated
+    assert model.box_levels == [0, 1, 2] and len(out["det_layers"]) == 3
+    assert all(len(level) == cfg.model.decoder_layers for level in out["det_layers"])
+    assert out["det_boxes"] is out["det_layers"][-1][-1][1]                    # the finest level's last layer is evaluated
     _, parts = model.loss(out, batch)
     lc = cfg.loss
-    want = sum(detection_loss(lg, bx, batch["targets"], lc, (1.0, 1.0, 1.0))[0]
-               for lg, bx in zip(out["det_logits_levels"], out["det_boxes_levels"])) / 3
+    dets = [d for level in out["det_layers"] for d in level]
+    want = sum(detection_loss(lg, bx, batch["targets"], lc, (1.0, 1.0, 1.0))[0] for lg, bx in dets) / len(dets)
     assert parts["detection"] == pytest.approx(float(want), rel=1e-5)
-    lay = sum(layout_loss(x, batch["layout"], batch["layout_valid"], lc)[0] for x in out["layout_levels"]) / 3
+    lays = [x for level in out["layout_layers"] for x in level]
+    lay = sum(layout_loss(x, batch["layout"], batch["layout_valid"], lc)[0] for x in lays) / len(lays)
     occ = parts["occupancy"]
     assert parts["total"] == pytest.approx(2.0 * occ + 0.25 * float(want) + 0.25 * float(lay), rel=1e-5)
     assert cfg.loss.effective() == ((2.0, 0.25, 0.25), (1.0, 1.0, 1.0))
     released = load_config("tiny", ["loss.released_weights=true"]).loss.effective()
     assert released == ((1.0, 1.0, 0.25), (2.0, 0.25, 0.0))
     one = VERPerception(load_config("tiny", ["model.levels=2", "model.det_all_levels=false", "model.det_level=1"]))
-    assert one.box_levels == [1] and len(one(batch)["det_boxes_levels"]) == 1
+    assert one.box_levels == [1] and len(one(batch)["det_layers"]) == 1
 
 
 def test_class_frequency_weights_follow_monoscene():

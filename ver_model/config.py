@@ -47,6 +47,8 @@ class ModelConfig:
     det_all_levels: bool = True                  # paper: detection and layout supervised at every level,
                                                  # evaluated at the finest; False: at `det_level` only
     det_level: int = 1                           # the one level when det_all_levels is False
+    box_head: str = "deformable"                 # deformable: the released code's 3D deformable decoder with reference
+                                                 # points and box refinement (BEVFormer); dense: DETR's global attention
     det_queries: int = 100
     decoder_layers: int = 6
     dropout: float = 0.1

@@ -11,7 +11,7 @@ from .backbone import build_backbone
 from .cva import volume_frame_extrinsics
 from .encoder import VEREncoder, level_shapes
 from .heads.occupancy import OccupancyHead
-from .heads.query import QueryHead
+from .heads.query import DeformableQueryHead, QueryHead
 from .losses import detection_loss, layout_loss, occupancy_loss
 
 N_DET_CLASSES = len(OBJECT_CLASSES)      # detection classes 0..10 = our classes 6..16
@@ -27,8 +27,18 @@ class VERPerception(nn.Module):
         self.shapes = level_shapes(m)
         self.occ = OccupancyHead(m.dim, len(self.shapes))
         # one detection head and one layout head, shared by the levels they are supervised at
-        self.det = QueryHead(m.dim, m.det_queries, N_DET_CLASSES, m.decoder_layers, m.heads, m.ffn_dim, m.lo, m.hi, m.dropout)
-        self.layout = QueryHead(m.dim, 1, 0, m.decoder_layers, m.heads, m.ffn_dim, m.lo, m.hi, m.dropout, prior_size=4.0)
+        if m.box_head == "deformable":
+            self.det = DeformableQueryHead(m.dim, m.det_queries, N_DET_CLASSES, m.decoder_layers, m.heads, m.points,
+                                           m.ffn_dim, m.lo, m.hi, m.queries, m.dropout)
+            self.layout = DeformableQueryHead(m.dim, 1, 0, m.decoder_layers, m.heads, m.points, m.ffn_dim, m.lo, m.hi,
+                                              m.queries, m.dropout, prior_size=4.0)
+        elif m.box_head == "dense":
+            self.det = QueryHead(m.dim, m.det_queries, N_DET_CLASSES, m.decoder_layers, m.heads, m.ffn_dim, m.lo, m.hi,
+                                 m.dropout)
+            self.layout = QueryHead(m.dim, 1, 0, m.decoder_layers, m.heads, m.ffn_dim, m.lo, m.hi, m.dropout,
+                                    prior_size=4.0)
+        else:
+            raise ValueError(f"model.box_head must be deformable or dense, got {m.box_head!r}")
         self.register_buffer("class_weights", torch.ones(NUM_CLASSES))   # set from the training labels (LossConfig.class_weights)
 
     @property
@@ -59,23 +69,24 @@ class VERPerception(nn.Module):
     def forward(self, batch: dict) -> dict:
         vols = self.encode(batch["rgb"], batch["intrinsic_cv"], batch["extrinsic_cv"], batch["position"],
                            depth=batch.get("depth"))
-        out = {"volumes": vols, "occupancy": self.occ(vols), "det_logits_levels": [], "det_boxes_levels": [],
-               "layout_levels": []}
-        for lvl in self.box_levels:
-            mem = vols[lvl].flatten(2).transpose(1, 2)
-            pos = self.encoder.pos(getattr(self.encoder, f"ref{lvl}"))
-            logits, boxes = self.det(mem, pos)
-            _, lay = self.layout(mem, pos)
-            out["det_logits_levels"].append(logits)
-            out["det_boxes_levels"].append(boxes)
-            out["layout_levels"].append(lay[:, 0])
-        out["det_logits"], out["det_boxes"], out["layout"] = (out["det_logits_levels"][-1], out["det_boxes_levels"][-1],
-                                                              out["layout_levels"][-1])
+        out = {"volumes": vols, "occupancy": self.occ(vols), "det_layers": [], "layout_layers": []}
+        for lvl in self.box_levels:                   # per level, the outputs of every decoder layer, last = prediction
+            if self.cfg.model.box_head == "deformable":
+                det, lay = self.det(vols[lvl]), self.layout(vols[lvl])
+            else:
+                mem = vols[lvl].flatten(2).transpose(1, 2)
+                pos = self.encoder.pos(getattr(self.encoder, f"ref{lvl}"))
+                det, lay = [self.det(mem, pos)], [self.layout(mem, pos)]
+            out["det_layers"].append(det)
+            out["layout_layers"].append([boxes[:, 0] for _, boxes in lay])
+        out["det_logits"], out["det_boxes"] = out["det_layers"][-1][-1]
+        out["layout"] = out["layout_layers"][-1][-1]
         return out
 
     def loss(self, out: dict, batch: dict) -> tuple[torch.Tensor, dict]:
         """The multi-task loss: task weights applied once (LossConfig.effective); detection and layout
-        averaged over the levels they are supervised at."""
+        averaged over the levels they are supervised at and the decoder layers of each (Deformable DETR's
+        auxiliary losses, averaged so that the task weights keep their meaning)."""
         lc = self.cfg.loss
         (w_occ, w_det, w_lay), det_w = lc.effective()
         parts, total = {}, out["det_boxes"].sum() * 0
@@ -86,19 +97,20 @@ class VERPerception(nn.Module):
                                    lc.focal_gamma, lc.level_weights, cw, lc.scal)
             total = total + w_occ * l_occ
             parts["occupancy"] = float(l_occ.detach())
-        n = len(out["det_boxes_levels"])
         if "detection" in lc.tasks:
+            dets = [d for level in out["det_layers"] for d in level]
             l_det = 0
-            for logits, boxes in zip(out["det_logits_levels"], out["det_boxes_levels"]):
+            for logits, boxes in dets:
                 l, p = detection_loss(logits, boxes, batch["targets"], lc, det_w)
-                l_det = l_det + l / n
+                l_det = l_det + l / len(dets)
             total = total + w_det * l_det
-            parts.update(p, detection=float(l_det.detach()))
+            parts.update(p, detection=float(l_det.detach()))       # the parts: the finest level's last layer
         if "layout" in lc.tasks:
+            lays = [x for level in out["layout_layers"] for x in level]
             l_lay = 0
-            for lay in out["layout_levels"]:
+            for lay in lays:
                 l, p = layout_loss(lay, batch["layout"], batch["layout_valid"], lc)
-                l_lay = l_lay + l / n
+                l_lay = l_lay + l / len(lays)
             total = total + w_lay * l_lay
             parts.update(p, layout=float(l_lay.detach()))
         parts["total"] = float(total.detach())
@@ -111,7 +123,10 @@ def load_perception(path) -> VERPerception:
     from .train import checkpoint
 
     ck = checkpoint.load(path, "perception")
-    model = VERPerception(config_from_dict(ck["config"]))
+    cfg = ck["config"]
+    if "box_head" not in cfg.get("model", {}):        # checkpoints from before model.box_head had the dense head
+        cfg = {**cfg, "model": {**cfg.get("model", {}), "box_head": "dense"}}
+    model = VERPerception(config_from_dict(cfg))
     try:
         model.load_state_dict(ck["model"])
     except RuntimeError as e:

@@ -1,19 +1,55 @@
-"""Query heads for boxes (DETR / BEVFormer style): learned queries, a transformer decoder over the
-volume tokens, a box regressor and (for detection) a class classifier.
+"""Query heads for boxes: learned queries, a transformer decoder over the volume, a box regressor and (for
+detection) a class classifier.
 
-Box parameters: centre = lo + sigmoid * (hi - lo) in the volume frame; size = exp (metres);
-yaw = atan2(sin, cos). Boxes come out as [cx, cy, cz, dx, dy, dz, yaw] (DESIGN.md).
+Two decoders (`model.box_head`):
+- `deformable` (the default; the released code's `VoxelDetectionTransformerDecoder`, BEVFormer's head,
+  reference/perception.md §0): Deformable DETR's decoder in 3D. Each query has a reference point; its
+  cross-attention samples the volume at learned offsets around it (trilinear `grid_sample`) instead of
+  attending to every cell, and each decoder layer refines the box centre from the previous layer's
+  (iterative box refinement: centre = sigmoid(inverse_sigmoid(ref) + delta)); every layer is supervised.
+- `dense`: DETR's decoder, global cross-attention over every cell (our first head; it learned neither boxes
+  nor layouts in two epochs: at init a query's softmax over the 57,600 cells of the 16x60x60 level is near
+  uniform, so its output is the volume's mean and barely depends on the input; benchmarks/RESULTS.md).
+
+Box parameters: centre in the volume frame inside [lo, hi]; size = exp (metres); yaw = atan2(sin, cos).
+Boxes come out as [cx, cy, cz, dx, dy, dz, yaw] (DESIGN.md).
 """
 from __future__ import annotations
 
+import math
+
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from ..layers import MemoryDecoderLayer
 
 
+def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
+    x = x.clamp(eps, 1 - eps)
+    return torch.log(x / (1 - x))
+
+
+def box_branch(dim: int, prior_size: float) -> nn.Sequential:
+    """MLP -> 8 raw box parameters (3 centre, 3 log size, sin, cos), initialised to a box of `prior_size`
+    metres at yaw 0."""
+    mlp = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(inplace=True), nn.Linear(dim, 8))
+    with torch.no_grad():
+        mlp[-1].bias.zero_()
+        mlp[-1].bias[3:6] = math.log(prior_size)
+        mlp[-1].bias[7] = 1.0
+    return mlp
+
+
+def decode_box(raw: torch.Tensor, centre01: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
+    """raw (..., 8), centre01 (..., 3) in [0, 1] of the volume -> boxes (..., 7) in metres."""
+    size = torch.exp(raw[..., 3:6].clamp(-5, 3))
+    yaw = torch.atan2(raw[..., 6], raw[..., 7])
+    return torch.cat([lo + centre01 * (hi - lo), size, yaw[..., None]], -1)
+
+
 class QueryHead(nn.Module):
-    """memory (B, N, C), memory_pos (B, N, C) -> logits (B, Q, K) or None, boxes (B, Q, 7)."""
+    """The dense (DETR) head: memory (B, N, C), memory_pos (B, N, C) -> logits (B, Q, K) or None, boxes (B, Q, 7)."""
 
     def __init__(self, dim: int, n_queries: int, n_classes: int, layers: int, heads: int, ffn: int, lo, hi,
                  dropout: float = 0.0, prior_size: float = 0.5):
@@ -22,23 +58,118 @@ class QueryHead(nn.Module):
         layer = MemoryDecoderLayer(dim, heads, ffn, dropout, batch_first=True)
         self.decoder = nn.TransformerDecoder(layer, layers)
         self.cls = nn.Linear(dim, n_classes) if n_classes else None
-        self.box = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(inplace=True), nn.Linear(dim, 8))
+        self.box = box_branch(dim, prior_size)
         self.register_buffer("lo", torch.tensor(lo, dtype=torch.float32), persistent=False)
         self.register_buffer("hi", torch.tensor(hi, dtype=torch.float32), persistent=False)
         if self.cls is not None:
             nn.init.constant_(self.cls.bias, -4.6)            # prior probability 0.01 (focal loss)
-        with torch.no_grad():
-            self.box[-1].bias.zero_()
-            self.box[-1].bias[3:6] = torch.log(torch.tensor(prior_size))
-            self.box[-1].bias[7] = 1.0
 
     def forward(self, memory, memory_pos):
         b = memory.shape[0]
         q = self.queries.weight[None].expand(b, -1, -1)
         h = self.decoder(q, memory + memory_pos)
         raw = self.box(h)
-        centre = self.lo + torch.sigmoid(raw[..., :3]) * (self.hi - self.lo)
-        size = torch.exp(raw[..., 3:6].clamp(-5, 3))
-        yaw = torch.atan2(raw[..., 6], raw[..., 7])
-        boxes = torch.cat([centre, size, yaw[..., None]], -1)
+        boxes = decode_box(raw, torch.sigmoid(raw[..., :3]), self.lo, self.hi)
         return (self.cls(h) if self.cls is not None else None), boxes
+
+
+class VolumeDeformableAttention(nn.Module):
+    """3D deformable attention of queries over a volume (the released code's `VoxelCustomMSDeformableAttention`,
+    one level): query (B, Q, C), ref (B, Q, 3) in [0, 1] as (x, y, z), volume (B, C, Z, Y, X) -> (B, Q, C).
+
+    Per head, `points` offsets around the reference point and softmax weights, both linear in the query;
+    the volume is sampled trilinearly. Offsets are in cells of `unit` (Z, Y, X) (the coarsest level's grid),
+    so a head shared by several levels samples the same metric neighbourhood at each."""
+
+    def __init__(self, dim: int, heads: int, points: int, unit):
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"dim {dim} must be divisible by heads {heads}")
+        self.heads, self.points = heads, points
+        self.offsets = nn.Linear(dim, heads * points * 3)
+        self.weights = nn.Linear(dim, heads * points)
+        self.value = nn.Linear(dim, dim)
+        self.out = nn.Linear(dim, dim)
+        z, y, x = unit
+        self.register_buffer("unit", torch.tensor([x, y, z], dtype=torch.float32), persistent=False)
+        # Deformable DETR's initialisation: head h looks along its own direction, point i at distance i + 1
+        nn.init.zeros_(self.offsets.weight)
+        th = torch.arange(heads, dtype=torch.float32) * (2 * math.pi / heads)
+        d = torch.stack([th.cos(), th.sin(), torch.zeros(heads)], -1)
+        d = d / d.abs().max(-1, keepdim=True).values
+        grid = d[:, None, :] * torch.arange(1, points + 1, dtype=torch.float32)[None, :, None]
+        with torch.no_grad():
+            self.offsets.bias.copy_(grid.flatten())
+        nn.init.zeros_(self.weights.weight)
+        nn.init.zeros_(self.weights.bias)
+        nn.init.xavier_uniform_(self.value.weight)
+        nn.init.zeros_(self.value.bias)
+        nn.init.xavier_uniform_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, query, ref, volume):
+        b, q, c = query.shape
+        h, p = self.heads, self.points
+        nz, ny, nx = volume.shape[2:]
+        v = self.value(volume.flatten(2).transpose(1, 2))                           # (B, N, C)
+        v = v.transpose(1, 2).reshape(b * h, c // h, nz, ny, nx)
+        off = self.offsets(query).view(b, q, h, p, 3) / self.unit
+        loc = ref[:, :, None, None, :] + off                                         # (B, Q, heads, P, 3) in [0, 1]
+        grid = (2 * loc - 1).permute(0, 2, 1, 3, 4).reshape(b * h, q, p, 1, 3)
+        s = F.grid_sample(v, grid, mode="bilinear", padding_mode="zeros", align_corners=False)   # (B*h, d, Q, P, 1)
+        w = self.weights(query).view(b, q, h, p).softmax(-1).permute(0, 2, 1, 3).reshape(b * h, 1, q, p, 1)
+        o = (s * w).sum((3, 4)).view(b, h, c // h, q).permute(0, 3, 1, 2).reshape(b, q, c)
+        return self.out(o)
+
+
+class DeformableDecoderLayer(nn.Module):
+    """Deformable DETR's decoder layer (post-norm): self-attention among the queries, deformable
+    cross-attention into the volume, FFN."""
+
+    def __init__(self, dim: int, heads: int, points: int, ffn: int, dropout: float, unit):
+        super().__init__()
+        self.self_attn = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
+        self.norm1 = nn.LayerNorm(dim)
+        self.cross = VolumeDeformableAttention(dim, heads, points, unit)
+        self.norm2 = nn.LayerNorm(dim)
+        self.ffn = nn.Sequential(nn.Linear(dim, ffn), nn.ReLU(inplace=True), nn.Dropout(dropout), nn.Linear(ffn, dim))
+        self.norm3 = nn.LayerNorm(dim)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, tgt, pos, ref, volume):
+        qk = tgt + pos
+        tgt = self.norm1(tgt + self.drop(self.self_attn(qk, qk, tgt, need_weights=False)[0]))
+        tgt = self.norm2(tgt + self.drop(self.cross(tgt + pos, ref, volume)))
+        return self.norm3(tgt + self.drop(self.ffn(tgt)))
+
+
+class DeformableQueryHead(nn.Module):
+    """The deformable head: volume (B, C, Z, Y, X) -> per decoder layer (logits (B, Q, K) or None,
+    boxes (B, Q, 7)), first layer first (the last is the prediction; the others are supervised too)."""
+
+    def __init__(self, dim: int, n_queries: int, n_classes: int, layers: int, heads: int, points: int, ffn: int,
+                 lo, hi, unit, dropout: float = 0.0, prior_size: float = 0.5):
+        super().__init__()
+        self.queries = nn.Embedding(n_queries, 2 * dim)                 # content and position halves
+        self.ref = nn.Linear(dim, 3)                                    # initial reference point from the position
+        self.layers = nn.ModuleList(DeformableDecoderLayer(dim, heads, points, ffn, dropout, unit) for _ in range(layers))
+        self.box = nn.ModuleList(box_branch(dim, prior_size) for _ in range(layers))
+        self.cls = nn.ModuleList(nn.Linear(dim, n_classes) for _ in range(layers)) if n_classes else None
+        if self.cls is not None:
+            for c in self.cls:
+                nn.init.constant_(c.bias, -4.6)                         # prior probability 0.01 (focal loss)
+        self.register_buffer("lo", torch.tensor(lo, dtype=torch.float32), persistent=False)
+        self.register_buffer("hi", torch.tensor(hi, dtype=torch.float32), persistent=False)
+
+    def forward(self, volume):
+        b = volume.shape[0]
+        pos, tgt = self.queries.weight[None].expand(b, -1, -1).chunk(2, -1)
+        ref = torch.sigmoid(self.ref(pos))
+        outs = []
+        for i, layer in enumerate(self.layers):
+            tgt = layer(tgt, pos, ref, volume)
+            raw = self.box[i](tgt)
+            centre = torch.sigmoid(inverse_sigmoid(ref) + raw[..., :3])
+            outs.append((self.cls[i](tgt) if self.cls is not None else None, decode_box(raw, centre, self.lo, self.hi)))
+            ref = centre.detach()                                       # Deformable DETR: no gradient through the chain
+        return outs
