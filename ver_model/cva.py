@@ -46,6 +46,16 @@ def project(points: torch.Tensor, intrinsic: torch.Tensor, extrinsic_vol: torch.
     return torch.nan_to_num(uv), mask
 
 
+def init_projections(attention_weights: nn.Linear, value: nn.Linear, output: nn.Linear) -> None:
+    """Deformable DETR's initialisation of a deformable attention's other projections: uniform weights over the
+    samples at the start (zero logits), Xavier value and output projections without bias."""
+    nn.init.zeros_(attention_weights.weight)
+    nn.init.zeros_(attention_weights.bias)
+    for lin in (value, output):
+        nn.init.xavier_uniform_(lin.weight)
+        nn.init.zeros_(lin.bias)
+
+
 class CrossViewAttention(nn.Module):
     """query (B, N, C), query_pos (B, N, C), feats (B, V, C, h, w), uv (B, V, N, A, 2), mask (B, V, N, A)
     -> (B, N, C): query + dropout(proj(mean over hit views of the deformable samples)).
@@ -78,12 +88,7 @@ class CrossViewAttention(nn.Module):
             grid[:, :, i, :] *= i + 1
         with torch.no_grad():
             self.sampling_offsets.bias.copy_(grid.reshape(-1))
-        nn.init.zeros_(self.attention_weights.weight)
-        nn.init.zeros_(self.attention_weights.bias)
-        nn.init.xavier_uniform_(self.value_proj.weight)
-        nn.init.zeros_(self.value_proj.bias)
-        nn.init.xavier_uniform_(self.output_proj.weight)
-        nn.init.zeros_(self.output_proj.bias)
+        init_projections(self.attention_weights, self.value_proj, self.output_proj)
 
     def forward(self, query, query_pos, feats, uv, mask):
         b, n, c = query.shape

@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..cva import init_projections
 from ..layers import MemoryDecoderLayer
 
 
@@ -100,12 +101,7 @@ class VolumeDeformableAttention(nn.Module):
         grid = d[:, None, :] * torch.arange(1, points + 1, dtype=torch.float32)[None, :, None]
         with torch.no_grad():
             self.offsets.bias.copy_(grid.flatten())
-        nn.init.zeros_(self.weights.weight)
-        nn.init.zeros_(self.weights.bias)
-        nn.init.xavier_uniform_(self.value.weight)
-        nn.init.zeros_(self.value.bias)
-        nn.init.xavier_uniform_(self.out.weight)
-        nn.init.zeros_(self.out.bias)
+        init_projections(self.weights, self.value, self.out)
 
     def forward(self, query, ref, volume):
         b, q, c = query.shape
