@@ -217,6 +217,19 @@ def test_deformable_head_refines_its_boxes_and_reads_the_volume():
     assert vol.grad.abs().sum() > 0
 
 
+def test_fixed_batch_per_class_iou_by_hand():
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from fit_fixed_batch import per_class_iou
+
+    target = torch.tensor([[[0, 1, 1, 2, 255]]])                  # (B, Z, N): empty, wall x2, floor, ignored
+    pred = torch.tensor([[[1, 1, 0, 2, 1]]])                      # one wall right, one missed, one false (ignored cell)
+    logits = torch.nn.functional.one_hot(pred, 17).permute(0, 3, 1, 2).float()
+    iou = per_class_iou(logits, target)
+    assert iou == {"wall": pytest.approx(100 / 3), "floor": 100.0}   # wall: 1 / (2 true + 1 false)
+
+
 def test_checkpoints_from_before_the_box_head_option_load_with_the_dense_head(tmp_path):
     from ver_model.perception import load_perception
 

@@ -1,0 +1,90 @@
+"""Can the perception model fit a fixed batch? Losses, layouts and per-class IoU on the batch it trains on.
+
+    python benchmarks/fit_fixed_batch.py --data out/pdata40c/train [--items 10,500] [--steps 200] [--every 50]
+        [--config small] [key=value ...]      (e.g. model.depth_input=true model.box_head=dense)
+
+A capacity and optimisation check, not a result: the model trains on the same few viewpoints (AdamW at the
+config's lr, no schedule, no class-frequency weights) and is measured on them. A head that gives the same output
+for every viewpoint, or a level that cannot fit two viewpoints, shows here within minutes (benchmarks/RESULTS.md,
+"The released code's box head" and "Why objects are not learned").
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from ver_model.config import load_config  # noqa: E402
+from ver_model.data import PerceptionDataset, collate  # noqa: E402
+from ver_model.perception import VERPerception  # noqa: E402
+from ver_sim.categories import CLASS_NAMES, IGNORE  # noqa: E402
+
+
+def per_class_iou(logits: torch.Tensor, target: torch.Tensor) -> dict[str, float]:
+    """IoU (%) of the argmax for each class present in the target (IGNORE cells left out)."""
+    pred, valid = logits.argmax(1), target != IGNORE
+    out = {}
+    for k in range(1, logits.shape[1]):
+        gt = (target == k) & valid
+        if gt.any():
+            p = (pred == k) & valid
+            out[CLASS_NAMES[k]] = 100.0 * float((gt & p).sum()) / float((gt | p).sum())
+    return out
+
+
+def report(model, batch, step: int, parts: dict, t0: float) -> None:
+    with torch.no_grad():
+        model.eval()
+        out = model(batch)
+        model.train()
+    print(f"step {step} ({time.time() - t0:.0f} s): " + ", ".join(f"{k} {v:.3f}" for k, v in parts.items()), flush=True)
+    lay = out["layout"]
+    spread = float((lay[:, None, :6] - lay[None, :, :6]).abs().amax()) if len(lay) > 1 else 0.0
+    print(f"  layouts (cx cy cz dx dy dz): {[[round(float(x), 2) for x in row[:6]] for row in lay]}, "
+          f"largest difference between the items {spread:.3f}", flush=True)
+    for logits, target in zip(out["occupancy"], batch["occupancy"]):
+        iou = per_class_iou(logits, target)
+        text = ", ".join(f"{k} {v:.1f}" for k, v in iou.items())
+        print(f"  {'x'.join(map(str, target.shape[1:]))}: {text}", flush=True)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True, help="a rendered dataset folder (scripts/render_dataset.py)")
+    ap.add_argument("--items", default="10,500", help="the dataset items of the batch, comma-separated")
+    ap.add_argument("--config", default="small")
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--every", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("overrides", nargs="*", help="key=value config overrides")
+    args = ap.parse_args(argv)
+    torch.manual_seed(args.seed)
+    cfg = load_config(args.config, args.overrides)
+    ds = PerceptionDataset(args.data, cfg.model)
+    items = [int(i) for i in args.items.split(",")]
+    bad = [i for i in items if not 0 <= i < len(ds)]
+    if bad:
+        sys.exit(f"--items {args.items}: {bad} outside the {len(ds)} items of {args.data}")
+    batch = collate([ds[i] for i in items])
+    model = VERPerception(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+    print(f"{cfg.name} {' '.join(args.overrides)}: items {[ds[i]['id'] for i in items]}", flush=True)
+    t0 = time.time()
+    for step in range(args.steps + 1):
+        loss, parts = model.loss(model(batch), batch)
+        if step % args.every == 0 or step == args.steps:
+            report(model, batch, step, parts, t0)
+        if step == args.steps:
+            break
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+
+if __name__ == "__main__":
+    main()
