@@ -73,7 +73,7 @@ def main(argv=None) -> None:
     batch = collate([ds[i] for i in items])
     model = VERPerception(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
-    print(f"{cfg.name} {' '.join(args.overrides)}: items {[ds[i]['id'] for i in items]}", flush=True)
+    print(f"{cfg.name} {' '.join(args.overrides)}: items {batch['ids']}", flush=True)
     t0 = time.time()
     for step in range(args.steps + 1):
         loss, parts = model.loss(model(batch), batch)

@@ -211,5 +211,12 @@ def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
     return cfg
 
 
+# model keys added after checkpoints were written, with the value those checkpoints were made with
+LEGACY_MODEL = {"box_head": "dense"}
+
+
 def config_from_dict(d: dict) -> Config:
+    """The config saved in a checkpoint; a key it predates takes the value it was made with (LEGACY_MODEL)."""
+    if isinstance(d, dict) and isinstance(d.get("model"), dict):
+        d = {**d, "model": {**LEGACY_MODEL, **d["model"]}}
     return _build(Config, d, "checkpoint config")

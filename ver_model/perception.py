@@ -123,10 +123,7 @@ def load_perception(path) -> VERPerception:
     from .train import checkpoint
 
     ck = checkpoint.load(path, "perception")
-    cfg = ck["config"]
-    if "box_head" not in cfg.get("model", {}):        # checkpoints from before model.box_head had the dense head
-        cfg = {**cfg, "model": {**cfg.get("model", {}), "box_head": "dense"}}
-    model = VERPerception(config_from_dict(cfg))
+    model = VERPerception(config_from_dict(ck["config"]))
     try:
         model.load_state_dict(ck["model"])
     except RuntimeError as e:
