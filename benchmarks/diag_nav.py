@@ -21,7 +21,7 @@ from ver_model.train.closed_loop import load_agent  # noqa: E402
 from ver_model.train.navigation import resolve_device, teacher_replay  # noqa: E402
 from ver_sim.env import VLNEnv  # noqa: E402
 from ver_sim.episodes.instructions import Vocab  # noqa: E402
-from ver_sim.vector_env import VectorVLNEnv  # noqa: E402
+from ver_sim.vector_env import TEACHERS, VectorVLNEnv  # noqa: E402
 
 
 def main(argv=None) -> dict:
@@ -35,6 +35,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--scans")
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--device", default="auto")
+    ap.add_argument("--teacher", choices=TEACHERS, default="path", help="the expert replayed (see train_nav.py)")
     ap.add_argument("--by-branch", action="store_true", help="agreement of p_hat, p_g and p2d, at STOP, by step")
     args = ap.parse_args(argv)
     agent, words, _ = load_agent(args.ckpt, resolve_device(args.device))
@@ -53,8 +54,8 @@ def main(argv=None) -> dict:
     step = max(1, len(eps) // args.episodes)
     episodes = list(range(0, len(eps), step))
     if args.by_branch:
-        return by_branch(agent, VectorVLNEnv(env, args.batch, pair_walks=agent.cfg.graph_attention), episodes)
-    res = teacher_replay(agent, VectorVLNEnv(env, args.batch, pair_walks=agent.cfg.graph_attention), episodes)
+        return by_branch(agent, VectorVLNEnv(env, args.batch, pair_walks=agent.cfg.graph_attention, teacher=args.teacher), episodes)
+    res = teacher_replay(agent, VectorVLNEnv(env, args.batch, pair_walks=agent.cfg.graph_attention, teacher=args.teacher), episodes)
     print(" ".join(f"{k} {v:.3f}" for k, v in res.items()))
     return res
 

@@ -36,7 +36,7 @@ from ver_model.train.navigation import LossConfig, OptimConfig, feature_stats, r
 from ver_sim.dataset import DatasetError
 from ver_sim.env import VLNEnv
 from ver_sim.scene.errors import InputError, SceneFormatError
-from ver_sim.vector_env import VectorVLNEnv
+from ver_sim.vector_env import TEACHERS, VectorVLNEnv
 
 PRESETS = {
     "small": dict(dim=64, layers=2, text_layers=2, heads=4, dropout=0.0, batch=16, pretrain_batch=16,
@@ -159,6 +159,9 @@ def main(argv=None) -> dict:
                     help="cell: subtract the training mean of every (channel, cell), divide by each channel's std; "
                          "cell_std: divide by every (channel, cell)'s own std (before 2026-12-16); none: raw")
     ap.add_argument("--time-limit", type=float, help="minutes per stage (stops early, checkpoint kept)")
+    ap.add_argument("--teacher", choices=TEACHERS, default="path",
+                    help="the expert: path (the reference path while the walk follows it, then the goal; DUET's R4R "
+                         "teacher) or goal (the shortest way to the goal from anywhere; before 2026-12-17)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     ap.add_argument("--check-sync", action="store_true", help="under torchrun: compare the ranks' weights every step")
@@ -216,7 +219,7 @@ def _run(args) -> dict:
     loss = LossConfig(focal_weight=args.focal_weight, sigma=args.sigma)
     res = {}
     if args.pretrain_steps:
-        venvs = {d: VectorVLNEnv(e, args.pretrain_batch, pair_walks=cfg.graph_attention) for d, e in envs.items()}
+        venvs = {d: VectorVLNEnv(e, args.pretrain_batch, pair_walks=cfg.graph_attention, teacher=args.teacher) for d, e in envs.items()}
         oc = OptimConfig(lr=args.pretrain_lr, warmup=args.warmup, schedule=args.schedule)
         res["pretrain"] = train_nav(agent, venvs, out / "pretrain", args.pretrain_steps, "pretrain", oc, args.seed,
                                     config=meta, tasks=tuple(args.tasks), loss_cfg=loss, amp=args.amp,
@@ -224,7 +227,7 @@ def _run(args) -> dict:
         # the agent now holds the pretrained weights (trained, or loaded from OUT/pretrain on a resume);
         # DAgger starts from them unless OUT/checkpoint.pt resumes it
     if args.steps:
-        venvs = {d: VectorVLNEnv(e, args.batch, pair_walks=cfg.graph_attention) for d, e in envs.items()}
+        venvs = {d: VectorVLNEnv(e, args.batch, pair_walks=cfg.graph_attention, teacher=args.teacher) for d, e in envs.items()}
         oc = OptimConfig(lr=args.lr, warmup=args.warmup, schedule=args.schedule)
         res["dagger"] = train_nav(agent, venvs, out, args.steps, "dagger", oc, args.seed, config=meta, loss_cfg=loss,
                                   amp=args.amp, check_sync=args.check_sync, time_limit_min=args.time_limit)

@@ -128,3 +128,36 @@ def test_the_random_agent_names_a_visible_object_on_reverie(benchmark_dir):
         assert (r["pred_objid"] in seen) if seen else r["pred_objid"] is None
         named += r["pred_objid"] is not None
     assert named > 0
+
+
+def test_instruction_tokens_hold_the_longest_instruction_and_a_short_limit_is_refused(benchmark_dir):
+    """R4R's joined instructions are twice R2R's: a fixed 80-token budget cut off their goal clauses."""
+    import dataclasses
+
+    from ver_sim.env import VLNEnv
+    from ver_sim.episodes import load_split
+    from ver_sim.episodes.instructions import tokenize
+
+    eps = load_split(benchmark_dir, "r2r", "val_unseen")[:3]
+    long = dataclasses.replace(eps[0], instruction=" ".join([eps[0].instruction] * 3))
+    n = len(tokenize(long.instruction))
+    env = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="graph", episodes=[long, *eps[1:]])
+    assert env.max_tokens == n and env.observation_space["instruction_tokens"].shape == (n,)
+    obs, _ = env.reset(options={"episode": 0})
+    toks = obs["instruction_tokens"]
+    assert np.count_nonzero(toks) == n                                # nothing cut off: the last words are there
+    assert toks[n - 1] == env.vocab.index[tokenize(long.instruction)[-1]]
+    with pytest.raises(ValueError, match=f"{long.instr_id}.*{n} tokens.*max_instruction_tokens=80"):
+        VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="graph", episodes=[long], max_instruction_tokens=80)
+
+
+def test_the_text_encoder_refuses_an_instruction_longer_than_its_positions():
+    import torch
+
+    from ver_model.text import TextEncoder
+
+    enc = TextEncoder(10, 8, layers=1, heads=2, max_len=16)
+    ids = torch.ones(1, 17, dtype=torch.long)
+    with pytest.raises(ValueError, match="17 tokens.*16 positions"):
+        enc(ids, ids > 0)
+    assert enc(ids[:, :16], ids[:, :16] > 0).shape == (1, 16, 8)

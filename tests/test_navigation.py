@@ -207,6 +207,55 @@ def test_teacher_forcing_walks_the_reference_paths(env):
     assert torch.isfinite(action_total(st))
 
 
+def _detour_episode(env):
+    """An episode whose reference is a simple path longer than the shortest one (as R4R's are)."""
+    import dataclasses
+
+    import networkx as nx
+
+    for ep in env.episodes:
+        g = env.graph(ep.scan)
+        for u in g.viewpoints:
+            for w in g.viewpoints:
+                if u == w:
+                    continue
+                for p in nx.all_simple_paths(g.graph, u, w, cutoff=4):
+                    if len(p) >= 3 and g.path_length(p) > g.distance(u, w) + 0.5:
+                        return dataclasses.replace(ep, instr_id=f"{ep.instr_id}_detour", path=list(p))
+    pytest.skip("no detour in the tiny benchmark's graphs")
+
+
+@pytest.mark.parametrize("teacher", ["path", "goal"])
+def test_the_path_teacher_follows_a_reference_that_is_not_a_shortest_path(benchmark_dir, features, teacher):
+    base = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features)
+    ep = _detour_episode(base)
+    env = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features, episodes=[ep])
+    venv = VectorVLNEnv(env, 1, teacher=teacher)
+    rollout(_agent(env), venv, [0], "teacher")
+    walked = venv.envs[0].path()
+    g = env.graph(ep.scan)
+    if teacher == "path":
+        assert walked == ep.path                                      # DUET's teacher-forced R4R expert
+    else:
+        assert walked[-1] == ep.goal and np.isclose(g.path_length(walked), g.distance(ep.start, ep.goal))
+    with pytest.raises(ValueError, match="teacher must be one of"):
+        VectorVLNEnv(env, 1, teacher="reference")
+
+
+def test_off_the_reference_the_path_teacher_heads_for_the_goal(env):
+    venv = VectorVLNEnv(env, 1)
+    batch = venv.reset([0])
+    e = venv.envs[0]
+    ref = e.ep.path
+    wrong = [k for k in np.flatnonzero(batch["cand_mask"][0]) if e.nodes[batch["cand_node"][0, k]] != ref[1]]
+    if not wrong:
+        pytest.skip("the start has one neighbour")
+    batch = venv.step(np.array([batch["cand_node"][0, wrong[0]] + 1]))
+    from ver_sim.vector_env import teacher_node
+
+    assert batch["teacher"][0] == teacher_node(e, teacher="goal")      # off the path: the goal-directed expert
+
+
 def test_sampled_rollouts_end_at_the_goal(env):
     agent = _agent(env)
     venv = VectorVLNEnv(env, 4)

@@ -36,7 +36,7 @@ from gymnasium import spaces
 
 from . import geometry
 from .episodes import Episode, dataset_file, load_bboxes, load_split
-from .episodes.instructions import Vocab
+from .episodes.instructions import Vocab, tokenize
 from .graph import NavGraph
 from .metrics import score_r2r, score_reverie
 from .scene.connectivity import connectivity_path
@@ -63,7 +63,7 @@ class VLNEnv(gym.Env):
 
     def __init__(self, data: str | Path, dataset: str = "r2r", split: str = "val_unseen", obs_mode: str = "rgbd",
                  rig=None, features: str | Path | None = None, max_steps: int = 15, max_nodes: int = 100,
-                 max_candidates: int = 16, max_instruction_tokens: int = 80, vocab: str | Path | Vocab | None = None,
+                 max_candidates: int = 16, max_instruction_tokens: int | None = None, vocab: str | Path | Vocab | None = None,
                  episodes: list[Episode] | None = None, max_objects: int = 32, mesh: str = "segmentation"):
         from .render import MESH_SOURCES, CameraRig
 
@@ -79,7 +79,7 @@ class VLNEnv(gym.Env):
         if not self.episodes:
             raise ValueError(f"{self.root}: split {split!r} of {dataset!r} has no episodes")
         self.max_steps, self.max_nodes, self.max_candidates = max_steps, max_nodes, max_candidates
-        self.max_tokens = max_instruction_tokens
+        self.max_tokens = self._token_budget(max_instruction_tokens)
         self.max_objects = max_objects
         self._object_boxes: dict[str, dict[int, np.ndarray]] = {}
         self.rig = rig if rig is not None else CameraRig()
@@ -103,6 +103,23 @@ class VLNEnv(gym.Env):
         self.ep: Episode | None = None
         self.ended = False
         self._build_spaces()
+
+    def _token_budget(self, limit: int | None) -> int:
+        """The length of `instruction_tokens`: the longest instruction of the episodes (None), or `limit`,
+        which no instruction may exceed. Truncating would cut off the end of an instruction, where R2R and
+        R4R name the goal (R4R's joined instructions are about twice R2R's), without a word."""
+        longest, which = 0, None
+        for ep in self.episodes:
+            n = len(tokenize(ep.instruction))
+            if n > longest:
+                longest, which = n, ep
+        if limit is None:
+            return max(1, longest)
+        if longest > limit:
+            raise ValueError(f"{self._episodes_source}: the instruction of episode {which.instr_id} has {longest} "
+                             f"tokens, more than max_instruction_tokens={limit}; raise the limit (or leave it None: "
+                             f"the longest instruction)")
+        return limit
 
     def _train_vocab(self, missing: Path) -> Vocab:
         """No vocabulary file (real R2R data): the words of the training instructions, built in memory."""

@@ -40,11 +40,28 @@ import numpy as np
 from .env import VLNEnv
 
 
-def teacher_node(env: VLNEnv, exclude_visited: bool = True) -> int:
-    """The expert's action as a node slot, DUET's global teacher: STOP (the current slot) at the goal,
-    else the observed node j (unvisited if `exclude_visited`) minimising d(cur, j) + d(j, goal); ties go
-    to a neighbour of the current viewpoint, then to the node nearer the goal."""
+TEACHERS = ("path", "goal")
+
+
+def teacher_node(env: VLNEnv, exclude_visited: bool = True, teacher: str = "path") -> int:
+    """The expert's action as a node slot. "goal", DUET's goal-directed expert: STOP (the current slot)
+    at the goal, else the observed node j (unvisited if `exclude_visited`) minimising d(cur, j) + d(j, goal);
+    ties go to a neighbour of the current viewpoint, then to the node nearer the goal. "path" (default),
+    DUET's `_teacher_action_r4r`, which its R2R training uses too: while the walk so far is the start of
+    the reference path, the reference's next viewpoint (STOP at its end), else the goal-directed expert.
+    R4R's references are not shortest paths (their goal is often near the start), and an R2R reference
+    describes one of the tied shortest paths, so the goal-directed expert can teach a route other than
+    the one the instruction describes."""
+    if teacher not in TEACHERS:
+        raise ValueError(f"teacher must be one of {TEACHERS}, got {teacher!r}")
     cur, goal = env.cur, env.ep.goal
+    ref = env.ep.path
+    if teacher == "path" and len(ref) > 1:
+        walked = env.path()
+        if walked == ref[: len(walked)]:
+            if len(walked) == len(ref):
+                return env.node_index[cur]
+            return env.node_index[ref[len(walked)]]       # a neighbour of cur: always observed
     if cur == goal:
         return env.node_index[cur]
     D = env.g.distances
@@ -84,9 +101,13 @@ def pair_walks(env: VLNEnv) -> np.ndarray:
 
 
 class VectorVLNEnv:
-    def __init__(self, env: VLNEnv, num_envs: int, exclude_visited: bool = True, pair_walks: bool = False):
+    def __init__(self, env: VLNEnv, num_envs: int, exclude_visited: bool = True, pair_walks: bool = False,
+                 teacher: str = "path"):
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        if teacher not in TEACHERS:
+            raise ValueError(f"teacher must be one of {TEACHERS}, got {teacher!r}")
+        self.teacher = teacher                  # the expert of the batch's `teacher` (see teacher_node)
         self.single = env
         self.num_envs = num_envs
         self.exclude_visited = exclude_visited
@@ -198,7 +219,7 @@ class VectorVLNEnv:
             out["tokens"][i, : min(nl, len(t))] = t[:nl]
             out["instruction"][i] = o["instruction"]
             if self.active[i]:
-                out["teacher"][i] = teacher_node(env, self.exclude_visited)
+                out["teacher"][i] = teacher_node(env, self.exclude_visited, self.teacher)
             if feats:
                 out["features"][i] = o["features"]
             if "rgb" in out:
