@@ -58,9 +58,11 @@ def feature_shape(env: VLNEnv, perception=None, level: int = 0) -> tuple[int, in
     return (perception.cfg.model.dim, *level_shapes(perception.cfg.model)[level])
 
 
-def agent_config(env: VLNEnv, args, perception=None) -> AgentConfig:
+def agent_config(env: VLNEnv, args, perception=None, max_tokens: int | None = None) -> AgentConfig:
+    """max_tokens: the longest instruction the agent trains on (default the env's); the text encoder gets
+    at least 128 positions, more where the training instructions are longer (R4R's joined ones)."""
     c, z, y, x = feature_shape(env, perception, getattr(args, "level", 0))
-    return AgentConfig(dim=args.dim, feat_dim=c, volume_shape=(z, y, x), vocab_size=max(len(env.vocab), 2),
+    return AgentConfig(dim=args.dim, max_text_len=max(128, max_tokens or env.max_tokens), feat_dim=c, volume_shape=(z, y, x), vocab_size=max(len(env.vocab), 2),
                        text_layers=args.text_layers, state_layers=args.layers, global_layers=args.layers,
                        heads=args.heads, dropout=args.dropout, omega=args.neighbourhood,
                        use_volume_state=not args.no_volume_state, use_memory=not args.no_episodic_memory,
@@ -203,7 +205,7 @@ def _run(args) -> dict:
         envs[d] = VLNEnv(args.data, d, args.split, obs_mode=mode, features=features, vocab=args.vocab, rig=rig,
                          episodes=eps)
     first = envs[args.dataset[0]]
-    cfg = agent_config(first, args, perception)
+    cfg = agent_config(first, args, perception, max(e.max_tokens for e in envs.values()))
     print(f"[train_nav] agent config: {json.dumps(dataclasses.asdict(cfg))} ({mode} mode, {device})")
     torch.manual_seed(args.seed)
     agent = VERAgent(cfg).to(device)

@@ -256,6 +256,31 @@ def test_off_the_reference_the_path_teacher_heads_for_the_goal(env):
     assert batch["teacher"][0] == teacher_node(e, teacher="goal")      # off the path: the goal-directed expert
 
 
+def test_the_text_encoder_is_sized_to_the_longest_instruction(benchmark_dir, features):
+    """R4R's joined instructions reach 146 tokens: an agent trained on them gets that many positions,
+    and an agent with fewer refuses them by name instead of failing inside an embedding."""
+    import dataclasses
+
+    base = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features)
+    ep = base.episodes[0]
+    long = dataclasses.replace(ep, instruction=" ".join([ep.instruction] * 8))
+    env = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features, episodes=[long])
+    assert env.max_tokens > 128
+    sys.path.insert(0, "scripts")
+    from train_nav import PRESETS, agent_config
+
+    import argparse
+
+    args = argparse.Namespace(**PRESETS["small"], neighbourhood=9, no_volume_state=False, no_episodic_memory=False,
+                              zero_visual=False, bert=None)
+    cfg = agent_config(env, args)
+    assert cfg.max_text_len == env.max_tokens
+    st, _, _ = rollout(VERAgent(cfg), VectorVLNEnv(env, 1), [0], "teacher")
+    assert torch.isfinite(action_total(st))
+    with pytest.raises(ValueError, match=f"{env.max_tokens} tokens.*128 positions"):
+        rollout(_agent(env), VectorVLNEnv(env, 1), [0], "teacher")
+
+
 def test_sampled_rollouts_end_at_the_goal(env):
     agent = _agent(env)
     venv = VectorVLNEnv(env, 4)

@@ -69,6 +69,7 @@ class AgentConfig:
     hi: tuple[float, float, float] = (6.0, 6.0, 2.0)
     vocab_size: int = 512
     text_layers: int = 2
+    max_text_len: int = 128            # the text encoder's positions (train_nav.py: at least the longest instruction)
     state_layers: int = 2              # paper: 4-layer MLTs
     global_layers: int = 2
     heads: int = 4
@@ -123,7 +124,8 @@ class VERAgent(nn.Module):
             self.mask_id, n_words = self.text.mask_id, self.text.vocab_size
         else:
             self.mask_id = cfg.vocab_size             # [MASK] for MLM: one row past the vocabulary
-            self.text = TextEncoder(cfg.vocab_size + 1, cfg.dim, cfg.text_layers, cfg.heads, dropout=cfg.dropout)
+            self.text = TextEncoder(cfg.vocab_size + 1, cfg.dim, cfg.text_layers, cfg.heads, max_len=cfg.max_text_len,
+                                    dropout=cfg.dropout)
             n_words = cfg.vocab_size
         self.register_buffer("feat_mean", torch.zeros(cfg.feat_dim, *cfg.volume_shape))
         self.register_buffer("feat_std", torch.ones(cfg.feat_dim, *cfg.volume_shape))

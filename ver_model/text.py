@@ -70,7 +70,9 @@ class TextEncoder(nn.Module):
     def forward(self, ids, mask):
         if ids.shape[1] > self.pos.num_embeddings:
             raise ValueError(f"an instruction of {ids.shape[1]} tokens is longer than the text encoder's "
-                             f"{self.pos.num_embeddings} positions; shorten it or build the encoder with a larger max_len")
+                             f"{self.pos.num_embeddings} positions (AgentConfig.max_text_len; train_nav.py gives it at "
+                             f"least the longest training instruction): shorten it, or train an agent on instructions "
+                             f"this long")
         pos = torch.arange(ids.shape[1], device=ids.device)[None]
         x = self.tok(ids) + self.pos(pos)
         return self.norm(self.encoder(x, src_key_padding_mask=~mask))
