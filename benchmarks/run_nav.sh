@@ -7,7 +7,8 @@
 #   3. the learned VER: FEATURES (default out/features10, exported by benchmarks/run_perception.sh);
 #   4. agents, each trained for at most MINUTES on r2r + reverie train (SAP and OG, the small preset):
 #      oracle VER; learned VER; learned VER without volume state; learned VER without episodic memory
-#      (WHAT picks among oracle full no_state no_memory oracle_no_state oracle_no_memory);
+#      (WHAT picks among oracle full no_state no_memory oracle_no_state oracle_no_memory); and on R4R train
+#      (SAP, R4R_STEPS mini-batches: an R4R update costs about 3x an R2R one) oracle_r4r, full_r4r;
 #   5. closed-loop evaluation on val_unseen: R2R, REVERIE, R4R, with random, shortest-path and the
 #      features-zeroed rows (the oracle's on R2R).
 set -euo pipefail
@@ -25,6 +26,10 @@ train() {  # name, features, extra flags
   [ -f $RUNS/$1/checkpoint.pt ] || $PY scripts/train_nav.py --data $BENCH --dataset r2r reverie --features $2 \
       --out $RUNS/$1 --pretrain-steps $STEPS --time-limit $MINUTES --steps 0 "${@:3}" > $RUNS/$1.log 2>&1
 }
+train_r4r() {  # name, features: an R4R agent (the paper pretrains R4R's own agent on R4R)
+  [ -f $RUNS/$1/checkpoint.pt ] || $PY scripts/train_nav.py --data $BENCH --dataset r4r --features $2 \
+      --out $RUNS/$1 --pretrain-steps ${R4R_STEPS:-450} --time-limit $MINUTES --steps 0 > $RUNS/$1.log 2>&1
+}
 ev() {  # name, features, dataset, the result's name, extra flags; skipped when its metrics exist
   [ -f $RUNS/$1/eval_$3/$4_metrics.json ] || $PY scripts/evaluate.py --data $BENCH --dataset $3 --split val_unseen \
       --ckpt $RUNS/$1/checkpoint.pt --features $2 --out $RUNS/$1/eval_$3 --agent ver --name $4 "${@:5}"
@@ -37,6 +42,8 @@ for what in ${WHAT:-oracle full no_state no_memory}; do
     no_memory) train nav_no_memory $FEATURES/train --no-episodic-memory ;;
     oracle_no_state) train nav_oracle_no_state oracle --no-volume-state ;;
     oracle_no_memory) train nav_oracle_no_memory oracle --no-episodic-memory ;;
+    oracle_r4r) train_r4r nav_oracle_r4r oracle ;;
+    full_r4r) train_r4r nav_full_r4r $FEATURES/train ;;
   esac
 done
 for d in r2r reverie r4r; do
@@ -49,6 +56,8 @@ for d in r2r reverie r4r; do
     ev nav_full $FEATURES/val_unseen $d ver_zero_visual --zero-visual
   fi
 done
+[ -f $RUNS/nav_oracle_r4r/checkpoint.pt ] && ev nav_oracle_r4r oracle r4r ver_oracle_r4r
+[ -f $RUNS/nav_full_r4r/checkpoint.pt ] && ev nav_full_r4r $FEATURES/val_unseen r4r ver_r4r
 [ -f $RUNS/nav_no_state/checkpoint.pt ] && ev nav_no_state $FEATURES/val_unseen r2r ver_no_volume_state
 [ -f $RUNS/nav_no_memory/checkpoint.pt ] && ev nav_no_memory $FEATURES/val_unseen r2r ver_no_episodic_memory
 [ -f $RUNS/nav_oracle_no_state/checkpoint.pt ] && ev nav_oracle_no_state oracle r2r ver_oracle_no_volume_state
