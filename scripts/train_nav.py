@@ -62,7 +62,8 @@ def agent_config(env: VLNEnv, args, perception=None, max_tokens: int | None = No
     """max_tokens: the longest instruction the agent trains on (default the env's); the text encoder gets
     at least 128 positions, more where the training instructions are longer (R4R's joined ones)."""
     c, z, y, x = feature_shape(env, perception, getattr(args, "level", 0))
-    return AgentConfig(dim=args.dim, max_text_len=max(128, max_tokens or env.max_tokens), feat_dim=c, volume_shape=(z, y, x), vocab_size=max(len(env.vocab), 2),
+    return AgentConfig(dim=args.dim, max_text_len=max(128, max_tokens or env.max_tokens), feat_dim=c,
+                       volume_shape=(z, y, x), vocab_size=max(len(env.vocab), 2),
                        text_layers=args.text_layers, state_layers=args.layers, global_layers=args.layers,
                        heads=args.heads, dropout=args.dropout, omega=args.neighbourhood,
                        use_volume_state=not args.no_volume_state, use_memory=not args.no_episodic_memory,
@@ -221,7 +222,8 @@ def _run(args) -> dict:
     loss = LossConfig(focal_weight=args.focal_weight, sigma=args.sigma)
     res = {}
     if args.pretrain_steps:
-        venvs = {d: VectorVLNEnv(e, args.pretrain_batch, pair_walks=cfg.graph_attention, teacher=args.teacher) for d, e in envs.items()}
+        venvs = {d: VectorVLNEnv(e, args.pretrain_batch, pair_walks=cfg.graph_attention, teacher=args.teacher)
+                 for d, e in envs.items()}
         oc = OptimConfig(lr=args.pretrain_lr, warmup=args.warmup, schedule=args.schedule)
         res["pretrain"] = train_nav(agent, venvs, out / "pretrain", args.pretrain_steps, "pretrain", oc, args.seed,
                                     config=meta, tasks=tuple(args.tasks), loss_cfg=loss, amp=args.amp,
@@ -229,7 +231,8 @@ def _run(args) -> dict:
         # the agent now holds the pretrained weights (trained, or loaded from OUT/pretrain on a resume);
         # DAgger starts from them unless OUT/checkpoint.pt resumes it
     if args.steps:
-        venvs = {d: VectorVLNEnv(e, args.batch, pair_walks=cfg.graph_attention, teacher=args.teacher) for d, e in envs.items()}
+        venvs = {d: VectorVLNEnv(e, args.batch, pair_walks=cfg.graph_attention, teacher=args.teacher)
+                 for d, e in envs.items()}
         oc = OptimConfig(lr=args.lr, warmup=args.warmup, schedule=args.schedule)
         res["dagger"] = train_nav(agent, venvs, out, args.steps, "dagger", oc, args.seed, config=meta, loss_cfg=loss,
                                   amp=args.amp, check_sync=args.check_sync, time_limit_min=args.time_limit)

@@ -108,11 +108,9 @@ class VLNEnv(gym.Env):
         """The length of `instruction_tokens`: the longest instruction of the episodes (None), or `limit`,
         which no instruction may exceed. Truncating would cut off the end of an instruction, where R2R and
         R4R name the goal (R4R's joined instructions are about twice R2R's), without a word."""
-        longest, which = 0, None
-        for ep in self.episodes:
-            n = len(tokenize(ep.instruction))
-            if n > longest:
-                longest, which = n, ep
+        lengths = [len(tokenize(ep.instruction)) for ep in self.episodes]
+        k = int(np.argmax(lengths))
+        longest, which = lengths[k], self.episodes[k]
         if limit is None:
             return max(1, longest)
         if longest > limit:

@@ -1,0 +1,97 @@
+"""The expert the rollouts learn from, and instructions longer than R2R's (R4R): the reference-path teacher,
+and a text encoder sized to the longest training instruction."""
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from tests.test_navigation import _agent, write_random_features
+from ver_model.agent import VERAgent
+from ver_model.train.navigation import action_total, rollout
+from ver_sim.env import VLNEnv
+from ver_sim.vector_env import VectorVLNEnv
+
+
+@pytest.fixture(scope="module")
+def features(benchmark_dir, tmp_path_factory):
+    return write_random_features(benchmark_dir, "val_unseen", tmp_path_factory.mktemp("feats"))
+
+
+@pytest.fixture()
+def env(benchmark_dir, features):
+    return VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features)
+
+
+def _detour_episode(env):
+    """An episode whose reference is a simple path longer than the shortest one (as R4R's are)."""
+    import dataclasses
+
+    import networkx as nx
+
+    for ep in env.episodes:
+        g = env.graph(ep.scan)
+        for u in g.viewpoints:
+            for w in g.viewpoints:
+                if u == w:
+                    continue
+                for p in nx.all_simple_paths(g.graph, u, w, cutoff=4):
+                    if len(p) >= 3 and g.path_length(p) > g.distance(u, w) + 0.5:
+                        return dataclasses.replace(ep, instr_id=f"{ep.instr_id}_detour", path=list(p))
+    pytest.skip("no detour in the tiny benchmark's graphs")
+
+
+@pytest.mark.parametrize("teacher", ["path", "goal"])
+def test_the_path_teacher_follows_a_reference_that_is_not_a_shortest_path(benchmark_dir, features, teacher):
+    base = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features)
+    ep = _detour_episode(base)
+    env = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features, episodes=[ep])
+    venv = VectorVLNEnv(env, 1, teacher=teacher)
+    rollout(_agent(env), venv, [0], "teacher")
+    walked = venv.envs[0].path()
+    g = env.graph(ep.scan)
+    if teacher == "path":
+        assert walked == ep.path                                      # DUET's teacher-forced R4R expert
+    else:
+        assert walked[-1] == ep.goal and np.isclose(g.path_length(walked), g.distance(ep.start, ep.goal))
+    with pytest.raises(ValueError, match="teacher must be one of"):
+        VectorVLNEnv(env, 1, teacher="reference")
+
+
+def test_off_the_reference_the_path_teacher_heads_for_the_goal(env):
+    venv = VectorVLNEnv(env, 1)
+    batch = venv.reset([0])
+    e = venv.envs[0]
+    ref = e.ep.path
+    wrong = [k for k in np.flatnonzero(batch["cand_mask"][0]) if e.nodes[batch["cand_node"][0, k]] != ref[1]]
+    if not wrong:
+        pytest.skip("the start has one neighbour")
+    batch = venv.step(np.array([batch["cand_node"][0, wrong[0]] + 1]))
+    from ver_sim.vector_env import teacher_node
+
+    assert batch["teacher"][0] == teacher_node(e, teacher="goal")      # off the path: the goal-directed expert
+
+
+def test_the_text_encoder_is_sized_to_the_longest_instruction(benchmark_dir, features):
+    """R4R's joined instructions reach 146 tokens: an agent trained on them gets that many positions,
+    and an agent with fewer refuses them by name instead of failing inside an embedding."""
+    import dataclasses
+
+    base = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features)
+    ep = base.episodes[0]
+    long = dataclasses.replace(ep, instruction=" ".join([ep.instruction] * 8))
+    env = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features, episodes=[long])
+    assert env.max_tokens > 128
+    sys.path.insert(0, "scripts")
+    from train_nav import PRESETS, agent_config
+
+    import argparse
+
+    args = argparse.Namespace(**PRESETS["small"], neighbourhood=9, no_volume_state=False, no_episodic_memory=False,
+                              zero_visual=False, bert=None)
+    cfg = agent_config(env, args)
+    assert cfg.max_text_len == env.max_tokens
+    st, _, _ = rollout(VERAgent(cfg), VectorVLNEnv(env, 1), [0], "teacher")
+    assert torch.isfinite(action_total(st))
+    with pytest.raises(ValueError, match=f"{env.max_tokens} tokens.*128 positions"):
+        rollout(_agent(env), VectorVLNEnv(env, 1), [0], "teacher")
