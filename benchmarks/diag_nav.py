@@ -7,7 +7,10 @@ Walks each episode's reference path (the teacher's actions) and reports how ofte
 action p_hat's argmax is the teacher's action, the mean STOP probability (p_hat at the current
 node) at the goal and elsewhere, and the learned fusion weight W_g (Eq. 9). With --by-branch: a table of
 how often the fused p_hat, the global p_g (Eq. 8) and the local p2d (Eq. 6) each pick the teacher's
-action, over all steps, at STOP, elsewhere and by step.
+action, over all steps, at STOP, elsewhere and by step. With --first-step: the first decision of each
+episode only, grouped by how many of the start's edges lie in the sector its first words name ("turn
+left": the generator's `_turn` sectors), with how often the agent's pick lies in that sector: does the
+agent read the first turn, and where does it lose the first step?
 """
 from __future__ import annotations
 
@@ -37,6 +40,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--device", default="auto")
     ap.add_argument("--teacher", choices=TEACHERS, default="path", help="the expert replayed (see train_nav.py)")
     ap.add_argument("--by-branch", action="store_true", help="agreement of p_hat, p_g and p2d, at STOP, by step")
+    ap.add_argument("--first-step", action="store_true", help="the first decision by the edges in its named sector")
     args = ap.parse_args(argv)
     agent, words, _ = load_agent(args.ckpt, resolve_device(args.device))
     from ver_sim.episodes import load_split
@@ -53,9 +57,12 @@ def main(argv=None) -> dict:
                  vocab=Vocab(list(words)) if words else None)
     step = max(1, len(eps) // args.episodes)
     episodes = list(range(0, len(eps), step))
+    venv = VectorVLNEnv(env, args.batch, pair_walks=agent.cfg.graph_attention, teacher=args.teacher)
+    if args.first_step:
+        return first_step(agent, venv, episodes)
     if args.by_branch:
-        return by_branch(agent, VectorVLNEnv(env, args.batch, pair_walks=agent.cfg.graph_attention, teacher=args.teacher), episodes)
-    res = teacher_replay(agent, VectorVLNEnv(env, args.batch, pair_walks=agent.cfg.graph_attention, teacher=args.teacher), episodes)
+        return by_branch(agent, venv, episodes)
+    res = teacher_replay(agent, venv, episodes)
     print(" ".join(f"{k} {v:.3f}" for k, v in res.items()))
     return res
 
@@ -100,6 +107,51 @@ def by_branch(agent, venv, episodes: list[int]) -> dict:
         n = hits[k + ("fused",)][1]
         print(f"| {k[0]} | {n} | " + " | ".join(f"{100 * hits[k + (b,)][0] / n:.1f}" for b in branches) + " |")
     return {k: v[0] / v[1] for k, v in hits.items()}
+
+
+def first_step(agent, venv, episodes: list[int], show: bool = True) -> dict:
+    """The first decision of each episode against the sector its first words name: grouped by the number
+    of the start's edges in that sector, the agreement with the teacher and the share of picks inside it
+    (printed as a table with show)."""
+    import torch
+    from instruction_ceiling import first_turn
+
+    from ver_sim import geometry
+    from ver_sim.episodes.instructions import _turn
+
+    rows: dict[str, list[int]] = {}                  # group -> [decisions, agree, in sector, candidates]
+    agent.eval()
+    with torch.no_grad():
+        for i in range(0, len(episodes), venv.num_envs):
+            obs = agent.inputs(venv.reset(episodes[i:i + venv.num_envs]))
+            d = agent.step(agent.start(obs), obs)
+            pick = d["p_hat"].argmax(1).tolist()
+            for r in range(len(episodes[i:i + venv.num_envs])):
+                env = venv.envs[r]
+                first = first_turn(env.ep.instruction)
+                start = env.g.position(env.cur)
+                sector = {nb for nb in env.g.graph.neighbors(env.cur)
+                          if _turn(float(geometry.direction_to_heading(env.g.position(nb) - start)) - env.heading)
+                          == first}
+                teacher = int(obs["teacher"][r])
+                if env.nodes[teacher] not in sector:
+                    raise SystemExit(f"{env.ep.scan} {env.ep.instr_id}: the teacher's first step is not in the sector "
+                                     f"{first!r} of {env.ep.instruction!r}: the sector rule is not the generator's")
+                n = len(sector)
+                key = {1: "alone in its sector", 2: "2 edges in the sector"}.get(n, "3+ edges in the sector")
+                chosen = env.nodes[pick[r]]
+                g = rows.setdefault(key, [0, 0, 0, 0])
+                g[0] += 1
+                g[1] += int(pick[r] == teacher)
+                g[2] += int(chosen in sector)
+                g[3] += env.g.graph.degree(env.cur)
+    if show:
+        print("| first step | decisions | agreement | pick in the named sector | mean edges at the start |")
+        print("|---|---|---|---|---|")
+        total = [sum(g[k] for g in rows.values()) for k in range(4)]
+        for key, g in sorted(rows.items()) + [("all", total)]:
+            print(f"| {key} | {g[0]} | {100 * g[1] / g[0]:.1f} | {100 * g[2] / g[0]:.1f} | {g[3] / g[0]:.2f} |")
+    return {k: {"decisions": g[0], "agreement": g[1] / g[0], "in_sector": g[2] / g[0]} for k, g in rows.items()}
 
 
 if __name__ == "__main__":

@@ -81,6 +81,19 @@ def parse(text: str) -> tuple[str, list[tuple[str, str]], str | None, str]:
     raise ValueError(f"stop clause {stop!r} of {text!r}")
 
 
+def first_turn(text: str) -> str:
+    """The first turn an instruction names (straight, left, right or around), from its first clause alone
+    (so a shortened instruction, as probe_first_step.py --first-clause-only makes, reads too)."""
+    try:
+        return parse(text)[0]
+    except ValueError:
+        first = re.sub(r" in the .+$", "", text.lower().strip().split(", ")[0].rstrip("."))
+        start = next((k for k, p in STARTS if p.match(first)), None)
+        if start is None:
+            raise ValueError(f"no start clause in {text!r}") from None
+        return start
+
+
 class House:
     """One scan's viewpoints with the generator's per-viewpoint facts cached."""
 

@@ -42,11 +42,11 @@ PRESETS = {
     "small": dict(dim=64, layers=2, text_layers=2, heads=4, dropout=0.0, batch=16, pretrain_batch=16,
                   lr=3e-4, pretrain_lr=1e-3, warmup=20, schedule="cosine", fusion="masked", feature_norm="cell",
                   focal_weight=0.1, sigma=1.0, tasks=["sap", "og"], step_embedding=False, local_scores="heatmap",
-                  node_features="duet", graph_attention=False, pillar_pool="mean"),
+                  node_features="duet", graph_attention=False, pillar_pool="mean", clause_embedding=False),
     "paper": dict(dim=768, layers=4, text_layers=4, heads=12, dropout=0.1, batch=8, pretrain_batch=64,
                   lr=1e-5, pretrain_lr=1e-4, warmup=0, schedule="constant", fusion="paper", feature_norm="none",
                   focal_weight=1.0, sigma=3.0, tasks=["mlm", "sap", "og"], step_embedding=False, local_scores="heatmap",
-                  node_features="offset", graph_attention=False, pillar_pool="mean"),
+                  node_features="offset", graph_attention=False, pillar_pool="mean", clause_embedding=False),
 }
 
 
@@ -70,7 +70,22 @@ def agent_config(env: VLNEnv, args, perception=None, max_tokens: int | None = No
                        zero_visual=args.zero_visual, fusion=args.fusion, bert=args.bert,
                        step_embedding=args.step_embedding, local_scores=args.local_scores,
                        node_features=args.node_features, graph_attention=args.graph_attention,
-                       pillar_pool=args.pillar_pool)
+                       pillar_pool=args.pillar_pool, clause_separators=clause_separators(env, args))
+
+
+CLAUSE_WORDS = (",", ".", "and", "then")       # where the generator's clauses end; R2R's are split the same way
+
+
+def clause_separators(env: VLNEnv, args) -> tuple[int, ...]:
+    """--clause-embedding: the vocabulary ids of CLAUSE_WORDS (those it has); () without the flag."""
+    if not getattr(args, "clause_embedding", False):
+        return ()
+    if args.bert:
+        raise InputError("--clause-embedding needs the agent's own text encoder, not --bert")
+    ids = tuple(env.vocab.index[w] for w in CLAUSE_WORDS if w in env.vocab.index)
+    if not ids:
+        raise InputError(f"--clause-embedding: the vocabulary has none of the clause ends {CLAUSE_WORDS}")
+    return ids
 
 
 ORACLES = ("oracle", "oracle+rooms")
@@ -115,6 +130,9 @@ def add_agent_flags(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--graph-attention", action=argparse.BooleanOptionalAction,
                     help="DUET's graph-aware attention in the global MLT: a learnt linear map of the walk between two "
                          "memory nodes biases their attention (not in the paper)")
+    ap.add_argument("--clause-embedding", action=argparse.BooleanOptionalAction,
+                    help="every word gets an embedding of its clause's index (clauses end at , . and then; "
+                         "sub-instructions as in Hong et al. 2020; not in the paper)")
     ap.add_argument("--pillar-pool", choices=PILLAR_POOLS,
                     help="Eq. (7): mean (the paper) or max over a node's pillar of F~3d")
     ap.add_argument("--no-volume-state", action="store_true")

@@ -1,5 +1,6 @@
-"""The expert the rollouts learn from, and instructions longer than R2R's (R4R): the reference-path teacher,
-and a text encoder sized to the longest training instruction."""
+"""The expert the rollouts learn from, and how the agent reads its instructions: the reference-path teacher,
+a text encoder sized to the longest training instruction (R4R), the clause embedding, and the first-step
+diagnostic of benchmarks/diag_nav.py."""
 import sys
 
 import numpy as np
@@ -95,3 +96,56 @@ def test_the_text_encoder_is_sized_to_the_longest_instruction(benchmark_dir, fea
     assert torch.isfinite(action_total(st))
     with pytest.raises(ValueError, match=f"{env.max_tokens} tokens.*128 positions"):
         rollout(_agent(env), VectorVLNEnv(env, 1), [0], "teacher")
+
+
+def test_the_first_step_diagnostic_puts_every_reference_edge_in_its_named_sector(env, capsys):
+    """benchmarks/diag_nav.py --first-step: the sector the first words name (the generator's `_turn`, from
+    the episode's heading) holds the reference's first edge in every episode (it stops otherwise), and
+    where that edge is alone in its sector, agreeing with the teacher and picking inside it are the same."""
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import diag_nav
+
+    agent = _agent(env)
+    out = diag_nav.first_step(agent, VectorVLNEnv(env, 4), list(range(len(env.episodes))))
+    assert sum(g["decisions"] for g in out.values()) == len(env.episodes)
+    assert set(out) <= {"alone in its sector", "2 edges in the sector", "3+ edges in the sector"}
+    if "alone in its sector" in out:
+        assert out["alone in its sector"]["agreement"] == out["alone in its sector"]["in_sector"]
+    assert "| all |" in capsys.readouterr().out
+
+
+def test_the_clause_embedding_counts_the_clauses_and_travels_with_the_config(env):
+    """--clause-embedding: a word's clause is the number of clause ends before it (a separator closes its
+    own clause); the ids are the vocabulary's , . and then; the agent trains with them, an agent config
+    read back from JSON keeps them, and a BERT text encoder with them is refused."""
+    import argparse
+    import dataclasses
+    import json
+
+    from ver_model.agent import AgentConfig
+    from ver_model.text import MAX_CLAUSES, clause_index
+
+    ids = torch.tensor([[5, 2, 6, 7, 2, 8, 3, 9, 0], [2] * 9])
+    assert clause_index(ids, torch.tensor([2, 3])).tolist() == [[0, 0, 1, 1, 1, 2, 2, 3, 3],
+                                                                [min(i, MAX_CLAUSES - 1) for i in range(9)]]
+    sys.path.insert(0, "scripts")
+    from train_nav import CLAUSE_WORDS, PRESETS, agent_config
+
+    args = argparse.Namespace(**{**PRESETS["small"], "clause_embedding": True}, neighbourhood=9, no_volume_state=False,
+                              no_episodic_memory=False, zero_visual=False, bert=None)
+    cfg = agent_config(env, args)
+    assert cfg.clause_separators == tuple(env.vocab.index[w] for w in CLAUSE_WORDS if w in env.vocab.index)
+    assert len(cfg.clause_separators) >= 2
+    agent = VERAgent(cfg)
+    obs = agent.inputs(VectorVLNEnv(env, 2).reset([0, 1]))
+    text = agent.start(obs)["text"]
+    agent.text.clause.weight.data.zero_()            # without the clause term the words read differently
+    assert not torch.allclose(text, agent.start(obs)["text"])
+    st, _, _ = rollout(agent, VectorVLNEnv(env, 2), [0, 1], "teacher")
+    assert torch.isfinite(action_total(st))
+    back = AgentConfig(**json.loads(json.dumps(dataclasses.asdict(cfg))))
+    assert back.clause_separators == cfg.clause_separators
+    with pytest.raises(ValueError, match="BERT"):
+        AgentConfig(bert="some/folder", clause_separators=(2,))

@@ -44,6 +44,9 @@ and of a neighbour 1.5-2 m away overlap, and the teacher-forced replays of the o
 teacher's action from p2d on 41% of steps against 65% from p_g (19% at STOP). The heatmap is still
 supervised by the focal term.
 
+`clause_separators` (train_nav.py --clause-embedding; off) give every word an embedding of its clause's index
+(text.py), a handle for which clause the agent is at; it did not help (RESULTS "The first step").
+
 Ablations (table_overalldesign): `use_volume_state=False` scores the candidates from their pooled
 pillars with an MLP instead of p3d; `use_memory=False` keeps only the local probabilities (W_g = 0).
 """
@@ -87,6 +90,7 @@ class AgentConfig:
     graph_attention: bool = False      # DUET's graph-aware attention in the global MLT (memory.GlobalActionHead)
     pillar_pool: str = "mean"          # Eq. (7): "mean" over Omega_n x heights (the paper) or "max"
     bert: str | None = None            # a local BERT folder (transformers' save_pretrained) for the text encoder
+    clause_separators: tuple[int, ...] = ()   # token ids ending a clause: words get a clause-index embedding (text.py)
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -99,6 +103,10 @@ class AgentConfig:
         if self.local_scores not in LOCAL_SCORES:
             raise ValueError(f"AgentConfig.local_scores must be one of {LOCAL_SCORES}, got {self.local_scores!r}")
         self.volume_shape, self.lo, self.hi = tuple(self.volume_shape), tuple(self.lo), tuple(self.hi)
+        self.clause_separators = tuple(int(i) for i in self.clause_separators)
+        if self.bert and self.clause_separators:
+            raise ValueError("AgentConfig.clause_separators are word ids of the agent's own text encoder; a BERT text "
+                             "encoder (AgentConfig.bert) has none: give one or the other")
 
 
 LOCAL_SCORES = ("heatmap", "pillar")
@@ -125,7 +133,7 @@ class VERAgent(nn.Module):
         else:
             self.mask_id = cfg.vocab_size             # [MASK] for MLM: one row past the vocabulary
             self.text = TextEncoder(cfg.vocab_size + 1, cfg.dim, cfg.text_layers, cfg.heads, max_len=cfg.max_text_len,
-                                    dropout=cfg.dropout)
+                                    dropout=cfg.dropout, clause_separators=cfg.clause_separators)
             n_words = cfg.vocab_size
         self.register_buffer("feat_mean", torch.zeros(cfg.feat_dim, *cfg.volume_shape))
         self.register_buffer("feat_std", torch.ones(cfg.feat_dim, *cfg.volume_shape))
@@ -219,7 +227,8 @@ class VERAgent(nn.Module):
         own, mask, _ = self.tokens(obs)
         ids = own if ids is None else ids
         b = ids.shape[0]
-        return {"text": self.text(ids, mask), "text_mask": mask,
+        text = self.text(ids, mask) if self.cfg.bert else self.text(ids, mask, clause_ids=own)
+        return {"text": text, "text_mask": mask,
                 "memory": BatchMemory(b, self.cfg.dim, device=self.device)}
 
     def restart_rows(self, state: dict, obs: dict, rows: torch.Tensor) -> None:

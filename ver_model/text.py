@@ -56,18 +56,39 @@ def encode(tok, texts: list[str], max_len: int = 80) -> tuple[torch.Tensor, torc
     return ids, ids != pad_id
 
 
-class TextEncoder(nn.Module):
-    """ids (B, L), mask (B, L) -> E (B, L, dim): embeddings + positions + a transformer encoder."""
+MAX_CLAUSES = 16                 # clause indices past this share the last embedding
 
-    def __init__(self, vocab_size: int, dim: int, layers: int = 2, heads: int = 4, max_len: int = 128, dropout: float = 0.1):
+
+def clause_index(ids: torch.Tensor, separators: torch.Tensor) -> torch.Tensor:
+    """The clause of every token (B, L) long: the number of separator tokens (ids in `separators`) before it,
+    so a separator closes its own clause; clipped to MAX_CLAUSES - 1."""
+    sep = torch.isin(ids, separators).long()
+    return (sep.cumsum(1) - sep).clamp(max=MAX_CLAUSES - 1)
+
+
+class TextEncoder(nn.Module):
+    """ids (B, L), mask (B, L) -> E (B, L, dim): embeddings + positions + a transformer encoder.
+
+    With `clause_separators` (token ids that end a clause: ",", ".", "and", "then"), every word also gets an
+    embedding of the index of its clause (the sub-instructions of Hong et al. 2020's sub-instruction-aware VLN,
+    split here by punctuation and conjunctions): a departure from the paper, whose text encoder is BERT's."""
+
+    def __init__(self, vocab_size: int, dim: int, layers: int = 2, heads: int = 4, max_len: int = 128,
+                 dropout: float = 0.1, clause_separators: tuple[int, ...] = ()):
         super().__init__()
         self.tok = nn.Embedding(vocab_size, dim)
         self.pos = nn.Embedding(max_len, dim)
+        if clause_separators:
+            self.clause = nn.Embedding(MAX_CLAUSES, dim)
+            nn.init.normal_(self.clause.weight, std=0.02)
+            sep = torch.tensor(sorted(clause_separators), dtype=torch.long)
+            self.register_buffer("separators", sep, persistent=False)
         layer = EncoderLayer(dim, heads, 2 * dim, dropout, batch_first=True, norm_first=True)
         self.encoder = nn.TransformerEncoder(layer, layers)
         self.norm = nn.LayerNorm(dim)
 
-    def forward(self, ids, mask):
+    def forward(self, ids, mask, clause_ids=None):
+        """clause_ids (B, L): the tokens whose clauses count (default ids; MLM passes the unmasked ones)."""
         if ids.shape[1] > self.pos.num_embeddings:
             raise ValueError(f"an instruction of {ids.shape[1]} tokens is longer than the text encoder's "
                              f"{self.pos.num_embeddings} positions (AgentConfig.max_text_len; train_nav.py gives it at "
@@ -75,6 +96,8 @@ class TextEncoder(nn.Module):
                              f"this long")
         pos = torch.arange(ids.shape[1], device=ids.device)[None]
         x = self.tok(ids) + self.pos(pos)
+        if hasattr(self, "clause"):
+            x = x + self.clause(clause_index(ids if clause_ids is None else clause_ids, self.separators))
         return self.norm(self.encoder(x, src_key_padding_mask=~mask))
 
 
@@ -104,5 +127,6 @@ class BertTextEncoder(nn.Module):
         tok = self.tokenizer(texts, padding=True, truncation=True, max_length=max_len, return_tensors="pt")
         return tok["input_ids"], tok["attention_mask"].bool()
 
-    def forward(self, ids, mask):
+    def forward(self, ids, mask, clause_ids=None):
+        """clause_ids (B, L): the tokens whose clauses count (default ids; MLM passes the unmasked ones)."""
         return self.proj(self.bert(input_ids=ids, attention_mask=mask.long()).last_hidden_state)
