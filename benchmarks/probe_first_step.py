@@ -30,11 +30,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from diag_nav import first_step  # noqa: E402
-from train_nav import ORACLES, add_agent_flags, agent_config, apply_preset, oracle_features  # noqa: E402
+from train_nav import (ORACLES, add_agent_flags, agent_config, apply_preset, oracle_features,  # noqa: E402
+                       set_feature_norm)
 
 from ver_model.agent import VERAgent  # noqa: E402
 from ver_model.train.navigation import (LossConfig, OptimConfig, Stats, _step_losses, action_total,  # noqa: E402
-                                        feature_stats, lr_at, resolve_device)
+                                        lr_at, resolve_device)
 from ver_sim.env import VLNEnv  # noqa: E402
 from ver_sim.episodes import load_split  # noqa: E402
 from ver_sim.vector_env import VectorVLNEnv  # noqa: E402
@@ -71,10 +72,7 @@ def main(argv=None) -> list[dict]:
     cfg = agent_config(train_env, args, None, max(train_env.max_tokens, held_env.max_tokens))
     torch.manual_seed(args.seed)
     agent = VERAgent(cfg).to(device)
-    if args.feature_norm in ("cell", "cell_std"):
-        vps = {s: train_env.graph(s).viewpoints for s in sorted(train_houses)}
-        agent.set_feature_stats(*feature_stats(train_env._features, vps,
-                                               scale="cell" if args.feature_norm == "cell_std" else "channel"))
+    set_feature_norm(agent, train_env, sorted(train_houses), args.feature_norm)
     venv = VectorVLNEnv(train_env, args.pretrain_batch)
     score_train = VectorVLNEnv(train_env, 16)
     score_held = VectorVLNEnv(held_env, 16)

@@ -104,6 +104,14 @@ def oracle_features(data: str | Path, scans: list[str], shape=(4, 15, 15), kind:
     return write_oracle_features(root, scans, out, shape, cache_dir=root / "cache", rooms=rooms)
 
 
+def set_feature_norm(agent: VERAgent, env: VLNEnv, scans: list[str], how: str) -> None:
+    """--feature-norm: the agent's feature standardisation from every viewpoint of `scans` in env's feature
+    cache (cell: per-(channel, cell) mean, per-channel scale; cell_std: per-(channel, cell) std; none: nothing)."""
+    if how in ("cell", "cell_std"):
+        vps = {s: env.graph(s).viewpoints for s in scans}
+        agent.set_feature_stats(*feature_stats(env._features, vps, scale="cell" if how == "cell_std" else "channel"))
+
+
 def split_scans(data, datasets, split, scans=None) -> list[str]:
     from ver_sim.episodes import load_split
 
@@ -230,10 +238,8 @@ def _run(args) -> dict:
     agent = VERAgent(cfg).to(device)
     if perception is not None:
         agent.attach_encoder(perception, args.level)
-    if args.feature_norm in ("cell", "cell_std") and mode == "features":
-        vps = {s: first.graph(s).viewpoints for s in sorted({e.scan for env in envs.values() for e in env.episodes})}
-        agent.set_feature_stats(*feature_stats(first._features, vps, scale="cell" if args.feature_norm == "cell_std"
-                                               else "channel"))
+    if mode == "features":
+        set_feature_norm(agent, first, sorted({e.scan for env in envs.values() for e in env.episodes}), args.feature_norm)
     out = Path(args.out)
     meta = {"agent": dataclasses.asdict(cfg), "args": vars(args), "vocab": list(first.vocab.words),
             "features": str(args.features)}

@@ -7,21 +7,11 @@ import numpy as np
 import pytest
 import torch
 
-from tests.test_navigation import _agent, write_random_features
+from tests.test_navigation import _agent, env, features  # noqa: F401  (the fixtures, shared)
 from ver_model.agent import VERAgent
 from ver_model.train.navigation import action_total, rollout
 from ver_sim.env import VLNEnv
 from ver_sim.vector_env import VectorVLNEnv
-
-
-@pytest.fixture(scope="module")
-def features(benchmark_dir, tmp_path_factory):
-    return write_random_features(benchmark_dir, "val_unseen", tmp_path_factory.mktemp("feats"))
-
-
-@pytest.fixture()
-def env(benchmark_dir, features):
-    return VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features)
 
 
 def _detour_episode(env):
