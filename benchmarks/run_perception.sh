@@ -8,8 +8,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 MINUTES=${MINUTES:-60}
-# the recipe of RESULTS (issue 11): RGB-D input, class-frequency weights, warm-up and a cosine over the time limit
-RECIPE=${RECIPE:-model.depth_input=true loss.class_weights=frequency train.warmup=20 train.schedule=cosine train.steps=100000}
+# the recipe of RESULTS (issue 11): RGB-D input and the depth cue, class-frequency weights, warm-up and a cosine over
+# the time limit
+RECIPE=${RECIPE:-model.depth_input=true model.depth_cue=true loss.class_weights=frequency train.warmup=20 train.schedule=cosine train.steps=100000}
 BENCH=${BENCH:-out/nav10}
 DATA=${DATA:-out/pdata10}
 RUN=${RUN:-out/runs10/perception}

@@ -42,6 +42,8 @@ class ModelConfig:
     backbone_stride: int = 8
     depth_input: bool = False                    # the rendered depth as a 4th input channel (a departure: the
                                                  # paper's encoder sees RGB; `small` uses it for CPU training)
+    depth_cue: bool = False                      # each cell's place against the depth the views see, added to its
+                                                 # query at every level (a departure: ver_model.cva.depth_cue)
     heading_stride: int = 1                      # read every k-th heading of the rendered rig (2: 6 of 12 headings,
                                                  # 18 of 36 views; live mode renders CameraRig(headings=12 // k))
     det_all_levels: bool = True                  # paper: detection and layout supervised at every level,

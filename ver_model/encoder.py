@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .cva import CrossViewAttention, project
+from .cva import CrossViewAttention, depth_cue, project
 
 
 def level_shapes(cfg) -> list[tuple[int, int, int]]:
@@ -80,6 +80,9 @@ class VEREncoder(nn.Module):
         for m, shape in enumerate(self.shapes):
             self.register_buffer(f"ref{m}", cell_centres(shape, cfg.lo, cfg.hi, cfg.anchors), persistent=False)
         self.layers = nn.ModuleList(CVALayer(cfg) for _ in range(cfg.cva_layers))
+        # model.depth_cue: the depth maps' verdict on each cell, embedded and added to its content at every level
+        self.cue = (nn.Sequential(nn.Linear(5, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.dim))
+                    if getattr(cfg, "depth_cue", False) else None)
         self.ups = nn.ModuleList()
         self.refine = nn.ModuleList()
         if cfg.upsample != "none":
@@ -96,15 +99,25 @@ class VEREncoder(nn.Module):
         b, n, c = x.shape
         return x.transpose(1, 2).reshape(b, c, *shape)
 
-    def forward(self, feats, intrinsic, extrinsic_vol, image_hw, max_level: int | None = None):
-        """max_level: stop after that level (e.g. 0 for the query grid alone, as the feature export does)."""
+    def _cue(self, m, uv, mask, extrinsic_vol, depth):
+        """The embedded depth cue of level m's cells (B, N, C), or 0 without model.depth_cue."""
+        if self.cue is None:
+            return 0
+        if depth is None:
+            raise ValueError("model.depth_cue: this model reads the depth of every view (batch['depth'])")
+        cell = (self.cfg.hi[0] - self.cfg.lo[0]) / self.shapes[m][2]
+        return self.cue(depth_cue(getattr(self, f"ref{m}"), extrinsic_vol, uv, mask, depth, cell).to(self.query.dtype))
+
+    def forward(self, feats, intrinsic, extrinsic_vol, image_hw, max_level: int | None = None, depth=None):
+        """max_level: stop after that level (e.g. 0 for the query grid alone, as the feature export does);
+        depth (B, V, H, W): the views' depth maps, read with model.depth_cue."""
         b = feats.shape[0]
         cfg = self.cfg
         m0 = len(self.shapes) - 1 if cfg.upsample == "none" else 0
         ref = getattr(self, f"ref{m0}")
         uv, mask = project(ref, intrinsic, extrinsic_vol, image_hw)
         pos = self.pos(ref)
-        x = self.query[None].expand(b, -1, -1)
+        x = self.query[None].expand(b, -1, -1) + self._cue(m0, uv, mask, extrinsic_vol, depth)
         for layer in self.layers:
             x = layer(x, pos, feats, uv, mask)
         vol = self._tokens_to_volume(x, self.shapes[m0])
@@ -121,7 +134,7 @@ class VEREncoder(nn.Module):
             if isinstance(refine, CVALayer):
                 ref = getattr(self, f"ref{m}")
                 uv, mask = project(ref, intrinsic, extrinsic_vol, image_hw)
-                t = vol.flatten(2).transpose(1, 2)
+                t = vol.flatten(2).transpose(1, 2) + self._cue(m, uv, mask, extrinsic_vol, depth)
                 vol = self._tokens_to_volume(refine(t, self.pos(ref), feats, uv, mask), self.shapes[m])
             outs.append(vol)
         return outs

@@ -54,7 +54,7 @@ class VERPerception(nn.Module):
 
     def encode(self, rgb, intrinsic, extrinsic, position, max_level: int | None = None, depth=None):
         """rgb (B, V, H, W, 3) uint8, intrinsic (B, V, 3, 3), extrinsic (B, V, 3, 4) world -> camera,
-        position (B, 3), depth (B, V, H, W) metres (with model.depth_input) -> [F3d(0..M)] each
+        position (B, 3), depth (B, V, H, W) metres (with model.depth_input or depth_cue) -> [F3d(0..M)] each
         (B, C, Z, Y, X) in the volume frame of the viewpoint."""
         b, v, h, w, _ = rgb.shape
         img = rgb.reshape(b * v, h, w, 3).permute(0, 3, 1, 2)
@@ -64,7 +64,8 @@ class VERPerception(nn.Module):
             img = torch.cat([img.float(), depth.reshape(b * v, 1, h, w).float()], 1)
         feats = self.backbone(img)
         feats = feats.view(b, v, *feats.shape[1:])
-        return self.encoder(feats, intrinsic, volume_frame_extrinsics(extrinsic, position), (h, w), max_level)
+        return self.encoder(feats, intrinsic, volume_frame_extrinsics(extrinsic, position), (h, w), max_level,
+                            depth=depth)
 
     def forward(self, batch: dict) -> dict:
         vols = self.encode(batch["rgb"], batch["intrinsic_cv"], batch["extrinsic_cv"], batch["position"],
