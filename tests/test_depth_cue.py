@@ -55,3 +55,17 @@ def test_a_model_with_the_depth_cue_reads_depth_and_learns_through_it():
     # with the RGB and depth zeroed every cell is unseen: every level changes
     assert all((a - b).abs().amax() > 1e-3 for a, b in zip(vols, blind))
     assert VERPerception(load_config("tiny")).encoder.cue is None        # off by default (the paper reads RGB)
+
+
+def test_checkpoints_from_before_the_cue_resume_without_it(tmp_path):
+    from ver_model.perception import load_perception
+    from ver_model.train import checkpoint
+
+    cfg = load_config("tiny")
+    d = cfg.to_dict()
+    del d["model"]["depth_cue"]
+    checkpoint.save(tmp_path / "old.pt", kind="perception", config=d, model=VERPerception(cfg).state_dict(), step=1)
+    checkpoint.load(tmp_path / "old.pt", "perception", cfg.to_dict()["model"])          # resumes: no error
+    assert load_perception(tmp_path / "old.pt").encoder.cue is None
+    with pytest.raises(checkpoint.CheckpointError, match="depth_cue: checkpoint False vs config True"):
+        checkpoint.load(tmp_path / "old.pt", "perception", load_config("tiny", ["model.depth_cue=true"]).to_dict()["model"])

@@ -214,7 +214,7 @@ def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
 
 
 # model keys added after checkpoints were written, with the value those checkpoints were made with
-LEGACY_MODEL = {"box_head": "dense"}
+LEGACY_MODEL = {"box_head": "dense", "depth_cue": False}
 
 
 def config_from_dict(d: dict) -> Config:

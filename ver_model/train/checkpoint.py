@@ -41,6 +41,9 @@ def load(path: str | Path, kind: str | None = None, model_config: dict | None = 
                                       f"written by this project's training; train again")
     if model_config is not None:
         have = ck["config"]["model"]
+        if kind == "perception":     # a key the checkpoint predates: the value it was made with
+            from ..config import LEGACY_MODEL
+            have = {**LEGACY_MODEL, **have}
         diff = {k: (have.get(k), v) for k, v in model_config.items() if _norm(have.get(k)) != _norm(v)}
         if diff:
             items = ", ".join(f"{k}: checkpoint {a!r} vs config {b!r}" for k, (a, b) in list(diff.items())[:5])
