@@ -20,8 +20,8 @@ def test_depth_cue_of_points_before_on_and_behind_a_wall():
     depth = torch.zeros(1, 4, *hw)
     depth[0, 0] = 3.0
     pts = torch.tensor([[[0.0, 1.0, 0.0]], [[0.0, 3.1, 0.0]], [[0.0, 5.0, 0.0]], [[0.0, -2.0, 0.0]]])
-    uv, mask = project(pts, K, ev, hw)
-    cue = depth_cue(pts, ev, uv, mask, depth, cell=0.5)[0]
+    uv, mask, z = project(pts, K, ev, hw, with_depth=True)
+    cue = depth_cue(z, uv, mask, depth, cell=0.5)[0]
     clamp, surface, free, behind, seen = cue.T
     assert seen.tolist() == [1, 1, 1, 0]
     assert free.tolist() == [1, 0, 0, 0] and behind.tolist() == [0, 0, 1, 0]
@@ -30,8 +30,8 @@ def test_depth_cue_of_points_before_on_and_behind_a_wall():
     assert clamp.tolist() == pytest.approx([1.0, -0.2 / 3, -1.0, 0.0], abs=1e-4)
     # a point seen by no view at all (below the rig's 60-degree field of view) is unseen too
     low = torch.tensor([[[0.0, 0.2, -3.0]]])
-    uv, mask = project(low, K, ev, hw)
-    assert not mask.any() and depth_cue(low, ev, uv, mask, depth, 0.5).abs().sum() == 0
+    uv, mask, z = project(low, K, ev, hw, with_depth=True)
+    assert not mask.any() and depth_cue(z, uv, mask, depth, 0.5).abs().sum() == 0
 
 
 def test_a_model_with_the_depth_cue_reads_depth_and_learns_through_it():

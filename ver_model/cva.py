@@ -29,12 +29,12 @@ def volume_frame_extrinsics(extrinsic: torch.Tensor, position: torch.Tensor) -> 
 
 
 def project(points: torch.Tensor, intrinsic: torch.Tensor, extrinsic_vol: torch.Tensor, image_hw: tuple[int, int],
-            eps: float = 1e-5) -> tuple[torch.Tensor, torch.Tensor]:
+            eps: float = 1e-5, with_depth: bool = False):
     """Project volume-frame points [N, A, 3] into every view.
 
     Returns uv [B, V, N, A, 2] normalised to [0, 1] (u = (col + 0.5) / W at pixel centres, as
     `grid_sample` with align_corners=False reads it) and mask [B, V, N, A]: in front of the camera and
-    inside the image.
+    inside the image; with_depth: also each point's camera z [B, V, N, A] (metres).
     """
     h, w = image_hw
     cam = torch.einsum("bvij,naj->bvnai", extrinsic_vol[..., :3], points) + extrinsic_vol[..., None, None, :, 3]
@@ -43,36 +43,35 @@ def project(points: torch.Tensor, intrinsic: torch.Tensor, extrinsic_vol: torch.
     uv = pix[..., :2] / z.clamp(min=eps)[..., None]
     uv = uv / torch.tensor([w, h], dtype=uv.dtype, device=uv.device)
     mask = (z > eps) & (uv[..., 0] > 0) & (uv[..., 0] < 1) & (uv[..., 1] > 0) & (uv[..., 1] < 1)
-    return torch.nan_to_num(uv), mask
+    return (torch.nan_to_num(uv), mask, z) if with_depth else (torch.nan_to_num(uv), mask)
 
 
-def depth_cue(points: torch.Tensor, extrinsic_vol: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor,
-              depth: torch.Tensor, cell: float) -> torch.Tensor:
+def depth_cue(z: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor, depth: torch.Tensor, cell: float) -> torch.Tensor:
     """Where each cell lies against the surface the views see: (B, N, 5), a departure from the paper (its encoder
     reads RGB alone; `model.depth_cue`).
 
-    points [N, A, 3] (volume frame), extrinsic_vol [B, V, 3, 4], uv / mask [B, V, N, A] from `project`, depth
-    [B, V, H, W] metres along the camera z (0: no hit). Per view that sees a reference point, s = (d - z) / cell is
-    the rendered depth d at its pixel (nearest) less the point's own depth z, in cells of this level: s > 0 in front
-    of the surface (seen as free), s < 0 behind it (occluded). Averaged over the views and anchors that see the cell:
-    clamp(s, -3, 3) / 3, exp(-s^2 / 2) (on the surface), [s > 1] (free), [s < -1] (behind); last, whether any view
-    sees it. These are what a fusion of the depth maps knows (ver_sim.fusion.visibility) and what the CVA could only
-    infer by comparing the position embedding with a depth feature: a cell of the finest level is 3 cm of depth
-    against 0.2 m of cell (benchmarks/RESULTS.md, "Why objects are not learned").
+    z / uv / mask [B, V, N, A] from `project(..., with_depth=True)` (camera z of the reference points, metres),
+    depth [B, V, H, W] metres along the camera z (0: no hit). Per view that sees a reference point, s = (d - z) /
+    cell is the rendered depth d at its pixel (nearest) less the point's own depth z, in cells of this level: s > 0
+    in front of the surface (seen as free), s < 0 behind it (occluded). Averaged over the views and anchors that see
+    the cell: clamp(s, -3, 3) / 3, exp(-s^2 / 2) (on the surface), [s > 1] (free), [s < -1] (behind); last, whether
+    any view sees it. These are what a fusion of the depth maps knows (ver_sim.fusion.visibility) and what the CVA
+    could only infer by comparing the position embedding with a depth feature: a cell of the finest level is 3 cm of
+    depth against 0.2 m of cell (benchmarks/RESULTS.md, "Why objects are not learned").
     """
     b, v, n, a = mask.shape
     h, w = depth.shape[-2:]
     with torch.no_grad():
-        z = (torch.einsum("bvj,naj->bvna", extrinsic_vol[:, :, 2, :3], points) + extrinsic_vol[:, :, 2, None, None, 3])
         grid = (2 * uv - 1).reshape(b * v, n * a, 1, 2).to(depth.dtype)
         d = F.grid_sample(depth.reshape(b * v, 1, h, w), grid, mode="nearest", align_corners=False).view(b, v, n, a)
         seen = mask & (d > 0)
         s = torch.where(seen, (d - z) / cell, torch.nan)                            # nan: not seen by that view
         count = seen.sum((1, 3))                                                     # (B, N)
         parts = [s.clamp(-3, 3) / 3, torch.exp(-0.5 * s.square()), s > 1, s < -1]   # nan compares False
-        cue = torch.stack([p.to(depth.dtype).nan_to_num_(0.0).sum((1, 3)) for p in parts] + [count > 0], -1)
+        sums = [p.to(depth.dtype).nan_to_num_(0.0).sum((1, 3)) for p in parts]
+        cue = torch.stack(sums + [(count > 0).to(depth.dtype)], -1)
         cue[..., :4] /= count.clamp(min=1)[..., None]
-        return cue.to(depth.dtype)
+        return cue
 
 
 def init_projections(attention_weights: nn.Linear, value: nn.Linear, output: nn.Linear) -> None:

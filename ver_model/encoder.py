@@ -82,7 +82,7 @@ class VEREncoder(nn.Module):
         self.layers = nn.ModuleList(CVALayer(cfg) for _ in range(cfg.cva_layers))
         # model.depth_cue: the depth maps' verdict on each cell, embedded and added to its content at every level
         self.cue = (nn.Sequential(nn.Linear(5, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.dim))
-                    if getattr(cfg, "depth_cue", False) else None)
+                    if cfg.depth_cue else None)
         self.ups = nn.ModuleList()
         self.refine = nn.ModuleList()
         if cfg.upsample != "none":
@@ -99,14 +99,17 @@ class VEREncoder(nn.Module):
         b, n, c = x.shape
         return x.transpose(1, 2).reshape(b, c, *shape)
 
-    def _cue(self, m, uv, mask, extrinsic_vol, depth):
-        """The embedded depth cue of level m's cells (B, N, C), or 0 without model.depth_cue."""
+    def _project(self, m, intrinsic, extrinsic_vol, image_hw, depth):
+        """Level m's reference points in every view: uv, mask, and the embedded depth cue of its cells (B, N, C),
+        or 0 without model.depth_cue."""
+        ref = getattr(self, f"ref{m}")
         if self.cue is None:
-            return 0
+            return (*project(ref, intrinsic, extrinsic_vol, image_hw), 0)
         if depth is None:
             raise ValueError("model.depth_cue: this model reads the depth of every view (batch['depth'])")
+        uv, mask, z = project(ref, intrinsic, extrinsic_vol, image_hw, with_depth=True)
         cell = (self.cfg.hi[0] - self.cfg.lo[0]) / self.shapes[m][2]
-        return self.cue(depth_cue(getattr(self, f"ref{m}"), extrinsic_vol, uv, mask, depth, cell).to(self.query.dtype))
+        return uv, mask, self.cue(depth_cue(z, uv, mask, depth, cell).to(self.query.dtype))
 
     def forward(self, feats, intrinsic, extrinsic_vol, image_hw, max_level: int | None = None, depth=None):
         """max_level: stop after that level (e.g. 0 for the query grid alone, as the feature export does);
@@ -115,9 +118,9 @@ class VEREncoder(nn.Module):
         cfg = self.cfg
         m0 = len(self.shapes) - 1 if cfg.upsample == "none" else 0
         ref = getattr(self, f"ref{m0}")
-        uv, mask = project(ref, intrinsic, extrinsic_vol, image_hw)
+        uv, mask, cue = self._project(m0, intrinsic, extrinsic_vol, image_hw, depth)
         pos = self.pos(ref)
-        x = self.query[None].expand(b, -1, -1) + self._cue(m0, uv, mask, extrinsic_vol, depth)
+        x = self.query[None].expand(b, -1, -1) + cue
         for layer in self.layers:
             x = layer(x, pos, feats, uv, mask)
         vol = self._tokens_to_volume(x, self.shapes[m0])
@@ -133,8 +136,8 @@ class VEREncoder(nn.Module):
             vol = up(vol)                                                            # Eq. (2)
             if isinstance(refine, CVALayer):
                 ref = getattr(self, f"ref{m}")
-                uv, mask = project(ref, intrinsic, extrinsic_vol, image_hw)
-                t = vol.flatten(2).transpose(1, 2) + self._cue(m, uv, mask, extrinsic_vol, depth)
+                uv, mask, cue = self._project(m, intrinsic, extrinsic_vol, image_hw, depth)
+                t = vol.flatten(2).transpose(1, 2) + cue
                 vol = self._tokens_to_volume(refine(t, self.pos(ref), feats, uv, mask), self.shapes[m])
             outs.append(vol)
         return outs
