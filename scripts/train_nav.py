@@ -32,6 +32,7 @@ import torch
 from ver_model.agent import LOCAL_SCORES, NODE_FEATURES, AgentConfig, VERAgent
 from ver_model.memory import FUSIONS, PILLAR_POOLS
 from ver_model.train import checkpoint
+from ver_model.train.device import close_distributed
 from ver_model.train.navigation import LossConfig, OptimConfig, feature_stats, resolve_device, train_nav
 from ver_sim.dataset import DatasetError
 from ver_sim.env import VLNEnv
@@ -202,6 +203,8 @@ def main(argv=None) -> dict:
     except (SceneFormatError, DatasetError, checkpoint.CheckpointError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2)
+    finally:
+        close_distributed()
 
 
 def _run(args) -> dict:

@@ -14,6 +14,7 @@ import sys
 
 from ver_model.config import load_config
 from ver_model.train.checkpoint import CheckpointError
+from ver_model.train.device import close_distributed
 from ver_model.train.perception import train
 from ver_sim.dataset import DatasetError
 
@@ -33,6 +34,8 @@ def main(argv=None) -> dict:
     except (DatasetError, CheckpointError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2)
+    finally:
+        close_distributed()
 
 
 if __name__ == "__main__":

@@ -4,7 +4,25 @@ import os
 import subprocess
 import sys
 
+import torch
+
 from tests.test_train_perception import tiny_dataset  # noqa: F401  (the fixture)
+from ver_model.train.device import close_distributed
+
+
+def _why(r) -> str:
+    """A failed torchrun's cause: each rank's error lines (a C++ abort's `what()` comes long before the
+    launcher's summary, which is all the last 2,000 characters hold), then the summary's end."""
+    cause = [l for l in r.stderr.splitlines() if any(k in l for k in ("terminate", "what()", "Error", "error:"))]
+    return "\n".join(cause[:40]) + "\n...\n" + r.stderr[-1500:]
+
+
+def test_close_distributed_destroys_the_group_and_is_a_no_op_without_one(tmp_path):
+    torch.distributed.init_process_group("gloo", init_method=f"file://{tmp_path / 'store'}", rank=0, world_size=1)
+    assert torch.distributed.is_initialized()
+    close_distributed()
+    assert not torch.distributed.is_initialized()
+    close_distributed()                                   # nothing to close: no error
 
 
 def test_two_ranks_stay_in_sync_during_perception_training(tiny_dataset, tmp_path):  # noqa: F811
@@ -13,7 +31,7 @@ def test_two_ranks_stay_in_sync_during_perception_training(tiny_dataset, tmp_pat
                         "scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(tmp_path / "ddp"),
                         "train.steps=3", "train.log_every=1", "train.check_sync=true"],
                        capture_output=True, text=True, timeout=600, env=env)
-    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.returncode == 0, _why(r)
     log = [json.loads(l) for l in (tmp_path / "ddp" / "log.jsonl").read_text().splitlines()]
     assert [x["step"] for x in log] == [1, 2, 3]
     assert all(x["ranks_in_sync"] for x in log)
@@ -30,7 +48,7 @@ def test_two_ranks_stay_in_sync_during_navigation_training(benchmark_dir, tmp_pa
                         "--dataset", "r2r", "reverie", "--out", str(tmp_path / "nav"), "--pretrain-steps", "3", "--steps", "2",
                         "--batch", "2", "--pretrain-batch", "2", "--dim", "16", "--device", "cpu", "--check-sync"],
                        capture_output=True, text=True, timeout=600, env=env)
-    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.returncode == 0, _why(r)
     for stage, folder, n in (("pretrain", tmp_path / "nav" / "pretrain", 3), ("dagger", tmp_path / "nav", 2)):
         log = [json.loads(l) for l in (folder / "log.jsonl").read_text().splitlines()]
         assert [x["step"] for x in log] == list(range(1, n + 1)) and all(x["stage"] == stage for x in log)

@@ -40,3 +40,11 @@ def init_distributed(backend: str | None = None) -> tuple[int, int]:
         torch.distributed.init_process_group(backend or ("nccl" if torch.cuda.is_available() else "gloo"))
     rank = torch.distributed.get_rank() if world > 1 else 0
     return rank, world
+
+
+def close_distributed() -> None:
+    """Destroy the process group, if any, while the interpreter is alive. A gloo rank that exits without it can
+    die of SIGABRT at interpreter shutdown (its worker threads still hold tensors: pytorch/pytorch#179291);
+    a script's last act under torchrun, on success and on error alike."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        torch.distributed.destroy_process_group()
