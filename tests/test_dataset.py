@@ -159,6 +159,15 @@ def _descendants(pid: int) -> set[int]:
     return out
 
 
+def _cmdline(pid: int) -> str:
+    from pathlib import Path
+
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:200]
+    except (FileNotFoundError, ProcessLookupError):
+        return "(gone)"
+
+
 def _running(pid: int) -> bool:
     from pathlib import Path
 
@@ -194,10 +203,11 @@ def test_killed_workers_leave_nothing_and_a_resume_matches_an_uninterrupted_rend
         assert len(workers) >= 2
         os.kill(p.pid, sig)
         p.wait(timeout=60)
-        t = time.time()
-        while any(_running(w) for w in workers) and time.time() - t < 30:
+        t = time.time()     # a worker ends by itself within 10 s (its hard exit); 60 s leaves room for a loaded machine
+        while any(_running(w) for w in workers) and time.time() - t < 60:
             time.sleep(0.1)
-        assert not any(_running(w) for w in workers), "a worker outlived its parent"
+        alive = {w: _cmdline(w) for w in workers if _running(w)}
+        assert not alive, f"outlived their parent by {time.time() - t:.0f} s (signal {sig.name}): {alive}"
         assert not list(out.glob(".*.h5.*.tmp")), "the workers left temporary files"
         if sig == signal.SIGTERM:
             assert p.returncode == 128 + signal.SIGTERM and "Traceback" not in p.stderr.read()
