@@ -199,12 +199,12 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     apply_preset(args)
     try:
-        return _run(args)
+        res = _run(args)
     except (SceneFormatError, DatasetError, checkpoint.CheckpointError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2)
-    finally:
-        close_distributed()
+    close_distributed()
+    return res
 
 
 def _run(args) -> dict:

@@ -30,12 +30,12 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     try:
         cfg = load_config(args.config, args.overrides)
-        return train(cfg, args.data, args.out, resume=not args.fresh, device=args.device)
+        res = train(cfg, args.data, args.out, resume=not args.fresh, device=args.device)
     except (DatasetError, CheckpointError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2)
-    finally:
-        close_distributed()
+    close_distributed()
+    return res
 
 
 if __name__ == "__main__":

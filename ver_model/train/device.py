@@ -45,6 +45,7 @@ def init_distributed(backend: str | None = None) -> tuple[int, int]:
 def close_distributed() -> None:
     """Destroy the process group, if any, while the interpreter is alive. A gloo rank that exits without it can
     die of SIGABRT at interpreter shutdown (its worker threads still hold tensors: pytorch/pytorch#179291);
-    a script's last act under torchrun, on success and on error alike."""
+    a training script's last act once it has succeeded. After an error the rank just exits and torchrun ends the
+    others: a destroy there could wait on a peer blocked in a collective (nccl)."""
     if torch.distributed.is_available() and torch.distributed.is_initialized():
         torch.distributed.destroy_process_group()
