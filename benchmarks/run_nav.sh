@@ -5,11 +5,12 @@
 #      (val_unseen: 17 per house = 306 instructions);
 #   2. the oracle VER (ground-truth occupancy, one-hot) of every viewpoint;
 #   3. the learned VER: FEATURES (default out/features10, exported by benchmarks/run_perception.sh);
-#   4. agents, each trained for at most MINUTES on r2r + reverie train (SAP and OG, the small preset):
+#   4. agents, each trained for at most MINUTES on DATASETS (default r2r + reverie) train with TASKS (default SAP
+#      and OG; DATASETS=r2r TASKS=sap: an R2R agent, the paper's protocol), the small preset:
 #      oracle VER; learned VER; learned VER without volume state; learned VER without episodic memory
 #      (WHAT picks among oracle full no_state no_memory oracle_no_state oracle_no_memory); and on R4R train
 #      (SAP, R4R_STEPS mini-batches: an R4R update costs about 3x an R2R one) oracle_r4r, full_r4r;
-#   5. closed-loop evaluation on val_unseen: R2R, REVERIE, R4R, with random, shortest-path and the
+#   5. closed-loop evaluation on val_unseen: EVAL (default R2R, REVERIE, R4R), with random, shortest-path and the
 #      features-zeroed rows (the oracle's on R2R).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -23,8 +24,8 @@ RUNS=${RUNS:-out/runs10}
     --test-houses 2 --paths-per-house 34
 mkdir -p $RUNS
 train() {  # name, features, extra flags
-  [ -f $RUNS/$1/checkpoint.pt ] || $PY scripts/train_nav.py --data $BENCH --dataset r2r reverie --features $2 \
-      --out $RUNS/$1 --pretrain-steps $STEPS --time-limit $MINUTES --steps 0 "${@:3}" > $RUNS/$1.log 2>&1
+  [ -f $RUNS/$1/checkpoint.pt ] || $PY scripts/train_nav.py --data $BENCH --dataset ${DATASETS:-r2r reverie} \
+      --tasks ${TASKS:-sap og} --features $2 --out $RUNS/$1 --pretrain-steps $STEPS --time-limit $MINUTES --steps 0 "${@:3}" > $RUNS/$1.log 2>&1
 }
 train_r4r() {  # name, features: an R4R agent (the paper pretrains R4R's own agent on R4R)
   [ -f $RUNS/$1/checkpoint.pt ] || $PY scripts/train_nav.py --data $BENCH --dataset r4r --features $2 \
@@ -46,7 +47,7 @@ for what in ${WHAT:-oracle full no_state no_memory}; do
     full_r4r) train_r4r nav_full_r4r $FEATURES/train ;;
   esac
 done
-for d in r2r reverie r4r; do
+for d in ${EVAL:-r2r reverie r4r}; do
   [ -f $RUNS/baselines_$d/random_metrics.json ] || $PY scripts/evaluate.py --data $BENCH --dataset $d \
       --split val_unseen --agent random shortest --out $RUNS/baselines_$d
   [ -f $RUNS/nav_oracle/checkpoint.pt ] && ev nav_oracle oracle $d ver_oracle
