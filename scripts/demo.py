@@ -7,9 +7,9 @@
    paths, occupancy slices;
 3. the train and val_unseen datasets rendered to HDF5 (36 views at 96x96, every label);
 4. the tiny perception model trained for a few minutes, evaluated on val_unseen, its VER exported;
-5. the navigation agent trained for a few minutes (SAP and OG on R2R and REVERIE, batches of 16, the
-   recipe of benchmarks/RESULTS.md), once on the learned VER and once on the oracle VER (ground-truth
-   occupancy: the upper bound of perfect perception);
+5. the navigation agent trained for a few minutes (SAP on R2R, batches of 16, the recipe of
+   benchmarks/RESULTS.md: an R2R agent trains on R2R, as the paper's does; the table is R2R's), once on the
+   learned VER and once on the oracle VER (ground-truth occupancy: the upper bound of perfect perception);
 6. closed-loop evaluation on val_unseen: both VER agents, the learned one with its features zeroed,
    next to the random and shortest-path agents;
 7. a top-down PNG of a few episodes (reference green, agent red, graph) and a standalone HTML scene
@@ -139,13 +139,13 @@ def main(argv=None) -> None:
             eval_perception.main(["--ckpt", str(ck), "--data", str(out / "dataset" / split),
                                   "--out", str(out / "features" / split), "--export-features"])
 
-    stage(5, "training the navigation agent on the learned VER and on the oracle VER (SAP, OG)")
+    stage(5, "training the navigation agent on the learned VER and on the oracle VER (SAP on R2R)")
     runs = {"ver": (out / "runs" / "navigation", str(out / "features" / "train")),
             "ver_oracle": (out / "runs" / "navigation_oracle", "oracle")}
     for name, (ndir, feats) in runs.items():
         if not (ndir / "checkpoint.pt").exists() or args.dagger_steps:
-            train_nav.main(["--data", str(bench), "--features", feats, "--out", str(ndir), "--dataset", "r2r", "reverie",
-                            "--tasks", "sap", "og", "--pretrain-steps", str(args.pretrain_steps),
+            train_nav.main(["--data", str(bench), "--features", feats, "--out", str(ndir), "--dataset", "r2r",
+                            "--tasks", "sap", "--pretrain-steps", str(args.pretrain_steps),
                             "--time-limit", str(args.nav_minutes), "--steps", str(args.dagger_steps),
                             "--device", args.device])
 
