@@ -20,7 +20,14 @@ SPECIAL = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]"]
 
 def train_tokenizer(texts, vocab_size: int = 2000, out: str | Path | None = None):
     """A WordPiece tokenizer trained on `texts` (seconds for the R2R training instructions)."""
-    from tokenizers import Tokenizer, models, normalizers, pre_tokenizers, trainers
+    try:
+        from tokenizers import Tokenizer, models, normalizers, pre_tokenizers, trainers
+    except ImportError:
+        import tokenizers
+
+        raise ImportError(f"train_tokenizer needs the training API of HF tokenizers 0.x (tokenizers.trainers); the "
+                          f"installed {tokenizers.__version__} has none: pip install 'tokenizers>=0.15,<1' "
+                          f"(pyproject.toml pins it), or load a trained tokenizer file with load_tokenizer") from None
 
     tok = Tokenizer(models.WordPiece(unk_token="[UNK]"))
     tok.normalizer = normalizers.BertNormalizer(lowercase=True)
