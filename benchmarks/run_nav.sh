@@ -25,7 +25,8 @@ RUNS=${RUNS:-out/runs10}
 mkdir -p $RUNS
 train() {  # name, features, extra flags
   [ -f $RUNS/$1/checkpoint.pt ] || $PY scripts/train_nav.py --data $BENCH --dataset ${DATASETS:-r2r reverie} \
-      --tasks ${TASKS:-sap og} --features $2 --out $RUNS/$1 --pretrain-steps $STEPS --time-limit $MINUTES --steps 0 "${@:3}" > $RUNS/$1.log 2>&1
+      --tasks ${TASKS:-sap og} --features $2 --out $RUNS/$1 --pretrain-steps $STEPS --time-limit $MINUTES --steps 0 \
+      "${@:3}" > $RUNS/$1.log 2>&1
 }
 train_r4r() {  # name, features: an R4R agent (the paper pretrains R4R's own agent on R4R)
   [ -f $RUNS/$1/checkpoint.pt ] || $PY scripts/train_nav.py --data $BENCH --dataset r4r --features $2 \
