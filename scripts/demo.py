@@ -1,6 +1,6 @@
 """The main job on the embedded default (procedural houses), end to end.
 
-    python scripts/demo.py --out out/demo          (make demo; about 13 minutes on 2 CPU cores)
+    python scripts/demo.py --out out/demo          (make demo; about 14 minutes on 2 CPU cores)
 
 1. a small procedural benchmark: houses in the Matterport3D layout with R2R, REVERIE and R4R episodes;
 2. pictures: the 36-view panorama (RGB and depth) at one viewpoint, a top-down map with reference
@@ -9,7 +9,8 @@
 4. the tiny perception model trained for a few minutes, evaluated on val_unseen, its VER exported;
 5. the navigation agent trained for a few minutes (SAP on R2R, batches of 16, the recipe of
    benchmarks/RESULTS.md: an R2R agent trains on R2R, as the paper's does; the table is R2R's), once on the
-   learned VER and once on the oracle VER (ground-truth occupancy: the upper bound of perfect perception);
+   learned VER and once on the oracle VER (ground-truth occupancy: the upper bound of perfect perception),
+   the two side by side;
 6. closed-loop evaluation on val_unseen: both VER agents, the learned one with its features zeroed,
    next to the random and shortest-path agents;
 7. a top-down PNG of a few episodes (reference green, agent red, graph) and a standalone HTML scene
@@ -22,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -35,7 +37,6 @@ import eval_perception  # noqa: E402
 import evaluate  # noqa: E402
 import make_benchmark  # noqa: E402
 import render_dataset  # noqa: E402
-import train_nav  # noqa: E402
 import train_perception  # noqa: E402
 
 from ver_sim.labels import LabelMaker  # noqa: E402
@@ -66,14 +67,51 @@ def stale_perception(ck: Path) -> str | None:
     return None
 
 
+def train_side_by_side(runs: dict, bench: Path, args) -> None:
+    """Train the navigation agents of `runs` ({name: (folder, features)}) at once, one process and one torch
+    thread each, every one for `--nav-minutes`: on 2 cores two single-threaded runs make more updates than the
+    same runs one after the other on two threads (benchmarks/RESULTS.md, "`make demo` with its agents side by
+    side"). Each run's output goes to its folder's train_log.txt; a failed run stops the demo with its log's end."""
+    procs = {}
+    for name, (ndir, feats) in runs.items():
+        ndir.mkdir(parents=True, exist_ok=True)
+        cmd = [sys.executable, str(Path(__file__).resolve().parent / "train_nav.py"), "--data", str(bench),
+               "--features", feats, "--out", str(ndir), "--dataset", "r2r", "--tasks", "sap",
+               "--pretrain-steps", str(args.pretrain_steps), "--time-limit", str(args.nav_minutes),
+               "--steps", str(args.dagger_steps), "--device", args.device, "--threads", "1"]
+        log = open(ndir / "train_log.txt", "w")
+        procs[name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log, ndir)
+        print(f"  {name}: {args.nav_minutes:g} minutes, log in {ndir / 'train_log.txt'}", flush=True)
+    failed = []
+    try:
+        for name, (proc, log, ndir) in procs.items():
+            rc = proc.wait()
+            log.close()
+            tail = (ndir / "train_log.txt").read_text().splitlines()[-12:]
+            if rc != 0:
+                failed.append(f"{name} (exit {rc}):\n" + "\n".join(tail))
+            else:
+                done = [line for line in tail if "reached at step" in line][-1:]
+                print(f"  {name} done" + (f": {done[0].split('[train_nav]')[-1].strip()}" if done else ""), flush=True)
+    finally:                       # interrupted (Ctrl-C): no training left running behind the demo
+        for proc, _, _ in procs.values():
+            if proc.poll() is None:
+                proc.terminate()
+    if failed:
+        raise SystemExit("demo.py: navigation training failed: " + "\n".join(failed))
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="out/demo")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--train-houses", type=int, default=8, help="procedural training houses (24 R2R paths each)")
+    ap.add_argument("--train-houses", type=int, default=8, help="procedural training houses")
+    ap.add_argument("--paths-per-house", type=int, default=48,
+                    help="R2R paths per training house (val_unseen and test: half); more paths cost no rendering")
     ap.add_argument("--size", type=int, default=96, help="view width and height of the datasets (pixels)")
     ap.add_argument("--perception-steps", type=int, default=300)
-    ap.add_argument("--nav-minutes", type=float, default=4.0, help="training time of each navigation agent")
+    ap.add_argument("--nav-minutes", type=float, default=8.0,
+                    help="training time of the navigation agents (the two run side by side, one thread each)")
     ap.add_argument("--pretrain-steps", type=int, default=400, help="at most this many SAP/OG mini-batches")
     ap.add_argument("--dagger-steps", type=int, default=0)
     ap.add_argument("--device", default="auto")
@@ -86,7 +124,8 @@ def main(argv=None) -> None:
     if not (bench / "splits.json").exists():
         stage(1, "generating the procedural benchmark")
         make_benchmark.main(["--out", str(bench), "--seed", str(args.seed), "--train-houses", str(args.train_houses),
-                             "--val-unseen-houses", "2", "--test-houses", "1", "--paths-per-house", "24"])
+                             "--val-unseen-houses", "2", "--test-houses", "1",
+                             "--paths-per-house", str(args.paths_per_house)])
     else:
         stage(1, f"benchmark already in {bench}")
     splits = json.loads((bench / "splits.json").read_text())
@@ -139,15 +178,11 @@ def main(argv=None) -> None:
             eval_perception.main(["--ckpt", str(ck), "--data", str(out / "dataset" / split),
                                   "--out", str(out / "features" / split), "--export-features"])
 
-    stage(5, "training the navigation agent on the learned VER and on the oracle VER (SAP on R2R)")
+    stage(5, "training the navigation agent on the learned VER and on the oracle VER (SAP on R2R), side by side")
     runs = {"ver": (out / "runs" / "navigation", str(out / "features" / "train")),
             "ver_oracle": (out / "runs" / "navigation_oracle", "oracle")}
-    for name, (ndir, feats) in runs.items():
-        if not (ndir / "checkpoint.pt").exists() or args.dagger_steps:
-            train_nav.main(["--data", str(bench), "--features", feats, "--out", str(ndir), "--dataset", "r2r",
-                            "--tasks", "sap", "--pretrain-steps", str(args.pretrain_steps),
-                            "--time-limit", str(args.nav_minutes), "--steps", str(args.dagger_steps),
-                            "--device", args.device])
+    todo = {name: run for name, run in runs.items() if not (run[0] / "checkpoint.pt").exists() or args.dagger_steps}
+    train_side_by_side(todo, bench, args)
 
     stage(6, "closed-loop evaluation on val_unseen")
     ev = out / "eval"
