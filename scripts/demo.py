@@ -79,22 +79,22 @@ def train_side_by_side(runs: dict, bench: Path, args) -> None:
                "--features", feats, "--out", str(ndir), "--dataset", "r2r", "--tasks", "sap",
                "--pretrain-steps", str(args.pretrain_steps), "--time-limit", str(args.nav_minutes),
                "--steps", str(args.dagger_steps), "--device", args.device, "--threads", "1"]
-        log = open(ndir / "train_log.txt", "w")
-        procs[name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log, ndir)
-        print(f"  {name}: {args.nav_minutes:g} minutes, log in {ndir / 'train_log.txt'}", flush=True)
+        log = ndir / "train_log.txt"
+        with open(log, "w") as f:                   # the child writes through its own copy of the descriptor
+            procs[name] = (subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT), log)
+        print(f"  {name}: {args.nav_minutes:g} minutes, log in {log}", flush=True)
     failed = []
     try:
-        for name, (proc, log, ndir) in procs.items():
+        for name, (proc, log) in procs.items():
             rc = proc.wait()
-            log.close()
-            tail = (ndir / "train_log.txt").read_text().splitlines()[-12:]
+            tail = log.read_text().splitlines()[-12:]
             if rc != 0:
                 failed.append(f"{name} (exit {rc}):\n" + "\n".join(tail))
             else:
                 done = [line for line in tail if "reached at step" in line][-1:]
                 print(f"  {name} done" + (f": {done[0].split('[train_nav]')[-1].strip()}" if done else ""), flush=True)
     finally:                       # interrupted (Ctrl-C): no training left running behind the demo
-        for proc, _, _ in procs.values():
+        for proc, _ in procs.values():
             if proc.poll() is None:
                 proc.terminate()
     if failed:
