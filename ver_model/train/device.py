@@ -46,6 +46,11 @@ def close_distributed() -> None:
     """Destroy the process group, if any, while the interpreter is alive. A gloo rank that exits without it can
     die of SIGABRT at interpreter shutdown (its worker threads still hold tensors: pytorch/pytorch#179291);
     a training script's last act once it has succeeded. After an error the rank just exits and torchrun ends the
-    others: a destroy there could wait on a peer blocked in a collective (nccl)."""
+    others: a destroy there could wait on a peer blocked in a collective (nccl). Under gloo the ranks first meet
+    at a barrier, so that none tears its connections down while a peer still works (a fresh-clone CI run of
+    2026-12-18 saw rank 1 of the two-rank perception test abort with "terminate called without an active
+    exception" after its last step; once in many runs, not reproduced alone)."""
     if torch.distributed.is_available() and torch.distributed.is_initialized():
+        if torch.distributed.get_backend() == "gloo":
+            torch.distributed.barrier()
         torch.distributed.destroy_process_group()
