@@ -8,7 +8,8 @@
 #   4. agents, each trained for at most MINUTES on DATASETS (default r2r + reverie) train with TASKS (default SAP
 #      and OG; DATASETS=r2r TASKS=sap: an R2R agent, the paper's protocol), the small preset:
 #      oracle VER; learned VER; learned VER without volume state; learned VER without episodic memory
-#      (WHAT picks among oracle full no_state no_memory oracle_no_state oracle_no_memory); and on R4R train
+#      (WHAT picks among oracle full no_state no_memory oracle_no_state oracle_no_memory, and oracle_share: the
+#      oracle VER as the class shares of every cell instead of one-hot majority classes); and on R4R train
 #      (SAP, R4R_STEPS mini-batches: an R4R update costs about 3x an R2R one) oracle_r4r, full_r4r;
 #   5. closed-loop evaluation on val_unseen: EVAL (default R2R, REVERIE, R4R), with random, shortest-path and the
 #      features-zeroed rows (the oracle's on R2R).
@@ -39,6 +40,7 @@ ev() {  # name, features, dataset, the result's name, extra flags; skipped when 
 for what in ${WHAT:-oracle full no_state no_memory}; do
   case $what in
     oracle) train nav_oracle oracle ;;
+    oracle_share) train nav_oracle_share oracle_share ;;
     full) train nav_full $FEATURES/train ;;
     no_state) train nav_no_state $FEATURES/train --no-volume-state ;;
     no_memory) train nav_no_memory $FEATURES/train --no-episodic-memory ;;
@@ -53,6 +55,9 @@ for d in ${EVAL:-r2r reverie r4r}; do
       --split val_unseen --agent random shortest --out $RUNS/baselines_$d
   [ -f $RUNS/nav_oracle/checkpoint.pt ] && ev nav_oracle oracle $d ver_oracle
   [ -f $RUNS/nav_oracle/checkpoint.pt ] && [ $d = r2r ] && ev nav_oracle oracle $d ver_oracle_zero_visual --zero-visual
+  [ -f $RUNS/nav_oracle_share/checkpoint.pt ] && ev nav_oracle_share oracle_share $d ver_oracle_share
+  [ -f $RUNS/nav_oracle_share/checkpoint.pt ] && [ $d = r2r ] && ev nav_oracle_share oracle_share $d \
+      ver_oracle_share_zero_visual --zero-visual
   if [ -f $RUNS/nav_full/checkpoint.pt ]; then
     ev nav_full $FEATURES/val_unseen $d ver
     ev nav_full $FEATURES/val_unseen $d ver_zero_visual --zero-visual

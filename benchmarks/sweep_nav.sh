@@ -9,7 +9,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 BENCH=${BENCH:-out/nav10}
-FEATURES=${FEATURES:-oracle}          # or oracle+rooms
+FEATURES=${FEATURES:-oracle}          # or oracle_share, oracle+rooms
 SWEEP=${SWEEP:-out/sweep}
 name=$1; shift
 read -r T H < <($PY -c "import json,sys; s=json.load(open('$BENCH/splits.json'))['train']; print(','.join(s[:-4]), ','.join(s[-4:]))")

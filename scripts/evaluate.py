@@ -32,8 +32,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--split", default="val_unseen")
     ap.add_argument("--agent", nargs="+", default=["random", "shortest"], choices=["random", "shortest", "ver"])
     ap.add_argument("--ckpt", help="the VER agent's checkpoint (scripts/train_nav.py), for --agent ver")
-    ap.add_argument("--features", help="exported VER features, or 'oracle' (ground-truth occupancy) or 'oracle+rooms' "
-                                       "(and room types), for --agent ver")
+    ap.add_argument("--features", help="exported VER features, or 'oracle' (ground-truth occupancy), 'oracle_share' "
+                                       "(its class shares) or 'oracle+rooms' (and room types), for --agent ver")
     ap.add_argument("--perception", help="live mode for --agent ver: a perception checkpoint (rgbd observations)")
     ap.add_argument("--level", type=int, default=0, help="live mode: the encoder level the agent reads")
     ap.add_argument("--view-size", type=int, default=96, help="live mode: width and height of the 36 rendered views "

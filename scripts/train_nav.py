@@ -89,20 +89,23 @@ def clause_separators(env: VLNEnv, args) -> tuple[int, ...]:
     return ids
 
 
-ORACLES = ("oracle", "oracle+rooms")
+ORACLES = ("oracle", "oracle+rooms", "oracle_share")
 
 
 def oracle_features(data: str | Path, scans: list[str], shape=(4, 15, 15), kind: str = "oracle") -> Path:
     """The oracle feature cache of these scans (written where missing): DATA/cache/oracle_ZxYxX/ (kind
-    'oracle'), or with the room channels DATA/cache/oracle_rooms_ZxYxX/ (kind 'oracle+rooms')."""
+    'oracle': one-hot majority classes), with the room channels DATA/cache/oracle_rooms_ZxYxX/ (kind
+    'oracle+rooms'), or the class shares of every cell DATA/cache/oracle_share_ZxYxX/ (kind 'oracle_share')."""
     from ver_sim.oracle import write_oracle_features
 
     if kind not in ORACLES:
         raise ValueError(f"oracle kind must be one of {ORACLES}, got {kind!r}")
     rooms = kind == "oracle+rooms"
+    encoding = "share" if kind == "oracle_share" else "one_hot"
     root = Path(data)
-    out = root / "cache" / f"oracle{'_rooms' if rooms else ''}_{'x'.join(map(str, shape))}"
-    return write_oracle_features(root, scans, out, shape, cache_dir=root / "cache", rooms=rooms)
+    tag = {"oracle": "", "oracle+rooms": "_rooms", "oracle_share": "_share"}[kind]
+    out = root / "cache" / f"oracle{tag}_{'x'.join(map(str, shape))}"
+    return write_oracle_features(root, scans, out, shape, cache_dir=root / "cache", rooms=rooms, encoding=encoding)
 
 
 def set_feature_norm(agent: VERAgent, env: VLNEnv, scans: list[str], how: str) -> None:
@@ -169,8 +172,9 @@ def apply_preset(args) -> None:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True)
-    ap.add_argument("--features", help="exported VER features, or 'oracle' (ground-truth occupancy), or "
-                                       "'oracle+rooms' (and room types; a diagnostic), or give --perception (live mode)")
+    ap.add_argument("--features", help="exported VER features, or 'oracle' (ground-truth occupancy, one-hot), "
+                                       "'oracle_share' (the class shares of every cell), 'oracle+rooms' (and room "
+                                       "types; a diagnostic), or give --perception (live mode)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--dataset", nargs="+", default=["r2r"], choices=["r2r", "reverie", "r4r"])
     ap.add_argument("--split", default="train")

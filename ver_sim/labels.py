@@ -305,6 +305,27 @@ class LabelMaker:
     def occupancy(self, centre: np.ndarray, spec: GridSpec, grid: SceneGrid | None = None,
                   padded: np.ndarray | None = None) -> np.ndarray:
         """[Z, Y, X] uint8 for a grid centred on `centre` (world), sampled from the scan grid (or `grid`)."""
+        vals, f = self._samples(centre, spec, grid, padded)
+        return _reduce_blocks(vals, f)
+
+    def class_shares(self, centre: np.ndarray, spec: GridSpec, grid: SceneGrid | None = None) -> np.ndarray:
+        """(NUM_CLASSES, Z, Y, X) float32: the share of each cell's sub-samples in each class (0 = empty), from
+        the same samples as `occupancy`. Samples of an ignored category count in no channel, so a cell's shares
+        sum to at most 1. Unlike the majority rule it keeps the classes that fill a minority of a cell (doors,
+        screens, sinks: issue 10's oracle measurement in RESULTS)."""
+        vals, (a, b, c) = self._samples(centre, spec, grid)
+        Z, Y, X = vals.shape[0] // a, vals.shape[1] // b, vals.shape[2] // c
+        blocks = vals.reshape(Z, a, Y, b, X, c).transpose(0, 2, 4, 1, 3, 5).reshape(Z * Y * X, a * b * c)
+        idx = np.where(blocks < NUM_CLASSES, blocks, NUM_CLASSES).astype(np.int64)    # ignored -> one extra slot
+        rows = np.arange(len(blocks))[:, None] * (NUM_CLASSES + 1)
+        counts = np.bincount((rows + idx).reshape(-1), minlength=len(blocks) * (NUM_CLASSES + 1))
+        counts = counts.reshape(len(blocks), NUM_CLASSES + 1)[:, :NUM_CLASSES]
+        return (counts.T / float(a * b * c)).reshape(NUM_CLASSES, Z, Y, X).astype(np.float32)
+
+    def _samples(self, centre: np.ndarray, spec: GridSpec, grid: SceneGrid | None = None,
+                 padded: np.ndarray | None = None) -> tuple[np.ndarray, tuple[int, int, int]]:
+        """The labels sampled at the scan grid's resolution over a grid centred on `centre`:
+        [Z*a, Y*b, X*c] uint8 and the samples per cell (a, b, c) along (z, y, x)."""
         g = self.grid if grid is None else grid
         lab = self._padded if grid is None else (np.pad(g.labels, 1) if padded is None else padded)
         cell = spec.cell_size
@@ -321,7 +342,7 @@ class LabelMaker:
         # one empty voxel on every side: out-of-range samples read EMPTY
         ix, iy, iz = np.clip(ix + 1, 0, nx + 1), np.clip(iy + 1, 0, ny + 1), np.clip(iz + 1, 0, nz + 1)
         vals = lab[iz[:, None, None], iy[None, :, None], ix[None, None, :]]   # [Z*sz, Y*sy, X*sx]
-        return _reduce_blocks(vals, (int(sub[2]), int(sub[1]), int(sub[0])))
+        return vals, (int(sub[2]), int(sub[1]), int(sub[0]))
 
     def occupancy_levels(self, centre: np.ndarray, specs: tuple[GridSpec, ...],
                          grid: SceneGrid | None = None) -> dict[str, np.ndarray]:

@@ -9,6 +9,9 @@ outside every region. Occupancy alone names rooms only through their objects; th
 upper bound of an agent that also knows which room every cell belongs to (a diagnostic: the paper's
 perception predicts room layouts, not room types). The grid is the agent's level (default 15 x 15 x 4 over the VER range, 0.8 m cells), with the
 label maker's rule: a cell is occupied if any of its sub-samples is, and takes their majority class.
+With `share`, each channel is instead the share of the cell's sub-samples in that class (channel 0: the empty
+share): the majority rule keeps a door in 6% of the cells that hold one and a screen in 12% (RESULTS, "The
+oracle VER keeps what the majority rule drops"), so the one-hot oracle knows less than the ground truth does.
 
     write_oracle_features(root, scans, out)      # out/<scan>.h5, one dataset per viewpoint, as the export
 """
@@ -25,6 +28,7 @@ from .geometry import GridSpec
 from .io import atomic_path
 
 ORACLE_VERSION = 1
+ENCODINGS = ("one_hot", "share")
 ROOM_CHANNELS: tuple[str, ...] = tuple(sorted(set(ROOM_WORDS.values())))
 
 
@@ -73,12 +77,14 @@ def one_hot(occupancy: np.ndarray) -> np.ndarray:
 
 def write_oracle_features(root: str | Path, scans: list[str], out: str | Path,
                           shape: tuple[int, int, int] = (4, 15, 15), cache_dir: str | Path | None = None,
-                          log=print, rooms: bool = False) -> Path:
+                          log=print, rooms: bool = False, encoding: str = "one_hot") -> Path:
     """Oracle features of every viewpoint of `scans` into out/<scan>.h5 (skipping complete files);
-    `rooms` adds the room channels."""
+    `rooms` adds the room channels; `encoding` is one_hot (the majority class) or share (class shares)."""
     from .labels import LabelMaker
     from .scene.scan import Scan
 
+    if encoding not in ENCODINGS:
+        raise ValueError(f"oracle encoding must be one of {ENCODINGS}, got {encoding!r}")
     out = Path(out)
     spec = GridSpec(shape=tuple(shape))
     for scan_id in scans:
@@ -86,7 +92,8 @@ def write_oracle_features(root: str | Path, scans: list[str], out: str | Path,
         if path.exists():
             with h5py.File(path, "r") as f:
                 if (f.attrs.get("oracle_version") == ORACLE_VERSION and tuple(f.attrs.get("shape", ())) == tuple(shape)
-                        and bool(f.attrs.get("rooms", False)) == rooms):
+                        and bool(f.attrs.get("rooms", False)) == rooms
+                        and f.attrs.get("encoding", "one_hot") == encoding):
                     continue
         scan = Scan.load(root, scan_id)
         lm = LabelMaker(scan, cache_dir=cache_dir)
@@ -95,10 +102,11 @@ def write_oracle_features(root: str | Path, scans: list[str], out: str | Path,
                 f.attrs["oracle_version"] = ORACLE_VERSION
                 f.attrs["shape"] = np.asarray(shape)
                 f.attrs["rooms"] = rooms
+                f.attrs["encoding"] = encoding
                 f.attrs["source"] = "ground-truth occupancy (ver_sim.oracle)"
                 for vid in scan.graph.viewpoints:
                     pos = scan.viewpoint_position(vid)
-                    feat = one_hot(lm.occupancy(pos, spec))
+                    feat = lm.class_shares(pos, spec) if encoding == "share" else one_hot(lm.occupancy(pos, spec))
                     if rooms:
                         r = room_channels(scan, pos, spec)
                         feat = np.concatenate([feat, np.broadcast_to(r[:, None], (len(r), *feat.shape[1:]))])
