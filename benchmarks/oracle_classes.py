@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def main(argv=None) -> None:
     from ver_sim.categories import CLASS_NAMES, NUM_CLASSES
     from ver_sim.geometry import GridSpec
-    from ver_sim.labels import LabelMaker, _reduce_blocks
+    from ver_sim.labels import LabelMaker
     from ver_sim.scene.scan import Scan
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -44,8 +44,7 @@ def main(argv=None) -> None:
         lm = LabelMaker(scan, cache_dir=Path(args.data) / "cache")
         for vid in scan.graph.viewpoints:
             pos = scan.viewpoint_position(vid)
-            vals, f = lm._samples(pos, spec)
-            occ = _reduce_blocks(vals, f).reshape(-1)
+            occ = lm.occupancy(pos, spec).reshape(-1)
             shares = lm.class_shares(pos, spec).reshape(NUM_CLASSES, -1)
             filled = 1.0 - shares[0]
             for k in range(1, NUM_CLASSES):

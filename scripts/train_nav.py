@@ -89,7 +89,10 @@ def clause_separators(env: VLNEnv, args) -> tuple[int, ...]:
     return ids
 
 
-ORACLES = ("oracle", "oracle+rooms", "oracle_share")
+# oracle kind -> (cache folder tag, room channels, encoding)
+_ORACLE_KINDS = {"oracle": ("", False, "one_hot"), "oracle+rooms": ("_rooms", True, "one_hot"),
+                 "oracle_share": ("_share", False, "share")}
+ORACLES = tuple(_ORACLE_KINDS)
 
 
 def oracle_features(data: str | Path, scans: list[str], shape=(4, 15, 15), kind: str = "oracle") -> Path:
@@ -100,10 +103,8 @@ def oracle_features(data: str | Path, scans: list[str], shape=(4, 15, 15), kind:
 
     if kind not in ORACLES:
         raise ValueError(f"oracle kind must be one of {ORACLES}, got {kind!r}")
-    rooms = kind == "oracle+rooms"
-    encoding = "share" if kind == "oracle_share" else "one_hot"
+    tag, rooms, encoding = _ORACLE_KINDS[kind]
     root = Path(data)
-    tag = {"oracle": "", "oracle+rooms": "_rooms", "oracle_share": "_share"}[kind]
     out = root / "cache" / f"oracle{tag}_{'x'.join(map(str, shape))}"
     return write_oracle_features(root, scans, out, shape, cache_dir=root / "cache", rooms=rooms, encoding=encoding)
 

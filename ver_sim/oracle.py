@@ -11,7 +11,8 @@ perception predicts room layouts, not room types). The grid is the agent's level
 label maker's rule: a cell is occupied if any of its sub-samples is, and takes their majority class.
 With `share`, each channel is instead the share of the cell's sub-samples in that class (channel 0: the empty
 share): the majority rule keeps a door in 6% of the cells that hold one and a screen in 12% (RESULTS, "The
-oracle VER keeps what the majority rule drops"), so the one-hot oracle knows less than the ground truth does.
+oracle VER at the learned VER's updates; the classes the majority rule drops"), so the one-hot oracle knows less
+than the ground truth does.
 
     write_oracle_features(root, scans, out)      # out/<scan>.h5, one dataset per viewpoint, as the export
 """
