@@ -9,8 +9,10 @@
 #      and OG; DATASETS=r2r TASKS=sap: an R2R agent, the paper's protocol), the small preset:
 #      oracle VER; learned VER; learned VER without volume state; learned VER without episodic memory
 #      (WHAT picks among oracle full no_state no_memory oracle_no_state oracle_no_memory, and oracle_share: the
-#      oracle VER as the class shares of every cell instead of one-hot majority classes); and on R4R train
-#      (SAP, R4R_STEPS mini-batches: an R4R update costs about 3x an R2R one) oracle_r4r, full_r4r;
+#      oracle VER as the class shares of every cell instead of one-hot majority classes; blind: trained and scored
+#      with the VER replaced by zeros, the vision-free control); and on R4R train
+#      (SAP, R4R_STEPS mini-batches: an R4R update costs about 3x an R2R one) oracle_r4r, full_r4r, and
+#      oracle_r4r_ft: the oracle R2R agent INIT (default $RUNS/nav_oracle/checkpoint.pt) fine-tuned on R4R;
 #   5. closed-loop evaluation on val_unseen: EVAL (default R2R, REVERIE, R4R), with random, shortest-path and the
 #      features-zeroed rows (the oracle's on R2R).
 set -euo pipefail
@@ -29,9 +31,9 @@ train() {  # name, features, extra flags
       --tasks ${TASKS:-sap og} --features $2 --out $RUNS/$1 --pretrain-steps $STEPS --time-limit $MINUTES --steps 0 \
       "${@:3}" > $RUNS/$1.log 2>&1
 }
-train_r4r() {  # name, features: an R4R agent (the paper pretrains R4R's own agent on R4R)
+train_r4r() {  # name, features, extra flags: an R4R agent (the paper pretrains R4R's own agent on R4R)
   [ -f $RUNS/$1/checkpoint.pt ] || $PY scripts/train_nav.py --data $BENCH --dataset r4r --features $2 \
-      --out $RUNS/$1 --pretrain-steps ${R4R_STEPS:-450} --time-limit $MINUTES --steps 0 > $RUNS/$1.log 2>&1
+      --out $RUNS/$1 --pretrain-steps ${R4R_STEPS:-450} --time-limit $MINUTES --steps 0 "${@:3}" > $RUNS/$1.log 2>&1
 }
 ev() {  # name, features, dataset, the result's name, extra flags; skipped when its metrics exist
   [ -f $RUNS/$1/eval_$3/$4_metrics.json ] || $PY scripts/evaluate.py --data $BENCH --dataset $3 --split val_unseen \
@@ -41,6 +43,7 @@ for what in ${WHAT:-oracle full no_state no_memory}; do
   case $what in
     oracle) train nav_oracle oracle ;;
     oracle_share) train nav_oracle_share oracle_share ;;
+    blind) train nav_blind oracle --zero-visual ;;
     full) train nav_full $FEATURES/train ;;
     no_state) train nav_no_state $FEATURES/train --no-volume-state ;;
     no_memory) train nav_no_memory $FEATURES/train --no-episodic-memory ;;
@@ -48,6 +51,7 @@ for what in ${WHAT:-oracle full no_state no_memory}; do
     oracle_no_memory) train nav_oracle_no_memory oracle --no-episodic-memory ;;
     oracle_r4r) train_r4r nav_oracle_r4r oracle ;;
     full_r4r) train_r4r nav_full_r4r $FEATURES/train ;;
+    oracle_r4r_ft) train_r4r nav_oracle_r4r_ft oracle --tasks sap --init ${INIT:-$RUNS/nav_oracle/checkpoint.pt} ;;
   esac
 done
 for d in ${EVAL:-r2r reverie r4r}; do
@@ -58,6 +62,7 @@ for d in ${EVAL:-r2r reverie r4r}; do
   [ -f $RUNS/nav_oracle_share/checkpoint.pt ] && ev nav_oracle_share oracle_share $d ver_oracle_share
   [ -f $RUNS/nav_oracle_share/checkpoint.pt ] && [ $d = r2r ] && ev nav_oracle_share oracle_share $d \
       ver_oracle_share_zero_visual --zero-visual
+  [ -f $RUNS/nav_blind/checkpoint.pt ] && [ $d = r2r ] && ev nav_blind oracle $d ver_blind --zero-visual
   if [ -f $RUNS/nav_full/checkpoint.pt ]; then
     ev nav_full $FEATURES/val_unseen $d ver
     ev nav_full $FEATURES/val_unseen $d ver_zero_visual --zero-visual
@@ -65,6 +70,7 @@ for d in ${EVAL:-r2r reverie r4r}; do
 done
 [ -f $RUNS/nav_oracle_r4r/checkpoint.pt ] && ev nav_oracle_r4r oracle r4r ver_oracle_r4r
 [ -f $RUNS/nav_full_r4r/checkpoint.pt ] && ev nav_full_r4r $FEATURES/val_unseen r4r ver_r4r
+[ -f $RUNS/nav_oracle_r4r_ft/checkpoint.pt ] && ev nav_oracle_r4r_ft oracle r4r ver_oracle_r4r_ft
 [ -f $RUNS/nav_no_state/checkpoint.pt ] && ev nav_no_state $FEATURES/val_unseen r2r ver_no_volume_state
 [ -f $RUNS/nav_no_memory/checkpoint.pt ] && ev nav_no_memory $FEATURES/val_unseen r2r ver_no_episodic_memory
 [ -f $RUNS/nav_oracle_no_state/checkpoint.pt ] && ev nav_oracle_no_state oracle r2r ver_oracle_no_volume_state

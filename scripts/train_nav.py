@@ -9,7 +9,9 @@ FEATURES: a folder of <scan>.h5 from `scripts/eval_perception.py --export-featur
 scans, or `oracle`: the ground-truth occupancy of every viewpoint as one-hot classes (ver_sim.oracle,
 written once to BENCH/cache/oracle_<shape>/), the upper bound of perfect perception. Live mode:
 `--perception CKPT` instead renders rgbd views (`--view-size`) and computes the VER with the frozen
-perception model at every step (slower; the same modules). Pretraining (§3.5: MLM, SAP, and OG on
+perception model at every step (slower; the same modules). `--init CKPT` starts from another navigation
+checkpoint's weights (an R2R agent fine-tuned on R4R, say): the same agent flags, vocabulary and features;
+the text positions grow where the new instructions are longer. Pretraining (§3.5: MLM, SAP, and OG on
 REVERIE, one task per mini-batch at equal ratios) writes OUT/pretrain/; DAgger starts from it and writes
 OUT/. Both resume from their checkpoints. The checkpoint carries the agent config, the word vocabulary
 and the feature standardisation, so `evaluate.py` needs nothing else.
@@ -117,6 +119,35 @@ def set_feature_norm(agent: VERAgent, env: VLNEnv, scans: list[str], how: str) -
         agent.set_feature_stats(*feature_stats(env._features, vps, scale="cell" if how == "cell_std" else "channel"))
 
 
+def init_weights(agent: VERAgent, ck: dict, path: str, vocab: list[str], features: str) -> None:
+    """--init: load a navigation checkpoint's weights (feature standardisation included) into `agent`. Its agent
+    config must equal the agent's but for max_text_len; positions the checkpoint lacks keep their fresh init."""
+    have, mine = ck["config"].get("agent") or {}, dataclasses.asdict(agent.cfg)
+    diff = [k for k in mine if k != "max_text_len" and _plain(have.get(k)) != _plain(mine[k])]
+    if diff:
+        items = ", ".join(f"{k}: checkpoint {have.get(k)!r}, here {mine[k]!r}" for k in diff[:5])
+        raise InputError(f"{path}: --init needs the agent config the checkpoint was trained with ({items}); "
+                         "give its flags (see its config.args) or drop --init")
+    if ck["config"].get("vocab") != vocab:
+        raise InputError(f"{path}: --init: the checkpoint's vocabulary ({len(ck['config'].get('vocab') or [])} "
+                         f"words) is not this benchmark's ({len(vocab)}): train on the benchmark it was trained on, "
+                         "or give its vocabulary with --vocab")
+    if str(ck["config"].get("features")) != features:
+        raise InputError(f"{path}: --init: trained on features {ck['config'].get('features')!r}, not {features!r}; "
+                         "give the same --features")
+    state = dict(ck["model"])
+    key = "text.pos.weight"
+    if key in state and state[key].shape[0] < agent.state_dict()[key].shape[0]:
+        grown = agent.state_dict()[key].clone()
+        grown[: state[key].shape[0]] = state[key]
+        state[key] = grown
+    agent.load_state_dict(state)
+
+
+def _plain(v):
+    return list(v) if isinstance(v, tuple) else v
+
+
 def split_scans(data, datasets, split, scans=None) -> list[str]:
     from ver_sim.episodes import load_split
 
@@ -200,6 +231,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     ap.add_argument("--check-sync", action="store_true", help="under torchrun: compare the ranks' weights every step")
+    ap.add_argument("--init", help="a navigation checkpoint whose weights the agent starts from (a fresh optimiser "
+                                   "and schedule; the same agent flags, vocabulary and features)")
     add_agent_flags(ap)
     args = ap.parse_args(argv)
     apply_preset(args)
@@ -241,6 +274,9 @@ def _run(args) -> dict:
                          episodes=eps)
     first = envs[args.dataset[0]]
     cfg = agent_config(first, args, perception, max(e.max_tokens for e in envs.values()))
+    init = checkpoint.load(args.init, "navigation") if args.init else None
+    if init is not None:     # keep every position the checkpoint learned
+        cfg.max_text_len = max(cfg.max_text_len, int(init["config"].get("agent", {}).get("max_text_len", 0)))
     print(f"[train_nav] agent config: {json.dumps(dataclasses.asdict(cfg))} ({mode} mode, {device})")
     torch.manual_seed(args.seed)
     agent = VERAgent(cfg).to(device)
@@ -248,6 +284,8 @@ def _run(args) -> dict:
         agent.attach_encoder(perception, args.level)
     if mode == "features":
         set_feature_norm(agent, first, sorted({e.scan for env in envs.values() for e in env.episodes}), args.feature_norm)
+    if init is not None:     # after the feature norm: the weights were trained with the checkpoint's own
+        init_weights(agent, init, args.init, list(first.vocab.words), str(args.features))
     out = Path(args.out)
     meta = {"agent": dataclasses.asdict(cfg), "args": vars(args), "vocab": list(first.vocab.words),
             "features": str(args.features)}
