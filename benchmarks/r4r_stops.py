@@ -1,0 +1,88 @@
+"""Where R4R agents stop: SR split by goal near or far from the start, hops walked, stops at the first half's end.
+
+An R4R instruction joins two R2R instructions (its record's `first_path_id` and `second_path_id`). For each agent
+result (evaluate.py's NAME_metrics.json and NAME_trajectories.json under one prefix) this prints:
+- SR and nDTW on the instructions whose goal lies within 3 m of the start on the graph (stopping at once succeeds)
+  and on the others;
+- the mean hops walked against the reference's;
+- the share of stops within 3 m of the end of the first joined R2R path.
+
+    python benchmarks/r4r_stops.py --data out/nav40p --split val_unseen \\
+        out/runs2285/baselines_r4r/random out/runs2285/nav_oracle_r4r_ft/eval_r4r/ver_oracle_r4r_ft
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from ver_sim.episodes import dataset_file  # noqa: E402
+from ver_sim.graph import NavGraph  # noqa: E402
+
+SUCCESS_M = 3.0  # R2R's success radius (Anderson et al. 2018)
+
+
+def _read(path: Path, what: str):
+    if not path.exists():
+        raise SystemExit(f"{path}: no such file ({what}; give the prefix evaluate.py wrote, without _metrics.json)")
+    return json.loads(path.read_text())
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="the benchmark root (R2R/, R4R/, connectivity/)")
+    ap.add_argument("--split", default="val_unseen")
+    ap.add_argument("results", nargs="+", help="evaluate.py prefixes: DIR/NAME for DIR/NAME_metrics.json")
+    args = ap.parse_args(argv)
+    root = Path(args.data)
+    r4r = {r["path_id"]: r for r in _read(dataset_file(root, "r4r", args.split), "R4R episodes")}
+    r2r = {r["path_id"]: r for r in _read(dataset_file(root, "r2r", args.split), "R2R episodes")}
+    graphs: dict[str, NavGraph] = {}
+
+    def graph(scan: str) -> NavGraph:
+        if scan not in graphs:
+            graphs[scan] = NavGraph.from_file(root / "connectivity" / f"{scan}_connectivity.json", scan)
+        return graphs[scan]
+
+    rows = []
+    for prefix in args.results:
+        metrics = _read(Path(f"{prefix}_metrics.json"), "metrics")["per_episode"]
+        trajs = {t["instr_id"]: t["trajectory"] for t in _read(Path(f"{prefix}_trajectories.json"), "trajectories")}
+        near, far, hops, ref_hops, at_first = [], [], [], [], []
+        for iid, m in metrics.items():
+            rec = r4r.get(int(iid.split("_")[0]))
+            if rec is None or iid not in trajs:
+                raise SystemExit(f"{prefix}: instruction {iid} is not an R4R {args.split} episode of {root} "
+                                 f"with a trajectory (evaluate the same benchmark and split)")
+            g = graph(rec["scan"])
+            (near if g.distance(rec["path"][0], rec["path"][-1]) <= SUCCESS_M else far).append(m)
+            walk = trajs[iid]
+            hops.append(len(walk) - 1)
+            ref_hops.append(len(rec["path"]) - 1)
+            first = r2r.get(rec["first_path_id"])
+            if first is None:
+                raise SystemExit(f"{dataset_file(root, 'r2r', args.split)}: no path_id {rec['first_path_id']} "
+                                 f"(the first_path_id of R4R path {rec['path_id']})")
+            at_first.append(g.distance(walk[-1][0], first["path"][-1]) <= SUCCESS_M)
+
+        def sr(ms):  # ver_sim.metrics keeps per-episode SR in percent (0 or 100)
+            return float(np.mean([m["sr"] for m in ms]))
+
+        nd = [np.mean([m["ndtw"] for m in ms]) for ms in (near, far)]
+        rows.append(f"| {Path(prefix).name} | {sr(near):.1f} ({len(near)}) | {sr(far):.1f} ({len(far)}) | "
+              f"{nd[0]:.1f} / {nd[1]:.1f} | {np.mean(hops):.1f} / {np.mean(ref_hops):.1f} | "
+              f"{100 * np.mean(at_first):.1f}% |")
+    print("| result | SR, goal near the start | SR, the others | nDTW near / others | hops walked / reference "
+          "| stops near the first half's end |")
+    print("|---|---|---|---|---|---|")
+    print("\n".join(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
