@@ -23,8 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ver_sim.episodes import dataset_file  # noqa: E402
 from ver_sim.graph import NavGraph  # noqa: E402
-
-SUCCESS_M = 3.0  # R2R's success radius (Anderson et al. 2018)
+from ver_sim.metrics import ERROR_MARGIN  # noqa: E402  (R2R's 3 m success radius)
+from ver_sim.scene.connectivity import connectivity_path  # noqa: E402
 
 
 def _read(path: Path, what: str):
@@ -46,7 +46,7 @@ def main(argv=None) -> int:
 
     def graph(scan: str) -> NavGraph:
         if scan not in graphs:
-            graphs[scan] = NavGraph.from_file(root / "connectivity" / f"{scan}_connectivity.json", scan)
+            graphs[scan] = NavGraph.from_file(connectivity_path(root, scan), scan)
         return graphs[scan]
 
     rows = []
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
                 raise SystemExit(f"{prefix}: instruction {iid} is not an R4R {args.split} episode of {root} "
                                  f"with a trajectory (evaluate the same benchmark and split)")
             g = graph(rec["scan"])
-            (near if g.distance(rec["path"][0], rec["path"][-1]) <= SUCCESS_M else far).append(m)
+            (near if g.distance(rec["path"][0], rec["path"][-1]) <= ERROR_MARGIN else far).append(m)
             walk = trajs[iid]
             hops.append(len(walk) - 1)
             ref_hops.append(len(rec["path"]) - 1)
@@ -68,15 +68,13 @@ def main(argv=None) -> int:
             if first is None:
                 raise SystemExit(f"{dataset_file(root, 'r2r', args.split)}: no path_id {rec['first_path_id']} "
                                  f"(the first_path_id of R4R path {rec['path_id']})")
-            at_first.append(g.distance(walk[-1][0], first["path"][-1]) <= SUCCESS_M)
+            at_first.append(g.distance(walk[-1][0], first["path"][-1]) <= ERROR_MARGIN)
 
-        def sr(ms):  # ver_sim.metrics keeps per-episode SR in percent (0 or 100)
-            return float(np.mean([m["sr"] for m in ms]))
-
-        nd = [np.mean([m["ndtw"] for m in ms]) for ms in (near, far)]
-        rows.append(f"| {Path(prefix).name} | {sr(near):.1f} ({len(near)}) | {sr(far):.1f} ({len(far)}) | "
-              f"{nd[0]:.1f} / {nd[1]:.1f} | {np.mean(hops):.1f} / {np.mean(ref_hops):.1f} | "
-              f"{100 * np.mean(at_first):.1f}% |")
+        # ver_sim.metrics keeps per-episode SR in percent (0 or 100) and nDTW in percent
+        sr, nd = ([np.mean([m[k] for m in ms]) for ms in (near, far)] for k in ("sr", "ndtw"))
+        rows.append(f"| {Path(prefix).name} | {sr[0]:.1f} ({len(near)}) | {sr[1]:.1f} ({len(far)}) | "
+                    f"{nd[0]:.1f} / {nd[1]:.1f} | {np.mean(hops):.1f} / {np.mean(ref_hops):.1f} | "
+                    f"{100 * np.mean(at_first):.1f}% |")
     print("| result | SR, goal near the start | SR, the others | nDTW near / others | hops walked / reference "
           "| stops near the first half's end |")
     print("|---|---|---|---|---|---|")
