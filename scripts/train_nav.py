@@ -221,6 +221,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--schedule", choices=["constant", "cosine"])
     ap.add_argument("--focal-weight", type=float, help="weight of the volume-state heatmap focal term")
     ap.add_argument("--sigma", type=float, help="heatmap sigma in cells (paper: 3)")
+    ap.add_argument("--tf-weight", type=float, default=0.25,
+                    help="DAgger: weight of the teacher-forced term against the student's (paper: 0.25)")
+    ap.add_argument("--student", choices=["sample", "argmax"], default="sample",
+                    help="DAgger: the student's rollout samples its actions (paper, DUET) or takes the argmax")
     ap.add_argument("--feature-norm", choices=["cell", "cell_std", "none"],
                     help="cell: subtract the training mean of every (channel, cell), divide by each channel's std; "
                          "cell_std: divide by every (channel, cell)'s own std (before 2026-12-16); none: raw")
@@ -289,7 +293,7 @@ def _run(args) -> dict:
     out = Path(args.out)
     meta = {"agent": dataclasses.asdict(cfg), "args": vars(args), "vocab": list(first.vocab.words),
             "features": str(args.features)}
-    loss = LossConfig(focal_weight=args.focal_weight, sigma=args.sigma)
+    loss = LossConfig(focal_weight=args.focal_weight, sigma=args.sigma, tf_weight=args.tf_weight, student=args.student)
     res = {}
     if args.pretrain_steps:
         venvs = {d: VectorVLNEnv(e, args.pretrain_batch, pair_walks=cfg.graph_attention, teacher=args.teacher)

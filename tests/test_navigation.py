@@ -207,10 +207,11 @@ def test_teacher_forcing_walks_the_reference_paths(env):
     assert torch.isfinite(action_total(st))
 
 
-def test_sampled_rollouts_end_at_the_goal(env):
+@pytest.mark.parametrize("student", ["sample", "argmax"])
+def test_student_rollouts_end_at_the_goal(env, student):
     agent = _agent(env)
     venv = VectorVLNEnv(env, 4)
-    rollout(agent, venv, [0, 1, 2, 3], "sample", LossConfig(stop_at_goal=True), generator=torch.Generator().manual_seed(0))
+    rollout(agent, venv, [0, 1, 2, 3], student, LossConfig(stop_at_goal=True), generator=torch.Generator().manual_seed(0))
     for e in venv.envs:
         arrivals = [sub[-1] for sub in e.trajectory]                          # where each action ended
         assert e.ep.goal not in arrivals[:-1]                                 # never walks on from the goal
@@ -304,6 +305,18 @@ def test_dagger_steps_lower_the_teacher_loss(env, tmp_path):
     assert after < before
     log = [json.loads(x) for x in (tmp_path / "nav" / "log.jsonl").read_text().splitlines()]
     assert log[-1]["step"] == 8 and log[-1]["decisions"] > 0 and "acc_tf" in log[-1]
+
+
+@pytest.mark.parametrize("tf_weight,student", [(0.25, "sample"), (1.0, "argmax")])
+def test_dagger_weighs_the_teacher_term(env, tmp_path, tf_weight, student):
+    """equ:finetune1 with the teacher-forced term's weight and the student's rollout as configured."""
+    agent = _agent(env)
+    env.episodes = env.episodes[:4]
+    train_nav(agent, {"r2r": VectorVLNEnv(env, 2)}, tmp_path / "nav", steps=2, lr=1e-4, log=lambda *_: None,
+              loss_cfg=LossConfig(tf_weight=tf_weight, student=student))
+    for r in (json.loads(x) for x in (tmp_path / "nav" / "log.jsonl").read_text().splitlines()):
+        assert r["tf"] is not None and r["sf"] is not None and r["og"] is None
+        assert r["total"] == pytest.approx(tf_weight * r["tf"] + r["sf"], rel=1e-5)
 
 
 def test_grounding_scores_the_visible_objects_and_trains(reverie_env, tmp_path):

@@ -41,6 +41,8 @@ class LossConfig:
     sigma: float = 3.0                 # Gaussian heatmap sigma in cells (paper: 3.0)
     global_weight: float = 1.0         # the CE of p_g (paper: §3.5)
     stop_at_goal: bool = True          # sampled rollouts end at the goal (DUET)
+    tf_weight: float = 0.25            # DAgger: the teacher-forced term's weight (equ:finetune1: 0.25)
+    student: str = "sample"            # DAgger's student rollout: sample (the paper, DUET) or argmax
     mlm_ratio: float = 0.15
 
 
@@ -105,7 +107,8 @@ def rollout(agent, venv, episodes, feedback: str, loss_cfg: LossConfig | None = 
             action_loss: bool = True, og: bool = True, generator: torch.Generator | None = None,
             ids: torch.Tensor | None = None, amp: bool = False):
     """Roll out len(episodes) episodes together. feedback: teacher (follow the teacher), sample (student,
-    sampled; ends at the goal), argmax (student, greedy). -> (Stats, the final batch tensors, state)."""
+    sampled), argmax (student, greedy); a student's training rollout ends at the goal (`stop_at_goal`).
+    -> (Stats, the final batch tensors, state)."""
     loss_cfg = loss_cfg or LossConfig()
     batch = venv.reset(episodes)
     obs = agent.inputs(batch)
@@ -124,7 +127,7 @@ def rollout(agent, venv, episodes, feedback: str, loss_cfg: LossConfig | None = 
         elif feedback in ("sample", "argmax"):
             with torch.no_grad():
                 choice = agent.choose(d, feedback, generator)
-            if feedback == "sample" and loss_cfg.stop_at_goal:
+            if train and loss_cfg.stop_at_goal:
                 choice = torch.where(obs["teacher"] == obs["current"], obs["current"], choice)
         else:
             raise ValueError(f"feedback must be teacher, sample or argmax, got {feedback!r}")
@@ -217,7 +220,8 @@ def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dag
               tasks: tuple[str, ...] = ("mlm", "sap", "og"), loss_cfg: LossConfig | None = None, amp: bool = False,
               check_sync: bool = False, time_limit_min: float | None = None, log=print) -> dict:
     """stage 'pretrain': one task per mini-batch, cycling through `tasks` (equal ratios; og only on
-    REVERIE); stage 'dagger': 0.25 L_tf + L_sf + L_OG per mini-batch (equ:finetune1). venvs:
+    REVERIE); stage 'dagger': 0.25 L_tf + L_sf + L_OG per mini-batch (equ:finetune1; `loss_cfg.tf_weight`
+    and `loss_cfg.student` depart from it). venvs:
     {dataset: VectorVLNEnv}; a mini-batch is num_envs episodes of one dataset, cycling through them.
     Resumes from OUT/checkpoint.pt. Under torchrun every rank draws its own episodes and the gradients
     are averaged (gloo on CPU, nccl on CUDA)."""
@@ -266,11 +270,11 @@ def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dag
         decisions = 0
         if task == "dagger":
             tf = rollout(agent, venv, idx, "teacher", loss_cfg, generator=gen, amp=amp)[0]
-            sf = rollout(agent, venv, idx, "sample", loss_cfg, generator=gen, amp=amp)[0]
+            sf = rollout(agent, venv, idx, loss_cfg.student, loss_cfg, generator=gen, amp=amp)[0]
             tf_a, sf_a = action_total(tf), action_total(sf)
             ogs = [x for x in (tf.mean("og"), sf.mean("og")) if x is not None]
             og_l = sum(ogs) / len(ogs) if ogs else None
-            terms = [x for x in (None if tf_a is None else 0.25 * tf_a, sf_a, og_l) if x is not None]
+            terms = [x for x in (None if tf_a is None else loss_cfg.tf_weight * tf_a, sf_a, og_l) if x is not None]
             loss = sum(terms) if terms else None                                 # equ:finetune1
             parts = {"tf": _f(tf_a), "sf": _f(sf_a), "og": _f(og_l), "acc_tf": tf.hits / max(tf.decisions, 1)}
             decisions = tf.decisions + sf.decisions
