@@ -6,7 +6,10 @@ writes DIR/v1/scans/..., DIR/connectivity/... (houses), DIR/R2R/R2R_<split>.json
 DIR/REVERIE/REVERIE_<split>.json with DIR/REVERIE/BBoxes.json, DIR/R4R/R4R_<split>.json,
 DIR/R2R/vocab.txt (the words of the train instructions) and DIR/splits.json.
 Splits: train and val_seen on the train houses (different paths), val_unseen and test on houses of
-their own. The same arguments give the same files.
+their own. The same arguments give the same files. --extra-train-houses N adds N more training houses
+after the test houses (house indices train + val_unseen + test onwards), so the val_unseen and test
+houses and episodes stay those of the same command without it (a larger training set against the same
+evaluation; the vocabulary may grow).
 """
 from __future__ import annotations
 
@@ -33,14 +36,21 @@ def main(argv=None) -> dict:
     ap.add_argument("--val-unseen-houses", type=int, default=2)
     ap.add_argument("--test-houses", type=int, default=2)
     ap.add_argument("--paths-per-house", type=int, default=12, help="R2R paths per train house (val and test: half)")
+    ap.add_argument("--extra-train-houses", type=int, default=0,
+                    help="training houses added after the test houses (val_unseen and test unchanged)")
     args = ap.parse_args(argv)
     out = Path(args.out)
+    if args.extra_train_houses < 0:
+        raise SystemExit(f"error: --extra-train-houses must be 0 or more, got {args.extra_train_houses}")
     counts = {"train": args.train_houses, "val_unseen": args.val_unseen_houses, "test": args.test_houses}
     house_split, index = {}, 0
     for split in ("train", "val_unseen", "test"):
         for _ in range(counts[split]):
             house_split[index] = split
             index += 1
+    for _ in range(args.extra_train_houses):     # after the test houses: the evaluation houses do not move
+        house_split[index] = "train"
+        index += 1
     splits: dict[str, list[str]] = {"train": [], "val_seen": [], "val_unseen": [], "test": []}
     r2r: dict[str, list[dict]] = {k: [] for k in splits}
     reverie: dict[str, list[dict]] = {k: [] for k in splits}
