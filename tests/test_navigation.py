@@ -317,6 +317,8 @@ def test_dagger_weighs_the_teacher_term(env, tmp_path, tf_weight, student):
     for r in (json.loads(x) for x in (tmp_path / "nav" / "log.jsonl").read_text().splitlines()):
         assert r["tf"] is not None and r["sf"] is not None and r["og"] is None
         assert r["total"] == pytest.approx(tf_weight * r["tf"] + r["sf"], rel=1e-5)
+    with pytest.raises(ValueError, match="student"):
+        LossConfig(student="teacher")
 
 
 def test_grounding_scores_the_visible_objects_and_trains(reverie_env, tmp_path):

@@ -45,6 +45,10 @@ class LossConfig:
     student: str = "sample"            # DAgger's student rollout: sample (the paper, DUET) or argmax
     mlm_ratio: float = 0.15
 
+    def __post_init__(self):
+        if self.student not in ("sample", "argmax"):   # "teacher" would make DAgger two teacher-forced rollouts
+            raise ValueError(f"LossConfig.student must be 'sample' or 'argmax', got {self.student!r}")
+
 
 class Stats:
     """Running sums of a rollout's decisions: loss terms and teacher agreement."""
