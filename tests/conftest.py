@@ -73,3 +73,26 @@ def oracle_train(benchmark_dir) -> Path:
     from train_nav import oracle_features, split_scans
 
     return oracle_features(benchmark_dir, split_scans(benchmark_dir, ["r2r"], "train"))
+
+
+@pytest.fixture(scope="session")
+def features(benchmark_dir, tmp_path_factory):
+    """Random (8, 4, 15, 15) VER features of every viewpoint of the tiny benchmark's val_unseen scans."""
+    from tests.nav_helpers import write_random_features
+
+    return write_random_features(benchmark_dir, "val_unseen", tmp_path_factory.mktemp("feats"))
+
+
+@pytest.fixture()
+def env(benchmark_dir, features):
+    """R2R val_unseen of the tiny benchmark in the features mode (a new env per test: tests cut its episodes)."""
+    from ver_sim.env import VLNEnv
+
+    return VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features)
+
+
+@pytest.fixture()
+def reverie_env(benchmark_dir, features):
+    from ver_sim.env import VLNEnv
+
+    return VLNEnv(benchmark_dir, "reverie", "val_unseen", obs_mode="features", features=features)

@@ -39,7 +39,7 @@ def test_two_ranks_stay_in_sync_during_perception_training(tiny_dataset, tmp_pat
 
 
 def test_two_ranks_stay_in_sync_during_navigation_training(benchmark_dir, tmp_path):
-    from tests.test_navigation import write_random_features
+    from tests.nav_helpers import write_random_features
 
     feats = write_random_features(benchmark_dir, "val_unseen", tmp_path / "feats")
     env = dict(os.environ, OMP_NUM_THREADS="1")
