@@ -25,7 +25,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 
 from ver_model.train.closed_loop import load_agent  # noqa: E402
-from ver_model.train.navigation import resolve_device  # noqa: E402
+from ver_model.train.navigation import next_choice, resolve_device  # noqa: E402
 from ver_sim.env import VLNEnv  # noqa: E402
 from ver_sim.episodes.instructions import Vocab  # noqa: E402
 from ver_sim.vector_env import VectorVLNEnv  # noqa: E402
@@ -52,10 +52,7 @@ def label_table(agent, venv, episodes: list[list[int]], feedback: str, generator
                     pg = float(d["p_g"][b, t]) if d["p_g"] is not None else float("nan")
                     rows[kind].append((-np.log(max(float(d["p_hat"][b, t]), 1e-8)), -np.log(max(pg, 1e-8)),
                                        int(d["p_hat"][b].argmax()) == t, float(d["p_hat"][b, c])))
-                if feedback == "teacher":
-                    choice = teacher.clamp(min=0)
-                else:
-                    choice = torch.where(teacher == cur, cur, agent.choose(d, feedback, generator))
+                choice = next_choice(agent, d, obs, feedback, generator, end_at_goal=True)
                 obs = agent.inputs(venv.step(agent.to_env_actions(choice, cur)))
     return rows
 

@@ -198,3 +198,23 @@ def test_a_navigation_checkpoint_round_trips_and_resumes(env, tmp_path):
     train_nav(again, {"r2r": venv}, tmp_path / "nav", steps=3, config=cfg, log=said.append)
     assert any("resumed dagger" in s and "at step 2" in s for s in said)
     assert checkpoint.load(tmp_path / "nav" / "checkpoint.pt", "navigation")["step"] == 3
+
+
+def test_dagger_diagnostic_labels_teacher_rollouts_stop_or_candidate(env):
+    """benchmarks/diag_dagger.py: along teacher-forced rollouts every label is a neighbour or STOP (one STOP per
+    episode, at its end); a student that walks off the reference meets the expert's way back (far labels)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from diag_dagger import label_table
+
+    agent = tiny_agent(env).eval()
+    venv = VectorVLNEnv(env, 4)
+    batches = [[0, 1, 2, 3], [4, 5, 6, 7]]
+    tf = label_table(agent, venv, batches, "teacher", torch.Generator().manual_seed(0))
+    assert len(tf["far"]) == 0 and len(tf["stop"]) == 8
+    assert len(tf["candidate"]) == sum(len(env.episodes[i].path) - 1 for b in batches for i in b)
+    assert all(0 <= p <= 1 and nll >= 0 for nll, _, _, p in tf["stop"] + tf["candidate"])
+    sf = label_table(agent, venv, batches * 3, "sample", torch.Generator().manual_seed(0))
+    assert len(sf["far"]) > 0 and len(sf["stop"]) <= 24

@@ -107,6 +107,21 @@ def _step_losses(d: dict, obs: dict, stats: Stats, loss_cfg: LossConfig, action_
             stats.add("og", torch.nn.functional.cross_entropy(d["obj_logits"][orows], tgt[orows], reduction="none"))
 
 
+def next_choice(agent, d: dict, obs: dict, feedback: str, generator: torch.Generator | None = None,
+                end_at_goal: bool = False) -> torch.Tensor:
+    """The node slot (B,) each episode moves to after decision d. feedback: teacher (the teacher's node), sample or
+    argmax (the student's); end_at_goal: a student at the goal stops there (DUET ends sampled rollouts at the goal)."""
+    if feedback == "teacher":
+        return obs["teacher"].clamp(min=0)
+    if feedback not in ("sample", "argmax"):
+        raise ValueError(f"feedback must be teacher, sample or argmax, got {feedback!r}")
+    with torch.no_grad():
+        choice = agent.choose(d, feedback, generator)
+    if end_at_goal:
+        choice = torch.where(obs["teacher"] == obs["current"], obs["current"], choice)
+    return choice
+
+
 def rollout(agent, venv, episodes, feedback: str, loss_cfg: LossConfig | None = None, train: bool = True,
             action_loss: bool = True, og: bool = True, generator: torch.Generator | None = None,
             ids: torch.Tensor | None = None, amp: bool = False):
@@ -126,15 +141,7 @@ def rollout(agent, venv, episodes, feedback: str, loss_cfg: LossConfig | None = 
             d = agent.step(state, obs)
         if train:
             _step_losses(d, obs, stats, loss_cfg, action_loss, og)
-        if feedback == "teacher":
-            choice = obs["teacher"].clamp(min=0)
-        elif feedback in ("sample", "argmax"):
-            with torch.no_grad():
-                choice = agent.choose(d, feedback, generator)
-            if train and loss_cfg.stop_at_goal:
-                choice = torch.where(obs["teacher"] == obs["current"], obs["current"], choice)
-        else:
-            raise ValueError(f"feedback must be teacher, sample or argmax, got {feedback!r}")
+        choice = next_choice(agent, d, obs, feedback, generator, end_at_goal=train and loss_cfg.stop_at_goal)
         batch = venv.step(agent.to_env_actions(choice, obs["current"]))
         obs = agent.inputs(batch)
     return stats, obs, state
