@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.test_navigation import _agent, env, features  # noqa: F401  (the fixtures, shared)
+from tests.nav_helpers import tiny_agent
 from ver_model.agent import VERAgent
 from ver_model.train.navigation import action_total, rollout
 from ver_sim.env import VLNEnv
@@ -38,7 +38,7 @@ def test_the_path_teacher_follows_a_reference_that_is_not_a_shortest_path(benchm
     ep = _detour_episode(base)
     env = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features, episodes=[ep])
     venv = VectorVLNEnv(env, 1, teacher=teacher)
-    rollout(_agent(env), venv, [0], "teacher")
+    rollout(tiny_agent(env), venv, [0], "teacher")
     walked = venv.envs[0].path()
     g = env.graph(ep.scan)
     if teacher == "path":
@@ -85,7 +85,7 @@ def test_the_text_encoder_is_sized_to_the_longest_instruction(benchmark_dir, fea
     st, _, _ = rollout(VERAgent(cfg), VectorVLNEnv(env, 1), [0], "teacher")
     assert torch.isfinite(action_total(st))
     with pytest.raises(ValueError, match=f"{env.max_tokens} tokens.*128 positions"):
-        rollout(_agent(env), VectorVLNEnv(env, 1), [0], "teacher")
+        rollout(tiny_agent(env), VectorVLNEnv(env, 1), [0], "teacher")
 
 
 def test_the_first_step_diagnostic_puts_every_reference_edge_in_its_named_sector(env, capsys):
@@ -97,7 +97,7 @@ def test_the_first_step_diagnostic_puts_every_reference_edge_in_its_named_sector
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     import diag_nav
 
-    agent = _agent(env)
+    agent = tiny_agent(env)
     out = diag_nav.first_step(agent, VectorVLNEnv(env, 4), list(range(len(env.episodes))))
     assert sum(g["decisions"] for g in out.values()) == len(env.episodes)
     assert set(out) <= {"alone in its sector", "2 edges in the sector", "3+ edges in the sector"}

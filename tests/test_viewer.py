@@ -24,7 +24,7 @@ def traced_episodes(benchmark_dir, tmp_path_factory):
     """A VER agent (untrained) run with --trace on the val_unseen split: trajectories + trace files."""
     import torch
 
-    from tests.test_navigation import write_random_features
+    from tests.nav_helpers import write_random_features
     from ver_model.agent import AgentConfig, VERAgent
     from ver_model.train.closed_loop import ClosedLoopVER
     from ver_sim.env import VLNEnv
