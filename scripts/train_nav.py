@@ -45,11 +45,13 @@ PRESETS = {
     "small": dict(dim=64, layers=2, text_layers=2, heads=4, dropout=0.0, batch=16, pretrain_batch=16,
                   lr=3e-4, pretrain_lr=1e-3, warmup=20, schedule="cosine", fusion="masked", feature_norm="cell",
                   focal_weight=0.1, sigma=1.0, tasks=["sap", "og"], step_embedding=False, local_scores="heatmap",
-                  node_features="duet", graph_attention=False, pillar_pool="mean", clause_embedding=False),
+                  node_features="duet", graph_attention=False, pillar_pool="mean", clause_embedding=False,
+                  view_cone=0.0),
     "paper": dict(dim=768, layers=4, text_layers=4, heads=12, dropout=0.1, batch=8, pretrain_batch=64,
                   lr=1e-5, pretrain_lr=1e-4, warmup=0, schedule="constant", fusion="paper", feature_norm="none",
                   focal_weight=1.0, sigma=3.0, tasks=["mlm", "sap", "og"], step_embedding=False, local_scores="heatmap",
-                  node_features="offset", graph_attention=False, pillar_pool="mean", clause_embedding=False),
+                  node_features="offset", graph_attention=False, pillar_pool="mean", clause_embedding=False,
+                  view_cone=0.0),
 }
 
 
@@ -73,7 +75,8 @@ def agent_config(env: VLNEnv, args, perception=None, max_tokens: int | None = No
                        zero_visual=args.zero_visual, fusion=args.fusion, bert=args.bert,
                        step_embedding=args.step_embedding, local_scores=args.local_scores,
                        node_features=args.node_features, graph_attention=args.graph_attention,
-                       pillar_pool=args.pillar_pool, clause_separators=clause_separators(env, args))
+                       pillar_pool=args.pillar_pool, clause_separators=clause_separators(env, args),
+                       view_cone=args.view_cone)
 
 
 CLAUSE_WORDS = (",", ".", "and", "then")       # where the generator's clauses end; R2R's are split the same way
@@ -179,6 +182,9 @@ def add_agent_flags(ap: argparse.ArgumentParser) -> None:
                          "sub-instructions as in Hong et al. 2020; not in the paper)")
     ap.add_argument("--pillar-pool", choices=PILLAR_POOLS,
                     help="Eq. (7): mean (the paper) or max over a node's pillar of F~3d")
+    ap.add_argument("--view-cone", type=float, metavar="DEG",
+                    help="candidates also carry the VER in a cone of this half-angle past them, seen from the current "
+                         "viewpoint (DUET's candidate view features; not in the paper; 0: off)")
     ap.add_argument("--no-volume-state", action="store_true")
     ap.add_argument("--no-episodic-memory", action="store_true")
     ap.add_argument("--zero-visual", action="store_true", help="replace the VER by zeros (a diagnostic)")

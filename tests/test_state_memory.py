@@ -1,7 +1,7 @@
 """Volume state estimation and episodic memory: the equations' shapes and identities."""
 import torch
 
-from ver_model.memory import BatchMemory, GlobalActionHead, pillar_embeddings
+from ver_model.memory import BatchMemory, GlobalActionHead, pillar_embeddings, view_embeddings
 from ver_model.state import (VolumeStateEstimator, candidate_cells, centernet_focal, gaussian_heatmap,
                              local_action_probs, neighbourhood, p3d)
 
@@ -74,6 +74,28 @@ def test_memory_averages_a_node_seen_again_and_pools_pillars():
     torch.testing.assert_close(m.embeddings(4)[..., 0], torch.tensor([[3.0, 3.0, 3.0, 6.0], [7.0, 8.0, 0.0, 0.0]]))
     m.reset_rows(torch.tensor([False, True]))
     assert (m.embeddings(4)[1] == 0).all() and (m.embeddings(4)[0, 0] == 3.0).all()
+
+
+def test_view_embeddings_see_what_lies_past_a_candidate_and_nothing_behind_it():
+    """The 0.8 m grid of 15 x 15 cells centred on the viewpoint: one feature 4 m along +x (cell (7, 12)),
+    another 3.2 m along +y (cell (11, 7)). A candidate 1.5 m along +x sees the first in its cone (1 of
+    the cone's cells), not the second; a candidate beyond the feature, behind the viewpoint, at the
+    viewpoint itself or on the other axis sees nothing of the first."""
+    lo, hi = (-6.0, -6.0, -1.5), (6.0, 6.0, 2.0)
+    vol = torch.zeros(2, 2, 4, 15, 15)
+    vol[:, 0, :, 7, 12] = 1.0
+    vol[:, 1, :, 11, 7] = 1.0
+    rel = torch.tensor([[1.5, 0, 0], [5.0, 0, 0], [-1.5, 0, 0], [0, 0, 0], [0, 1.5, 0.3]]).expand(2, -1, -1)
+    v = view_embeddings(vol, rel, lo, hi, 20.0)
+    assert v.shape == (2, 5, 2) and torch.equal(v[0], v[1])
+    assert v[0, 0, 0] > 0 and v[0, 0, 1] == 0                     # past the +x candidate: the first feature only
+    assert (v[0, 1:4] == 0).all()                                 # past it, behind, at the viewpoint: nothing
+    assert v[0, 4, 0] == 0 and v[0, 4, 1] > 0                     # the +y candidate: the second only
+    # the mean over the cone: the +x cone of 20 degrees from 1.5 m holds n cells, of which the feature is one
+    cy = cx = -6.0 + (torch.arange(15) + 0.5) * 0.8
+    gy, gx = torch.meshgrid(cy, cx, indexing="ij")
+    n = ((torch.atan2(gy, gx).abs() <= torch.deg2rad(torch.tensor(20.0))) & (torch.hypot(gx, gy) >= 1.5)).sum()
+    torch.testing.assert_close(v[0, 0, 0], 1.0 / n)
 
 
 def test_global_action_and_fusion():

@@ -44,6 +44,12 @@ and of a neighbour 1.5-2 m away overlap, and the teacher-forced replays of the o
 teacher's action from p2d on 41% of steps against 65% from p_g (19% at STOP). The heatmap is still
 supervised by the focal term.
 
+`view_cone` (train_nav.py --view-cone DEG; off): every candidate's memory embedding also gets a linear map of
+the VER in the cone of that half-angle past it, seen from the current viewpoint (memory.view_embeddings), the
+counterpart of DUET's candidate view features: Eq. 7's pillar covers the 3 x 3 cells around a node, while two
+edges of one sector differ in what lies beyond them (RESULTS "The first turn is read; the edge within its sector
+is not").
+
 `clause_separators` (train_nav.py --clause-embedding; off) give every word an embedding of its clause's index
 (text.py), a handle for which clause the agent is at; it did not help (RESULTS "The first step").
 
@@ -58,7 +64,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from .memory import FUSIONS, PILLAR_POOLS, BatchMemory, GlobalActionHead, legal_nodes, pillar_embeddings, slot_mask
+from .memory import (FUSIONS, PILLAR_POOLS, BatchMemory, GlobalActionHead, legal_nodes, pillar_embeddings, slot_mask,
+                     view_embeddings)
 from .state import VolumeStateEstimator, candidate_cells, egocentric, local_action_probs
 from .text import TextEncoder
 
@@ -91,6 +98,7 @@ class AgentConfig:
     pillar_pool: str = "mean"          # Eq. (7): "mean" over Omega_n x heights (the paper) or "max"
     bert: str | None = None            # a local BERT folder (transformers' save_pretrained) for the text encoder
     clause_separators: tuple[int, ...] = ()   # token ids ending a clause: words get a clause-index embedding (text.py)
+    view_cone: float = 0.0             # > 0: candidates also carry the VER in a cone of this half-angle (deg) past them
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -104,6 +112,8 @@ class AgentConfig:
             raise ValueError(f"AgentConfig.local_scores must be one of {LOCAL_SCORES}, got {self.local_scores!r}")
         self.volume_shape, self.lo, self.hi = tuple(self.volume_shape), tuple(self.lo), tuple(self.hi)
         self.clause_separators = tuple(int(i) for i in self.clause_separators)
+        if not 0.0 <= self.view_cone < 180.0:
+            raise ValueError(f"AgentConfig.view_cone is a half-angle in degrees in [0, 180) (0: off), got {self.view_cone}")
         if self.bert and self.clause_separators:
             raise ValueError("AgentConfig.clause_separators are word ids of the agent's own text encoder; a BERT text "
                              "encoder (AgentConfig.bert) has none: give one or the other")
@@ -151,6 +161,8 @@ class VERAgent(nn.Module):
         self.obj_mlp = nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
         if cfg.step_embedding:                         # 0 = never visited, t = last visited at step t (1-based)
             self.step_emb = nn.Embedding(MAX_STEP_ID + 1, cfg.dim)
+        if cfg.view_cone > 0:
+            self.view_proj = nn.Linear(cfg.dim, cfg.dim)
         if cfg.local_scores == "pillar" and cfg.use_volume_state:
             self.pillar_mlp = nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
 
@@ -366,6 +378,8 @@ class VERAgent(nn.Module):
             if obj_tok is not None:
                 obj_logits = self.obj_mlp(obj_tok.mean(1) + t_mean[:, None])[..., 0]
         emb = pillar_embeddings(vol_t, cells, cfg.omega, cfg.pillar_pool)                 # Eq. (7)
+        if cfg.view_cone > 0:                   # a departure from Eq. (7): what lies past each candidate
+            emb = emb + self.view_proj(view_embeddings(vol_t, rel, cfg.lo, cfg.hi, cfg.view_cone))
         if cfg.use_volume_state and cfg.local_scores == "pillar":   # a departure from Eq. (6), see the module text
             p2d = self.pillar_mlp(emb)[..., 0].float().masked_fill(~valid, float("-inf")).softmax(-1)
         if not cfg.use_volume_state:            # the ablation scores the candidates from their pillars

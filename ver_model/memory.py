@@ -17,6 +17,8 @@ Fusion (Eq. 9), two forms (`fusion`):
 """
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -50,6 +52,29 @@ def pillar_embeddings(vol: torch.Tensor, cells: torch.Tensor, omega: int = 9, po
     if pool == "max":                  # a pillar wholly outside the volume: zeros, as the mean gives
         return torch.where(count > 0, feats, torch.zeros_like(feats)).transpose(1, 2)
     return (feats / count.clamp(min=1)).transpose(1, 2)
+
+
+def view_embeddings(vol: torch.Tensor, rel: torch.Tensor, lo, hi, half_angle: float) -> torch.Tensor:
+    """What lies beyond each candidate, seen from the current viewpoint (a departure from Eq. 7, the
+    counterpart of DUET's candidate view features): vol F~3d (B, C, Z, Y, X), rel (B, N, >=2) the
+    candidates' volume-frame offsets from the viewpoint (the volume's centre) -> (B, N, C), the mean over
+    all heights of the cells whose bearing is within half_angle degrees of the candidate's and which lie
+    no nearer than it. An entry at the viewpoint itself (rel = 0), or whose cone holds no cell, gets zeros.
+    A pillar (Eq. 7) covers the 3 x 3 cells around a node; two edges of one sector differ in what lies
+    past them (the rooms entered, the objects passed), which only this reaches."""
+    b, c, z, ny, nx = vol.shape
+    dev, dt = vol.device, vol.dtype
+    cy = lo[1] + (torch.arange(ny, device=dev, dtype=torch.float32) + 0.5) * (hi[1] - lo[1]) / ny
+    cx = lo[0] + (torch.arange(nx, device=dev, dtype=torch.float32) + 0.5) * (hi[0] - lo[0]) / nx
+    gy, gx = torch.meshgrid(cy, cx, indexing="ij")
+    cell = torch.stack([gx, gy], -1).reshape(1, 1, ny * nx, 2)                     # (1, 1, Y*X, 2)
+    r = rel[..., None, :2].float()                                                 # (B, N, 1, 2)
+    d_c, d_r = cell.norm(dim=-1), r.norm(dim=-1)                                   # (1, 1, YX), (B, N, 1)
+    cos = (cell * r).sum(-1) / (d_c * d_r).clamp(min=1e-6)
+    w = (cos >= math.cos(math.radians(half_angle))) & (d_c >= d_r) & (d_r > 1e-3)
+    w = w.to(dt)                                                                   # (B, N, Y*X)
+    col = vol.mean(2).flatten(2)                                                   # (B, C, Y*X): over z
+    return torch.einsum("bcn,bkn->bkc", col, w) / w.sum(-1, keepdim=True).clamp(min=1)
 
 
 class BatchMemory:
