@@ -66,7 +66,7 @@ from torch import nn
 
 from .memory import (FUSIONS, PILLAR_POOLS, BatchMemory, GlobalActionHead, legal_nodes, pillar_embeddings, slot_mask,
                      view_embeddings)
-from .state import VolumeStateEstimator, candidate_cells, egocentric, local_action_probs
+from .state import VolumeStateEstimator, candidate_cells, cell_centres, egocentric, local_action_probs
 from .text import TextEncoder
 
 
@@ -304,9 +304,7 @@ class VERAgent(nn.Module):
         cfg = self.cfg
         b, c, z, ny, nx = vol.shape
         lo, hi = cfg.lo, cfg.hi
-        dev = vol.device
-        cy = lo[1] + (torch.arange(ny, device=dev) + 0.5) * (hi[1] - lo[1]) / ny
-        cx = lo[0] + (torch.arange(nx, device=dev) + 0.5) * (hi[0] - lo[0]) / nx
+        cy, cx = cell_centres((ny, nx), lo, hi, vol.device)
         half_x = torch.clamp(box[..., 3].abs() / 2, min=(hi[0] - lo[0]) / nx / 2)
         half_y = torch.clamp(box[..., 4].abs() / 2, min=(hi[1] - lo[1]) / ny / 2)
         inx = (cx[None, None] - box[..., :1]).abs() <= half_x[..., None]               # (B, K, X)

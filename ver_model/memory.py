@@ -22,7 +22,7 @@ import math
 import torch
 from torch import nn
 
-from .state import MLT, neighbourhood
+from .state import MLT, cell_centres, neighbourhood
 
 FUSIONS = ("masked", "paper")
 PILLAR_POOLS = ("mean", "max")
@@ -62,17 +62,14 @@ def view_embeddings(vol: torch.Tensor, rel: torch.Tensor, lo, hi, half_angle: fl
     no nearer than it. An entry at the viewpoint itself (rel = 0), or whose cone holds no cell, gets zeros.
     A pillar (Eq. 7) covers the 3 x 3 cells around a node; two edges of one sector differ in what lies
     past them (the rooms entered, the objects passed), which only this reaches."""
-    b, c, z, ny, nx = vol.shape
-    dev, dt = vol.device, vol.dtype
-    cy = lo[1] + (torch.arange(ny, device=dev, dtype=torch.float32) + 0.5) * (hi[1] - lo[1]) / ny
-    cx = lo[0] + (torch.arange(nx, device=dev, dtype=torch.float32) + 0.5) * (hi[0] - lo[0]) / nx
-    gy, gx = torch.meshgrid(cy, cx, indexing="ij")
+    ny, nx = vol.shape[-2:]
+    gy, gx = torch.meshgrid(*cell_centres((ny, nx), lo, hi, vol.device), indexing="ij")
     cell = torch.stack([gx, gy], -1).reshape(1, 1, ny * nx, 2)                     # (1, 1, Y*X, 2)
     r = rel[..., None, :2].float()                                                 # (B, N, 1, 2)
     d_c, d_r = cell.norm(dim=-1), r.norm(dim=-1)                                   # (1, 1, YX), (B, N, 1)
     cos = (cell * r).sum(-1) / (d_c * d_r).clamp(min=1e-6)
     w = (cos >= math.cos(math.radians(half_angle))) & (d_c >= d_r) & (d_r > 1e-3)
-    w = w.to(dt)                                                                   # (B, N, Y*X)
+    w = w.to(vol.dtype)                                                            # (B, N, Y*X)
     col = vol.mean(2).flatten(2)                                                   # (B, C, Y*X): over z
     return torch.einsum("bcn,bkn->bkc", col, w) / w.sum(-1, keepdim=True).clamp(min=1)
 

@@ -144,6 +144,14 @@ def neighbourhood(size: int) -> list[tuple[int, int]]:
     return [(dy, dx) for dy in range(lo, lo + k) for dx in range(lo, lo + k)]
 
 
+def cell_centres(shape_yx, lo, hi, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The volume-frame y and x of the cell centres of a (Y, X) grid over [lo, hi]: (Y,), (X,) float32."""
+    ny, nx = shape_yx
+    cy = lo[1] + (torch.arange(ny, dtype=torch.float32, device=device) + 0.5) * (hi[1] - lo[1]) / ny
+    cx = lo[0] + (torch.arange(nx, dtype=torch.float32, device=device) + 0.5) * (hi[0] - lo[0]) / nx
+    return cy, cx
+
+
 def candidate_cells(positions: torch.Tensor, lo, hi, shape_yx) -> torch.Tensor:
     """Volume-frame xy positions (B, N, >=2) -> cell indices (B, N, 2) as (iy, ix), clamped to the grid."""
     ny, nx = shape_yx
