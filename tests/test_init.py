@@ -56,6 +56,19 @@ def test_init_refuses_another_agent_config(tmp_path, change, word):
         init_weights(dst, ck, path, VOCAB, "oracle")
 
 
+def test_init_reads_a_field_the_checkpoint_predates_as_its_default(tmp_path):
+    """A checkpoint written before an AgentConfig field existed (view_cone, say) has no entry for it: it was
+    trained with the field's default, so it starts an agent at the default and is refused by one that sets it."""
+    src = _agent(0)
+    ck, path = _save(tmp_path, src)
+    del ck["config"]["agent"]["view_cone"]
+    dst = _agent(1)
+    init_weights(dst, ck, path, VOCAB, "oracle")
+    assert all(torch.equal(v, dst.state_dict()[k]) for k, v in src.state_dict().items())
+    with pytest.raises(InputError, match="view_cone: checkpoint 0.0, here 20.0"):
+        init_weights(_agent(1, view_cone=20.0), ck, path, VOCAB, "oracle")
+
+
 def test_init_refuses_another_vocabulary_or_features(tmp_path):
     ck, path = _save(tmp_path, _agent(0))
     with pytest.raises(InputError, match="vocabulary"):
