@@ -40,7 +40,7 @@ fi
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 OUT=${OUT:-out/gpu/result}
 mkdir -p "$OUT"
-SECONDS_EACH=${SECONDS_EACH:-15}
+SECONDS_EACH=${SECONDS_EACH:-10}
 { date -u; uname -a; nproc; nvidia-smi 2>/dev/null || true
   $PY -c "import torch; print('torch', torch.__version__, 'cuda', torch.cuda.is_available(), \
 torch.cuda.get_device_name(0) if torch.cuda.is_available() else '')"; } > "$OUT/env.txt" 2>&1
