@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU checks of issues 10 and 11 in one run of under 10 minutes, for a session that is lent a GPU machine
+# The GPU checks of issues 10 and 11 in one run sized for one 10-minute device call (not yet run on a GPU), for a session that is lent a GPU machine
 # (the device tool). That machine has PyTorch, h5py, numpy, scipy, tqdm, tokenizers and no network; it lacks
 # gymnasium, so its wheels travel in .whl. Nothing here needs SAPIEN: the navigation checks read random VER
 # features on a 2-house benchmark made here, the perception checks use synthetic viewpoints.
@@ -48,8 +48,10 @@ torch.cuda.get_device_name(0) if torch.cuda.is_available() else '')"; } > "$OUT/
   $PY benchmarks/bench_nav.py --root $BENCH --device $dev --batches 1,32 --seconds $SECONDS_EACH --amp
 } > "$OUT/bench_nav.txt" 2>&1 || echo "bench_nav failed: see $OUT/bench_nav.txt"
 { $PY benchmarks/bench_perception.py --configs tiny,small --device $dev --batch 2 --steps 4
-  [ "$dev" = cuda ] && $PY benchmarks/bench_perception.py --configs small --device $dev --batch 2 --steps 4 --amp
-  [ "$dev" = cuda ] && $PY benchmarks/bench_perception.py --configs small --device $dev --batch 2 --steps 2 --paper-eval
+  if [ "$dev" = cuda ]; then
+    $PY benchmarks/bench_perception.py --configs small --device $dev --batch 2 --steps 4 --amp
+    $PY benchmarks/bench_perception.py --configs small --device $dev --batch 2 --steps 2 --paper-eval
+  fi
 } > "$OUT/bench_perception.txt" 2>&1 || echo "bench_perception failed: see $OUT/bench_perception.txt"
 run=$(mktemp -d)
 scans=$($PY -c "import json; print(','.join(json.load(open('$BENCH/splits.json'))['train']))")

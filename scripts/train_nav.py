@@ -126,8 +126,12 @@ def init_weights(agent: VERAgent, ck: dict, path: str, vocab: list[str], feature
     """--init: load a navigation checkpoint's weights (feature standardisation included) into `agent`. Its agent
     config must equal the agent's but for max_text_len; positions the checkpoint lacks keep their fresh init. A
     field the checkpoint predates counts as its default (as `load_agent` reads it: new fields default to off)."""
-    defaults = {f.name: f.default for f in dataclasses.fields(AgentConfig) if f.default is not dataclasses.MISSING}
-    have, mine = {**defaults, **(ck["config"].get("agent") or {})}, dataclasses.asdict(agent.cfg)
+    try:
+        have = dataclasses.asdict(AgentConfig(**(ck["config"].get("agent") or {})))
+    except (TypeError, ValueError) as e:
+        raise InputError(f"{path}: --init: config.agent does not fit this version's AgentConfig ({e}); train again "
+                         "with this version") from None
+    mine = dataclasses.asdict(agent.cfg)
     diff = [k for k in mine if k != "max_text_len" and _plain(have.get(k)) != _plain(mine[k])]
     if diff:
         items = ", ".join(f"{k}: checkpoint {have.get(k)!r}, here {mine[k]!r}" for k in diff[:5])
