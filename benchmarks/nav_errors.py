@@ -1,0 +1,113 @@
+"""Where closed-loop R2R episodes leave the reference path, and whether they recover.
+
+For each result (evaluate.py's NAME_metrics.json and NAME_trajectories.json under one prefix) every episode is
+put in the class of its first departure from the reference path (the path teacher's labels):
+- "stops on the path, at the goal": walks the reference to its end and stops there;
+- "stops on the path, early": stops at a reference viewpoint before the last;
+- "walks past the goal": reaches the last reference viewpoint and moves on;
+- "leaves at the first step" / "leaves at step k" (k >= 1, an inner viewpoint of the reference): moves to a viewpoint
+  that is not the next of the reference. Inner departures are split by the turn the reference makes there (straight,
+  which the instruction does not name, or left / right / around, which it does: `instructions.compose` writes a
+  clause for every turn that is not straight) and by whether the agent's pick lies in the same turn sector as the
+  reference's edge (the right turn, the wrong edge of it) or in another (the turn misread).
+For each class: the episodes in it, their share, and the SR of those episodes (a departure the agent recovers from
+still succeeds). Sectors and turns are those of the generator (`instructions._turn`, 35 and 135 degrees), from the
+heading of arrival (the start heading at the first step).
+
+    python benchmarks/nav_errors.py --data out/nav40x --split val_unseen out/runsX/A/eval_r2r/ver_oracle
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from ver_sim import geometry  # noqa: E402
+from ver_sim.episodes import dataset_file  # noqa: E402
+from ver_sim.episodes.instructions import _turn  # noqa: E402
+from ver_sim.graph import NavGraph  # noqa: E402
+from ver_sim.scene.connectivity import connectivity_path  # noqa: E402
+
+CLASSES = ["stops on the path, at the goal", "stops on the path, early", "walks past the goal",
+           "leaves at the first step: same sector", "leaves at the first step: another sector",
+           "leaves at an inner step, straight: same sector", "leaves at an inner step, straight: another sector",
+           "leaves at an inner step, a named turn: same sector", "leaves at an inner step, a named turn: another sector"]
+
+
+def _read(path: Path, what: str):
+    if not path.exists():
+        raise SystemExit(f"{path}: no such file ({what}; give the prefix evaluate.py wrote, without _metrics.json)")
+    return json.loads(path.read_text())
+
+
+def _heading(g: NavGraph, a: str, b: str) -> float:
+    return float(geometry.direction_to_heading(g.position(b) - g.position(a)))
+
+
+def departure(g: NavGraph, path: list[str], heading: float, walk: list[str]) -> str:
+    """The class (one of CLASSES) of the first place `walk` (viewpoints, start first, no repeats) leaves `path`."""
+    if not walk or walk[0] != path[0]:
+        raise ValueError(f"the trajectory starts at {walk[:1]}, the reference at {path[0]}")
+    for k in range(len(path)):
+        if k + 1 >= len(walk):
+            return CLASSES[0] if k == len(path) - 1 else CLASSES[1]
+        if k == len(path) - 1:
+            return CLASSES[2]
+        if walk[k + 1] == path[k + 1]:
+            continue
+        arrive = heading if k == 0 else _heading(g, path[k - 1], path[k])
+        ref = _turn(_heading(g, path[k], path[k + 1]) - arrive)
+        same = _turn(_heading(g, path[k], walk[k + 1]) - arrive) == ref
+        if k == 0:
+            return CLASSES[3] if same else CLASSES[4]
+        if ref == "straight":
+            return CLASSES[5] if same else CLASSES[6]
+        return CLASSES[7] if same else CLASSES[8]
+    raise AssertionError("unreachable")
+
+
+def table(root: Path, split: str, prefix: str) -> dict[str, list[float]]:
+    """class -> the per-episode SR (0 or 100) of the episodes in it."""
+    recs = {r["path_id"]: r for r in _read(dataset_file(root, "r2r", split), "R2R episodes")}
+    metrics = _read(Path(f"{prefix}_metrics.json"), "metrics")["per_episode"]
+    trajs = {t["instr_id"]: t["trajectory"] for t in _read(Path(f"{prefix}_trajectories.json"), "trajectories")}
+    graphs: dict[str, NavGraph] = {}
+    out: dict[str, list[float]] = {c: [] for c in CLASSES}
+    for iid, m in metrics.items():
+        rec = recs.get(int(iid.split("_")[0]))
+        if rec is None or iid not in trajs:
+            raise SystemExit(f"{prefix}: instruction {iid} is not an R2R {split} episode of {root} with a "
+                             "trajectory (evaluate the same benchmark and split)")
+        if rec["scan"] not in graphs:
+            graphs[rec["scan"]] = NavGraph.from_file(connectivity_path(root, rec["scan"]), rec["scan"])
+        walk = [p[0] for p in trajs[iid]]
+        walk = [v for i, v in enumerate(walk) if i == 0 or v != walk[i - 1]]
+        out[departure(graphs[rec["scan"]], rec["path"], rec["heading"], walk)].append(m["sr"])
+    return out
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="the benchmark root (R2R/, connectivity/)")
+    ap.add_argument("--split", default="val_unseen")
+    ap.add_argument("results", nargs="+", help="evaluate.py prefixes: DIR/NAME for DIR/NAME_metrics.json")
+    args = ap.parse_args(argv)
+    res = {p: table(Path(args.data), args.split, p) for p in args.results}
+    names = [Path(p).parent.parent.name + "/" + Path(p).name for p in args.results]
+    print("| first departure from the reference | " + " | ".join(f"{n}: share / SR" for n in names) + " |")
+    print("|---|" + "---|" * len(names))
+    for c in CLASSES:
+        cells = []
+        for p in args.results:
+            srs, n = res[p][c], sum(len(v) for v in res[p].values())
+            cells.append(f"{100 * len(srs) / n:.1f}% ({len(srs)}) / " + (f"{sum(srs) / len(srs):.1f}" if srs else "—"))
+        print(f"| {c} | " + " | ".join(cells) + " |")
+    return {p: dict(Counter({c: len(v) for c, v in r.items()})) for p, r in res.items()}
+
+
+if __name__ == "__main__":
+    main()

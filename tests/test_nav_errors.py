@@ -1,0 +1,51 @@
+"""benchmarks/nav_errors.py: the class of an episode's first departure from its reference path."""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+from nav_errors import CLASSES, departure  # noqa: E402
+
+
+class _Graph:
+    """Positions only (departure reads nothing else). Heading 0 faces +y, positive headings turn to +x (right)."""
+    P = {"A": (0, 0), "B": (0, 1.5), "C": (0, 3), "D": (1.5, 3),          # the reference: straight, straight, right
+         "B2": (0.3, 1.5), "L": (-1.5, 0),                               # from A: straight (B's sector), left
+         "C2": (0.4, 3), "W": (-1.5, 1.5),                               # from B: straight (C's sector), left
+         "D2": (1.5, 2.6), "N": (0, 4.5), "E": (3, 3)}                   # from C: right (D's sector), straight
+
+    def position(self, v):
+        return np.array([*self.P[v], 0.0])
+
+
+PATH = ["A", "B", "C", "D"]
+
+
+@pytest.mark.parametrize("walk, cls", [
+    (["A", "B", "C", "D"], 0),
+    (["A", "B"], 1),
+    (["A"], 1),
+    (["A", "B", "C", "D", "E"], 2),
+    (["A", "B2", "B"], 3),
+    (["A", "L"], 4),
+    (["A", "B", "C2", "C"], 5),
+    (["A", "B", "W"], 6),
+    (["A", "B", "C", "D2", "D"], 7),
+    (["A", "B", "C", "N"], 8),
+])
+def test_each_departure_falls_in_its_class(walk, cls):
+    assert departure(_Graph(), PATH, 0.0, walk) == CLASSES[cls]
+
+
+def test_the_start_heading_sets_the_first_sector():
+    # facing +x (heading pi/2), B lies to the left: a pick of L (behind) is another sector, B2 the same as B
+    assert departure(_Graph(), PATH, np.pi / 2, ["A", "B2"]) == CLASSES[3]
+    assert departure(_Graph(), PATH, np.pi / 2, ["A", "L"]) == CLASSES[4]
+
+
+def test_a_walk_from_elsewhere_is_an_error():
+    with pytest.raises(ValueError, match="starts at"):
+        departure(_Graph(), PATH, 0.0, ["B", "C"])
