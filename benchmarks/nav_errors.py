@@ -11,7 +11,9 @@ put in the class of its first departure from the reference path (the path teache
   clause for every turn that is not straight) and by whether the agent's pick lies in the same turn sector as the
   reference's edge (the right turn, the wrong edge of it) or in another (the turn misread).
 For each class: the episodes in it, their share, and the SR of those episodes (a departure the agent recovers from
-still succeeds). Sectors and turns are those of the generator (`instructions._turn`, 35 and 135 degrees), from the
+still succeeds); for the departures by a move, also the share whose pick costs no detour to the goal (the walk on the
+graph from the departure viewpoint through the pick to the goal is at most DETOUR metres longer than its shortest
+walk: another way as short as the reference's) and their SR, and the median detour of the class. Sectors and turns are those of the generator (`instructions._turn`, 35 and 135 degrees), from the
 heading of arrival (the start heading at the first step).
 
     python benchmarks/nav_errors.py --data out/nav40x --split val_unseen out/runsX/A/eval_r2r/ver_oracle
@@ -24,6 +26,8 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ver_sim import geometry  # noqa: E402
@@ -32,6 +36,7 @@ from ver_sim.episodes.instructions import _turn  # noqa: E402
 from ver_sim.graph import NavGraph  # noqa: E402
 from ver_sim.scene.connectivity import connectivity_path  # noqa: E402
 
+DETOUR = 0.5      # metres: a pick within this of the shortest walk to the goal is another way, not a wrong turn
 CLASSES = ["stops on the path, at the goal", "stops on the path, early", "walks past the goal",
            "leaves at the first step: same sector", "leaves at the first step: another sector",
            "leaves at an inner step, straight: same sector", "leaves at an inner step, straight: another sector",
@@ -48,35 +53,39 @@ def _heading(g: NavGraph, a: str, b: str) -> float:
     return float(geometry.direction_to_heading(g.position(b) - g.position(a)))
 
 
-def departure(g: NavGraph, path: list[str], heading: float, walk: list[str]) -> str:
-    """The class (one of CLASSES) of the first place `walk` (viewpoints, start first, no repeats) leaves `path`."""
+def departure(g: NavGraph, path: list[str], heading: float, walk: list[str]) -> tuple[str, float | None]:
+    """The class (one of CLASSES) of the first place `walk` (viewpoints, start first, no repeats) leaves `path`,
+    and for a departure by a move, the detour of its pick: d(here, pick) + d(pick, goal) - d(here, goal) on the
+    graph (None otherwise)."""
     if not walk or walk[0] != path[0]:
         raise ValueError(f"the trajectory starts at {walk[:1]}, the reference at {path[0]}")
     for k in range(len(path)):
         if k + 1 >= len(walk):
-            return CLASSES[0] if k == len(path) - 1 else CLASSES[1]
+            return (CLASSES[0] if k == len(path) - 1 else CLASSES[1]), None
         if k == len(path) - 1:
-            return CLASSES[2]
+            return CLASSES[2], None
         if walk[k + 1] == path[k + 1]:
             continue
         arrive = heading if k == 0 else _heading(g, path[k - 1], path[k])
         ref = _turn(_heading(g, path[k], path[k + 1]) - arrive)
         same = _turn(_heading(g, path[k], walk[k + 1]) - arrive) == ref
+        here, pick, goal = path[k], walk[k + 1], path[-1]
+        detour = g.distance(here, pick) + g.distance(pick, goal) - g.distance(here, goal)
         if k == 0:
-            return CLASSES[3] if same else CLASSES[4]
+            return (CLASSES[3] if same else CLASSES[4]), detour
         if ref == "straight":
-            return CLASSES[5] if same else CLASSES[6]
-        return CLASSES[7] if same else CLASSES[8]
+            return (CLASSES[5] if same else CLASSES[6]), detour
+        return (CLASSES[7] if same else CLASSES[8]), detour
     raise AssertionError("unreachable")
 
 
-def table(root: Path, split: str, prefix: str) -> dict[str, list[float]]:
-    """class -> the per-episode SR (0 or 100) of the episodes in it."""
+def table(root: Path, split: str, prefix: str) -> dict[str, list[tuple[float, float | None]]]:
+    """class -> (the per-episode SR (0 or 100), the pick's detour or None) of the episodes in it."""
     recs = {r["path_id"]: r for r in _read(dataset_file(root, "r2r", split), "R2R episodes")}
     metrics = _read(Path(f"{prefix}_metrics.json"), "metrics")["per_episode"]
     trajs = {t["instr_id"]: t["trajectory"] for t in _read(Path(f"{prefix}_trajectories.json"), "trajectories")}
     graphs: dict[str, NavGraph] = {}
-    out: dict[str, list[float]] = {c: [] for c in CLASSES}
+    out: dict[str, list[tuple[float, float | None]]] = {c: [] for c in CLASSES}
     for iid, m in metrics.items():
         rec = recs.get(int(iid.split("_")[0]))
         if rec is None or iid not in trajs:
@@ -86,7 +95,8 @@ def table(root: Path, split: str, prefix: str) -> dict[str, list[float]]:
             graphs[rec["scan"]] = NavGraph.from_file(connectivity_path(root, rec["scan"]), rec["scan"])
         walk = [p[0] for p in trajs[iid]]
         walk = [v for i, v in enumerate(walk) if i == 0 or v != walk[i - 1]]
-        out[departure(graphs[rec["scan"]], rec["path"], rec["heading"], walk)].append(m["sr"])
+        cls, detour = departure(graphs[rec["scan"]], rec["path"], rec["heading"], walk)
+        out[cls].append((m["sr"], detour))
     return out
 
 
@@ -98,13 +108,19 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     res = {p: table(Path(args.data), args.split, p) for p in args.results}
     names = [Path(p).parent.parent.name + "/" + Path(p).name for p in args.results]
-    print("| first departure from the reference | " + " | ".join(f"{n}: share / SR" for n in names) + " |")
-    print("|---|" + "---|" * len(names))
+    print("| first departure from the reference | " + " | ".join(
+        f"{n}: share / SR | no detour: share of the class / SR; median detour (m)" for n in names) + " |")
+    print("|---|" + "---|---|" * len(names))
+    sr = lambda xs: f"{sum(x[0] for x in xs) / len(xs):.1f}" if xs else "—"      # noqa: E731
     for c in CLASSES:
         cells = []
         for p in args.results:
-            srs, n = res[p][c], sum(len(v) for v in res[p].values())
-            cells.append(f"{100 * len(srs) / n:.1f}% ({len(srs)}) / " + (f"{sum(srs) / len(srs):.1f}" if srs else "—"))
+            rows, n = res[p][c], sum(len(v) for v in res[p].values())
+            cells.append(f"{100 * len(rows) / n:.1f}% ({len(rows)}) / {sr(rows)}")
+            moved = [x for x in rows if x[1] is not None]
+            short = [x for x in moved if x[1] <= DETOUR]
+            med = float(np.median([x[1] for x in moved])) if moved else 0.0
+            cells.append(f"{100 * len(short) / len(moved):.1f}% / {sr(short)}; {med:.2f}" if moved else "—")
         print(f"| {c} | " + " | ".join(cells) + " |")
     return {p: dict(Counter({c: len(v) for c, v in r.items()})) for p, r in res.items()}
 

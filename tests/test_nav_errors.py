@@ -20,6 +20,9 @@ class _Graph:
     def position(self, v):
         return np.array([*self.P[v], 0.0])
 
+    def distance(self, a, b):                      # every pair joined: the straight line
+        return float(np.linalg.norm(self.position(a) - self.position(b)))
+
 
 PATH = ["A", "B", "C", "D"]
 
@@ -37,13 +40,24 @@ PATH = ["A", "B", "C", "D"]
     (["A", "B", "C", "N"], 8),
 ])
 def test_each_departure_falls_in_its_class(walk, cls):
-    assert departure(_Graph(), PATH, 0.0, walk) == CLASSES[cls]
+    assert departure(_Graph(), PATH, 0.0, walk)[0] == CLASSES[cls]
 
 
 def test_the_start_heading_sets_the_first_sector():
     # facing +x (heading pi/2), B lies to the left: a pick of L (behind) is another sector, B2 the same as B
-    assert departure(_Graph(), PATH, np.pi / 2, ["A", "B2"]) == CLASSES[3]
-    assert departure(_Graph(), PATH, np.pi / 2, ["A", "L"]) == CLASSES[4]
+    assert departure(_Graph(), PATH, np.pi / 2, ["A", "B2"])[0] == CLASSES[3]
+    assert departure(_Graph(), PATH, np.pi / 2, ["A", "L"])[0] == CLASSES[4]
+
+
+def test_the_detour_of_a_pick_is_its_extra_walk_to_the_goal():
+    g = _Graph()
+    assert departure(g, PATH, 0.0, ["A", "B"])[1] is None                      # a stop: no pick
+    # C2 lies off the line from B to D: its detour is |BC2| + |C2D| - |BD|
+    want = g.distance("B", "C2") + g.distance("C2", "D") - g.distance("B", "D")
+    assert departure(g, PATH, 0.0, ["A", "B", "C2"])[1] == pytest.approx(want)
+    # L, left of the start: 1.5 m out, then 4.24 m to D, against the 3.35 m from A
+    assert departure(g, PATH, 0.0, ["A", "L"])[1] == pytest.approx(1.5 + np.hypot(3, 3) - np.hypot(1.5, 3))
+
 
 
 def test_a_walk_from_elsewhere_is_an_error():
