@@ -107,7 +107,7 @@ def main(argv=None) -> dict:
     ap.add_argument("results", nargs="+", help="evaluate.py prefixes: DIR/NAME for DIR/NAME_metrics.json")
     args = ap.parse_args(argv)
     res = {p: table(Path(args.data), args.split, p) for p in args.results}
-    names = [Path(p).parent.parent.name + "/" + Path(p).name for p in args.results]
+    names = args.results
     print("| first departure from the reference | " + " | ".join(
         f"{n}: share / SR | no detour: share of the class / SR; median detour (m)" for n in names) + " |")
     print("|---|" + "---|---|" * len(names))
