@@ -21,32 +21,24 @@ heading of arrival (the start heading at the first step).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from eval_results import Graphs, read_episodes, read_result  # noqa: E402
 from ver_sim import geometry  # noqa: E402
 from ver_sim.episodes import dataset_file  # noqa: E402
 from ver_sim.episodes.instructions import _turn  # noqa: E402
 from ver_sim.graph import NavGraph  # noqa: E402
-from ver_sim.scene.connectivity import connectivity_path  # noqa: E402
 
 DETOUR = 0.5      # metres: a pick within this of the shortest walk to the goal is another way, not a wrong turn
 CLASSES = ["stops on the path, at the goal", "stops on the path, early", "walks past the goal",
            "leaves at the first step: same sector", "leaves at the first step: another sector",
            "leaves at an inner step, straight: same sector", "leaves at an inner step, straight: another sector",
            "leaves at an inner step, a named turn: same sector", "leaves at an inner step, a named turn: another sector"]
-
-
-def _read(path: Path, what: str):
-    if not path.exists():
-        raise SystemExit(f"{path}: no such file ({what}; give the prefix evaluate.py wrote, without _metrics.json)")
-    return json.loads(path.read_text())
 
 
 def _heading(g: NavGraph, a: str, b: str) -> float:
@@ -81,18 +73,15 @@ def departure(g: NavGraph, path: list[str], heading: float, walk: list[str]) -> 
 
 def table(root: Path, split: str, prefix: str) -> dict[str, list[tuple[float, float | None]]]:
     """class -> (the per-episode SR (0 or 100), the pick's detour or None) of the episodes in it."""
-    recs = {r["path_id"]: r for r in _read(dataset_file(root, "r2r", split), "R2R episodes")}
-    metrics = _read(Path(f"{prefix}_metrics.json"), "metrics")["per_episode"]
-    trajs = {t["instr_id"]: t["trajectory"] for t in _read(Path(f"{prefix}_trajectories.json"), "trajectories")}
-    graphs: dict[str, NavGraph] = {}
+    recs = {r["path_id"]: r for r in read_episodes(dataset_file(root, "r2r", split), "R2R episodes")}
+    metrics, trajs = read_result(prefix)
+    graphs = Graphs(root)
     out: dict[str, list[tuple[float, float | None]]] = {c: [] for c in CLASSES}
     for iid, m in metrics.items():
         rec = recs.get(int(iid.split("_")[0]))
         if rec is None or iid not in trajs:
             raise SystemExit(f"{prefix}: instruction {iid} is not an R2R {split} episode of {root} with a "
                              "trajectory (evaluate the same benchmark and split)")
-        if rec["scan"] not in graphs:
-            graphs[rec["scan"]] = NavGraph.from_file(connectivity_path(root, rec["scan"]), rec["scan"])
         walk = [p[0] for p in trajs[iid]]
         walk = [v for i, v in enumerate(walk) if i == 0 or v != walk[i - 1]]
         cls, detour = departure(graphs[rec["scan"]], rec["path"], rec["heading"], walk)
@@ -107,10 +96,9 @@ def main(argv=None) -> dict:
     ap.add_argument("results", nargs="+", help="evaluate.py prefixes: DIR/NAME for DIR/NAME_metrics.json")
     args = ap.parse_args(argv)
     res = {p: table(Path(args.data), args.split, p) for p in args.results}
-    names = args.results
     print("| first departure from the reference | " + " | ".join(
-        f"{n}: share / SR | no detour: share of the class / SR; median detour (m)" for n in names) + " |")
-    print("|---|" + "---|---|" * len(names))
+        f"{p}: share / SR | no detour: share of the class / SR; median detour (m)" for p in args.results) + " |")
+    print("|---|" + "---|---|" * len(args.results))
     sr = lambda xs: f"{sum(x[0] for x in xs) / len(xs):.1f}" if xs else "—"      # noqa: E731
     for c in CLASSES:
         cells = []
@@ -122,7 +110,7 @@ def main(argv=None) -> dict:
             med = float(np.median([x[1] for x in moved])) if moved else 0.0
             cells.append(f"{100 * len(short) / len(moved):.1f}% / {sr(short)}; {med:.2f}" if moved else "—")
         print(f"| {c} | " + " | ".join(cells) + " |")
-    return {p: dict(Counter({c: len(v) for c, v in r.items()})) for p, r in res.items()}
+    return {p: {c: len(v) for c, v in r.items()} for p, r in res.items()}
 
 
 if __name__ == "__main__":

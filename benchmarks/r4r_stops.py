@@ -13,7 +13,6 @@ result (evaluate.py's NAME_metrics.json and NAME_trajectories.json under one pre
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -21,16 +20,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from eval_results import Graphs, read_episodes, read_result  # noqa: E402
 from ver_sim.episodes import dataset_file  # noqa: E402
-from ver_sim.graph import NavGraph  # noqa: E402
 from ver_sim.metrics import ERROR_MARGIN  # noqa: E402  (R2R's 3 m success radius)
-from ver_sim.scene.connectivity import connectivity_path  # noqa: E402
-
-
-def _read(path: Path, what: str):
-    if not path.exists():
-        raise SystemExit(f"{path}: no such file ({what}; give the prefix evaluate.py wrote, without _metrics.json)")
-    return json.loads(path.read_text())
 
 
 def main(argv=None) -> int:
@@ -40,26 +32,20 @@ def main(argv=None) -> int:
     ap.add_argument("results", nargs="+", help="evaluate.py prefixes: DIR/NAME for DIR/NAME_metrics.json")
     args = ap.parse_args(argv)
     root = Path(args.data)
-    r4r = {r["path_id"]: r for r in _read(dataset_file(root, "r4r", args.split), "R4R episodes")}
-    r2r = {r["path_id"]: r for r in _read(dataset_file(root, "r2r", args.split), "R2R episodes")}
-    graphs: dict[str, NavGraph] = {}
-
-    def graph(scan: str) -> NavGraph:
-        if scan not in graphs:
-            graphs[scan] = NavGraph.from_file(connectivity_path(root, scan), scan)
-        return graphs[scan]
+    r4r = {r["path_id"]: r for r in read_episodes(dataset_file(root, "r4r", args.split), "R4R episodes")}
+    r2r = {r["path_id"]: r for r in read_episodes(dataset_file(root, "r2r", args.split), "R2R episodes")}
+    graphs = Graphs(root)
 
     rows = []
     for prefix in args.results:
-        metrics = _read(Path(f"{prefix}_metrics.json"), "metrics")["per_episode"]
-        trajs = {t["instr_id"]: t["trajectory"] for t in _read(Path(f"{prefix}_trajectories.json"), "trajectories")}
+        metrics, trajs = read_result(prefix)
         near, far, hops, ref_hops, at_first = [], [], [], [], []
         for iid, m in metrics.items():
             rec = r4r.get(int(iid.split("_")[0]))
             if rec is None or iid not in trajs:
                 raise SystemExit(f"{prefix}: instruction {iid} is not an R4R {args.split} episode of {root} "
                                  f"with a trajectory (evaluate the same benchmark and split)")
-            g = graph(rec["scan"])
+            g = graphs[rec["scan"]]
             (near if g.distance(rec["path"][0], rec["path"][-1]) <= ERROR_MARGIN else far).append(m)
             walk = trajs[iid]
             hops.append(len(walk) - 1)
