@@ -7,7 +7,8 @@ Walks each episode's reference path (the teacher's actions) and reports how ofte
 action p_hat's argmax is the teacher's action, the mean STOP probability (p_hat at the current
 node) at the goal and elsewhere, and the learned fusion weight W_g (Eq. 9). With --by-branch: a table of
 how often the fused p_hat, the global p_g (Eq. 8) and the local p2d (Eq. 6) each pick the teacher's
-action, over all steps, at STOP, elsewhere and by step. With --first-step: the first decision of each
+action, over all steps, at STOP, elsewhere and by step. With --r4r-segments (R4R): the fused agreement in each
+part of the joined reference (the first R2R path, its end, the join, the second path, the goal). With --first-step: the first decision of each
 episode only, grouped by how many of the start's edges lie in the sector its first words name ("turn
 left": the generator's `_turn` sectors), with how often the agent's pick lies in that sector: does the
 agent read the first turn, and where does it lose the first step?
@@ -41,6 +42,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--teacher", choices=TEACHERS, default="path", help="the expert replayed (see train_nav.py)")
     ap.add_argument("--by-branch", action="store_true", help="agreement of p_hat, p_g and p2d, at STOP, by step")
     ap.add_argument("--first-step", action="store_true", help="the first decision by the edges in its named sector")
+    ap.add_argument("--r4r-segments", action="store_true",
+                    help="R4R: agreement in each part of the joined path (first path, its end, the join, second path)")
     args = ap.parse_args(argv)
     agent, words, _ = load_agent(args.ckpt, resolve_device(args.device))
     from ver_sim.episodes import load_split
@@ -62,6 +65,11 @@ def main(argv=None) -> dict:
         return first_step(agent, venv, episodes)
     if args.by_branch:
         return by_branch(agent, venv, episodes)
+    if args.r4r_segments:
+        if args.dataset != "r4r":
+            raise SystemExit("--r4r-segments replays R4R episodes: give --dataset r4r")
+        r2r = {e.path_id: e.path for e in load_split(args.data, "r2r", args.split)}
+        return r4r_segments(agent, venv, episodes, r2r)
     res = teacher_replay(agent, venv, episodes)
     print(" ".join(f"{k} {v:.3f}" for k, v in res.items()))
     return res
@@ -107,6 +115,76 @@ def by_branch(agent, venv, episodes: list[int]) -> dict:
         n = hits[k + ("fused",)][1]
         print(f"| {k[0]} | {n} | " + " | ".join(f"{100 * hits[k + (b,)][0] / n:.1f}" for b in branches) + " |")
     return {k: v[0] / v[1] for k, v in hits.items()}
+
+
+R4R_SEGMENTS = ("first path: first step", "first path: inner steps", "first path's end (the teacher goes on)",
+                "the join (shortest path between the two)", "second path: first step", "second path: inner steps",
+                "the goal (STOP)")
+
+
+def r4r_segment(t: int, first_end: int, second_start: int, last: int) -> str:
+    """The part of a joined R4R reference that its viewpoint t lies in: path = first[:-1] + join + second[1:],
+    first_end = len(first) - 1 and second_start = len(path) - len(second) (equal where the join has no edge:
+    the decision there counts as the first path's end)."""
+    if t == last:
+        return R4R_SEGMENTS[6]
+    if t == 0:
+        return R4R_SEGMENTS[0]
+    if t < first_end:
+        return R4R_SEGMENTS[1]
+    if t == first_end:
+        return R4R_SEGMENTS[2]
+    if t < second_start:
+        return R4R_SEGMENTS[3]
+    return R4R_SEGMENTS[4] if t == second_start else R4R_SEGMENTS[5]
+
+
+def r4r_segments(agent, venv, episodes: list[int], r2r_paths: dict) -> dict:
+    """Teacher-forced replays of R4R episodes: how often the fused p_hat picks the teacher's action in each part
+    of the joined reference (R4R_SEGMENTS). r2r_paths: R2R path_id -> path of the same split (the records'
+    first_path_id and second_path_id)."""
+    import torch
+
+    counts = {k: [0, 0] for k in R4R_SEGMENTS}
+    agent.eval()
+    with torch.no_grad():
+        for i in range(0, len(episodes), venv.num_envs):
+            obs = agent.inputs(venv.reset(episodes[i:i + venv.num_envs]))
+            state = agent.start(obs)
+            bounds = []
+            for env in venv.envs[:len(episodes[i:i + venv.num_envs])]:
+                ep = env.ep
+                try:
+                    first, second = (r2r_paths[ep.extra[k]] for k in ("first_path_id", "second_path_id"))
+                except KeyError as e:
+                    raise SystemExit(f"R4R {ep.instr_id}: no R2R path {e} of this split (the record's "
+                                     f"first_path_id / second_path_id; R4R is made from the same split's R2R)")
+                start2 = len(ep.path) - len(second)
+                if ep.path[:len(first) - 1] != first[:-1] or ep.path[start2:] != second:
+                    raise SystemExit(f"R4R {ep.instr_id}: its path is not first[:-1] + join + second[1:] of R2R "
+                                     f"paths {ep.extra['first_path_id']} and {ep.extra['second_path_id']}")
+                bounds.append((len(first) - 1, start2, len(ep.path) - 1, list(ep.path)))
+            for t in range(venv.max_steps):
+                if not obs["active"].any():
+                    break
+                d = agent.step(state, obs)
+                pick = d["p_hat"].argmax(1)
+                for r in torch.nonzero(obs["active"] & (obs["teacher"] >= 0)).flatten().tolist():
+                    first_end, start2, last, path = bounds[r]
+                    if t > last or venv.envs[r].cur != path[t]:
+                        raise SystemExit(f"R4R {venv.envs[r].ep.instr_id}: the replay left the reference at step "
+                                         f"{t} (the teacher is not the path's)")
+                    c = counts[r4r_segment(t, first_end, start2, last)]
+                    c[0] += int(pick[r] == obs["teacher"][r])
+                    c[1] += 1
+                batch = venv.step(agent.to_env_actions(obs["teacher"].clamp(min=0), obs["current"]))
+                obs = agent.inputs(batch)
+    print("| part of the R4R reference | decisions | agreement |")
+    print("|---|---|---|")
+    total = [sum(c[k] for c in counts.values()) for k in (0, 1)]
+    for k, c in list(counts.items()) + [("all", total)]:
+        print(f"| {k} | {c[1]} | " + (f"{100 * c[0] / c[1]:.1f} |" if c[1] else "— |"))
+    return {k: c[0] / c[1] for k, c in counts.items() if c[1]}
 
 
 def first_step(agent, venv, episodes: list[int], show: bool = True) -> dict:

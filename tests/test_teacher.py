@@ -139,3 +139,42 @@ def test_the_clause_embedding_counts_the_clauses_and_travels_with_the_config(env
     assert back.clause_separators == cfg.clause_separators
     with pytest.raises(ValueError, match="BERT"):
         AgentConfig(bert="some/folder", clause_separators=(2,))
+
+
+def test_the_r4r_segments_split_a_joined_reference_into_its_parts(benchmark_dir, features, capsys):
+    """benchmarks/diag_nav.py --r4r-segments: a joined reference first[:-1] + join + second[1:] is cut at the
+    first path's end and the second path's start (one decision counts once, a join without an edge counts as
+    the first path's end); replayed on R4R val_unseen, every decision falls in one part, each episode has one
+    first step and one STOP, and a record whose path is not the join of its two R2R paths is refused."""
+    import dataclasses
+    from pathlib import Path
+
+    from ver_sim.env import VLNEnv
+    from ver_sim.episodes import load_split
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import diag_nav
+
+    # first = a b c (end at 2); join c x y; second = y d e (start at 4); path a b c x y d e
+    parts = [diag_nav.r4r_segment(t, 2, 4, 6) for t in range(7)]
+    assert parts == [diag_nav.R4R_SEGMENTS[i] for i in (0, 1, 2, 3, 4, 5, 6)]
+    # no join edge: second starts where first ends
+    assert [diag_nav.r4r_segment(t, 2, 2, 4) for t in range(5)] == [diag_nav.R4R_SEGMENTS[i] for i in (0, 1, 2, 5, 6)]
+
+    eps = load_split(benchmark_dir, "r4r", "val_unseen")[:12]
+    if not eps:
+        pytest.skip("the tiny benchmark has no R4R val_unseen episodes")
+    r2r = {e.path_id: e.path for e in load_split(benchmark_dir, "r2r", "val_unseen")}
+    env = VLNEnv(benchmark_dir, "r4r", "val_unseen", obs_mode="features", features=features, episodes=eps)
+    agent = tiny_agent(env)
+    out = diag_nav.r4r_segments(agent, VectorVLNEnv(env, 4), list(range(len(eps))), r2r)
+    table = capsys.readouterr().out
+    n = {line.split(" | ")[0][2:]: int(line.split(" | ")[1]) for line in table.splitlines()[2:]}
+    assert n["first path: first step"] == n["the goal (STOP)"] == len(eps)
+    assert n["all"] == sum(len(e.path) for e in eps) == sum(v for k, v in n.items() if k != "all")
+    assert set(out) <= set(diag_nav.R4R_SEGMENTS) and all(0 <= v <= 1 for v in out.values())
+
+    bad = dataclasses.replace(eps[0], path=list(reversed(eps[0].path)))
+    env = VLNEnv(benchmark_dir, "r4r", "val_unseen", obs_mode="features", features=features, episodes=[bad])
+    with pytest.raises(SystemExit, match="is not first"):
+        diag_nav.r4r_segments(agent, VectorVLNEnv(env, 1), [0], r2r)
