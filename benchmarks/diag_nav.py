@@ -75,17 +75,10 @@ def main(argv=None) -> dict:
     return res
 
 
-def by_branch(agent, venv, episodes: list[int]) -> dict:
-    """Teacher agreement of the fused p_hat, the global p_g (Eq. 8) and the local p2d (Eq. 6: its argmax
-    over [STOP] + candidates, mapped to node slots), over all steps, at STOP and elsewhere, and by step."""
+def teacher_steps(agent, venv, episodes: list[int]):
+    """Teacher-forced replays, venv.num_envs episodes at a time, without gradients: yields (step t, obs, the
+    agent's decision d, the rows that are active and have a teacher action)."""
     import torch
-
-    hits: dict[tuple, list[int]] = {}
-
-    def add(key, branch, ok):
-        h = hits.setdefault(key + (branch,), [0, 0])
-        h[0] += int(ok)
-        h[1] += 1
 
     agent.eval()
     with torch.no_grad():
@@ -96,17 +89,30 @@ def by_branch(agent, venv, episodes: list[int]) -> dict:
                 if not obs["active"].any():
                     break
                 d = agent.step(state, obs)
-                local = d["slots"].gather(1, d["p2d"].masked_fill(~d["valid"], -1).argmax(1, keepdim=True))[:, 0]
-                for r in torch.nonzero(obs["active"] & (obs["teacher"] >= 0)).flatten().tolist():
-                    tt = int(obs["teacher"][r])
-                    stop = "at STOP" if tt == int(obs["current"][r]) else "elsewhere"
-                    for key in (("all steps",), (stop,), (f"step {min(t, 5)}",)):
-                        add(key, "fused", int(d["p_hat"][r].argmax()) == tt)
-                        if d["p_g"] is not None:
-                            add(key, "global", int(d["p_g"][r].argmax()) == tt)
-                        add(key, "local", int(local[r]) == tt)
-                batch = venv.step(agent.to_env_actions(obs["teacher"].clamp(min=0), obs["current"]))
-                obs = agent.inputs(batch)
+                yield t, obs, d, torch.nonzero(obs["active"] & (obs["teacher"] >= 0)).flatten().tolist()
+                obs = agent.inputs(venv.step(agent.to_env_actions(obs["teacher"].clamp(min=0), obs["current"])))
+
+
+def by_branch(agent, venv, episodes: list[int]) -> dict:
+    """Teacher agreement of the fused p_hat, the global p_g (Eq. 8) and the local p2d (Eq. 6: its argmax
+    over [STOP] + candidates, mapped to node slots), over all steps, at STOP and elsewhere, and by step."""
+    hits: dict[tuple, list[int]] = {}
+
+    def add(key, branch, ok):
+        h = hits.setdefault(key + (branch,), [0, 0])
+        h[0] += int(ok)
+        h[1] += 1
+
+    for t, obs, d, rows in teacher_steps(agent, venv, episodes):
+        local = d["slots"].gather(1, d["p2d"].masked_fill(~d["valid"], -1).argmax(1, keepdim=True))[:, 0]
+        for r in rows:
+            tt = int(obs["teacher"][r])
+            stop = "at STOP" if tt == int(obs["current"][r]) else "elsewhere"
+            for key in (("all steps",), (stop,), (f"step {min(t, 5)}",)):
+                add(key, "fused", int(d["p_hat"][r].argmax()) == tt)
+                if d["p_g"] is not None:
+                    add(key, "global", int(d["p_g"][r].argmax()) == tt)
+                add(key, "local", int(local[r]) == tt)
     keys = sorted({k[:-1] for k in hits}, key=lambda k: (not k[0].startswith("all"), k[0]))
     branches = [b for b in ("fused", "global", "local") if any(k[-1] == b for k in hits)]
     print("| steps | decisions | " + " | ".join(branches) + " |")
@@ -143,42 +149,30 @@ def r4r_segments(agent, venv, episodes: list[int], r2r_paths: dict) -> dict:
     """Teacher-forced replays of R4R episodes: how often the fused p_hat picks the teacher's action in each part
     of the joined reference (R4R_SEGMENTS). r2r_paths: R2R path_id -> path of the same split (the records'
     first_path_id and second_path_id)."""
-    import torch
+    def bounds(ep):
+        try:
+            first, second = (r2r_paths[ep.extra[k]] for k in ("first_path_id", "second_path_id"))
+        except KeyError as e:
+            raise SystemExit(f"R4R {ep.instr_id}: no R2R path {e} of this split (the record's "
+                             f"first_path_id / second_path_id; R4R is made from the same split's R2R)")
+        start2 = len(ep.path) - len(second)
+        if ep.path[:len(first) - 1] != first[:-1] or ep.path[start2:] != second:
+            raise SystemExit(f"R4R {ep.instr_id}: its path is not first[:-1] + join + second[1:] of R2R "
+                             f"paths {ep.extra['first_path_id']} and {ep.extra['second_path_id']}")
+        return len(first) - 1, start2, len(ep.path) - 1
 
     counts = {k: [0, 0] for k in R4R_SEGMENTS}
-    agent.eval()
-    with torch.no_grad():
-        for i in range(0, len(episodes), venv.num_envs):
-            obs = agent.inputs(venv.reset(episodes[i:i + venv.num_envs]))
-            state = agent.start(obs)
-            bounds = []
-            for env in venv.envs[:len(episodes[i:i + venv.num_envs])]:
-                ep = env.ep
-                try:
-                    first, second = (r2r_paths[ep.extra[k]] for k in ("first_path_id", "second_path_id"))
-                except KeyError as e:
-                    raise SystemExit(f"R4R {ep.instr_id}: no R2R path {e} of this split (the record's "
-                                     f"first_path_id / second_path_id; R4R is made from the same split's R2R)")
-                start2 = len(ep.path) - len(second)
-                if ep.path[:len(first) - 1] != first[:-1] or ep.path[start2:] != second:
-                    raise SystemExit(f"R4R {ep.instr_id}: its path is not first[:-1] + join + second[1:] of R2R "
-                                     f"paths {ep.extra['first_path_id']} and {ep.extra['second_path_id']}")
-                bounds.append((len(first) - 1, start2, len(ep.path) - 1, list(ep.path)))
-            for t in range(venv.max_steps):
-                if not obs["active"].any():
-                    break
-                d = agent.step(state, obs)
-                pick = d["p_hat"].argmax(1)
-                for r in torch.nonzero(obs["active"] & (obs["teacher"] >= 0)).flatten().tolist():
-                    first_end, start2, last, path = bounds[r]
-                    if t > last or venv.envs[r].cur != path[t]:
-                        raise SystemExit(f"R4R {venv.envs[r].ep.instr_id}: the replay left the reference at step "
-                                         f"{t} (the teacher is not the path's)")
-                    c = counts[r4r_segment(t, first_end, start2, last)]
-                    c[0] += int(pick[r] == obs["teacher"][r])
-                    c[1] += 1
-                batch = venv.step(agent.to_env_actions(obs["teacher"].clamp(min=0), obs["current"]))
-                obs = agent.inputs(batch)
+    for t, obs, d, rows in teacher_steps(agent, venv, episodes):
+        pick = d["p_hat"].argmax(1)
+        for r in rows:
+            ep = venv.envs[r].ep
+            first_end, start2, last = bounds(ep)
+            if t > last or venv.envs[r].cur != ep.path[t]:
+                raise SystemExit(f"R4R {ep.instr_id}: the replay left the reference at step {t} "
+                                 f"(the teacher is not the path's)")
+            c = counts[r4r_segment(t, first_end, start2, last)]
+            c[0] += int(pick[r] == obs["teacher"][r])
+            c[1] += 1
     print("| part of the R4R reference | decisions | agreement |")
     print("|---|---|---|")
     total = [sum(c[k] for c in counts.values()) for k in (0, 1)]
