@@ -44,6 +44,8 @@ class ModelConfig:
                                                  # paper's encoder sees RGB; `small` uses it for CPU training)
     depth_cue: bool = False                      # each cell's place against the depth the views see, added to its
                                                  # query at every level (a departure: ver_model.cva.depth_cue)
+    surface_lift: bool = False                   # each cell's image feature where the views' depth puts a surface in
+                                                 # it, added at every level (a departure: ver_model.cva.surface_lift)
     heading_stride: int = 1                      # read every k-th heading of the rendered rig (2: 6 of 12 headings,
                                                  # 18 of 36 views; live mode renders CameraRig(headings=12 // k))
     det_all_levels: bool = True                  # paper: detection and layout supervised at every level,
@@ -214,7 +216,7 @@ def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
 
 
 # model keys added after checkpoints were written, with the value those checkpoints were made with
-LEGACY_MODEL = {"box_head": "dense", "depth_cue": False}
+LEGACY_MODEL = {"box_head": "dense", "depth_cue": False, "surface_lift": False}
 
 
 def config_from_dict(d: dict) -> Config:

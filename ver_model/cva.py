@@ -74,6 +74,51 @@ def depth_cue(z: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor, depth: torc
         return cue
 
 
+def surface_lift(feats: torch.Tensor, z: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor, depth: torch.Tensor,
+                 cell: float, band: float = 3.0) -> torch.Tensor:
+    """Each cell's image feature where the views' depth puts a surface in it: (B, N, C), a departure from the paper
+    (`model.surface_lift`; its encoder reads RGB alone and the CVA samples every cell along a ray alike).
+
+    feats (B, V, C, h, w) the backbone's feature maps; z / uv / mask [B, V, N, A] and depth [B, V, H, W] as
+    `depth_cue`, whose s = (d - z) / cell this reads. Per view and anchor that sees the cell, the feature at its pixel
+    (bilinear, as `grid_sample` with zero padding and align_corners=False) weighted by exp(-s^2 / 2), averaged over
+    the views and anchors that see the cell (the cue's mean): a cell on a surface gets what the images show of that
+    surface, a cell in front of or behind it about nothing. All the cameras of a viewpoint share its centre, so the
+    CVA gives every cell along a ray the same sample; this is the product of the cue's exp(-s^2 / 2) with that
+    sample, which the CVA and the cell's MLP would otherwise have to learn (benchmarks/RESULTS.md, "The surface
+    lift"). BEVDepth and Lift-Splat lift features the same way with a predicted depth; here the depth is rendered.
+    Only (view, anchor, cell) triples with |s| < band are gathered: the rest weigh under exp(-band^2 / 2).
+    """
+    b, v, c, fh, fw = feats.shape
+    n, a = mask.shape[2:]
+    h, w = depth.shape[-2:]
+    with torch.no_grad():
+        grid = (2 * uv - 1).reshape(b * v, n * a, 1, 2).to(depth.dtype)
+        d = F.grid_sample(depth.reshape(b * v, 1, h, w), grid, mode="nearest", align_corners=False).view(b, v, n, a)
+        seen = mask & (d > 0)
+        count = seen.sum((1, 3)).clamp(min=1)                                       # (B, N), as depth_cue
+        s = (d - z) / cell
+        bi, vi, ni, ai = (seen & (s.abs() < band)).nonzero(as_tuple=True)
+        weight = torch.exp(-0.5 * s[bi, vi, ni, ai].square()) / count[bi, ni]
+        px = uv[bi, vi, ni, ai] * torch.tensor([fw, fh], dtype=uv.dtype, device=uv.device) - 0.5   # feature pixels
+        p0 = px.floor()
+        frac = px - p0
+        idx, coef = [], []
+        for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):                            # the four bilinear corners
+            x, y = p0[:, 0].long() + dx, p0[:, 1].long() + dy
+            inside = (x >= 0) & (x < fw) & (y >= 0) & (y < fh)                     # outside: zero padding
+            wx = frac[:, 0] if dx else 1 - frac[:, 0]
+            wy = frac[:, 1] if dy else 1 - frac[:, 1]
+            idx.append(((bi * v + vi) * fh + y.clamp(0, fh - 1)) * fw + x.clamp(0, fw - 1))
+            coef.append(weight * wx * wy * inside)
+        idx, coef, dst = torch.cat(idx), torch.cat(coef), (bi * n + ni).repeat(4)
+    table = feats.permute(0, 1, 3, 4, 2).reshape(b * v * fh * fw, c)
+    acc = torch.promote_types(feats.dtype, torch.float32)                          # bf16 under autocast: sum in fp32
+    vals = table.index_select(0, idx).to(acc) * coef[:, None].to(acc)
+    out = torch.zeros(b * n, c, dtype=acc, device=feats.device).index_add(0, dst, vals)
+    return out.view(b, n, c).to(feats.dtype)
+
+
 def init_projections(attention_weights: nn.Linear, value: nn.Linear, output: nn.Linear) -> None:
     """Deformable DETR's initialisation of a deformable attention's other projections: uniform weights over the
     samples at the start (zero logits), Xavier value and output projections without bias."""

@@ -23,7 +23,8 @@ class PerceptionDataset(Dataset):
     """Every viewpoint of every complete `<scan>.h5` in a folder (or a list of files)."""
 
     def __init__(self, path: str | Path | list, model_cfg, limit: int | None = None):
-        self.depth = bool(getattr(model_cfg, "depth_input", False) or getattr(model_cfg, "depth_cue", False))
+        self.depth = bool(getattr(model_cfg, "depth_input", False) or getattr(model_cfg, "depth_cue", False)
+                          or getattr(model_cfg, "surface_lift", False))
         files = sorted(Path(path).glob("*.h5")) if not isinstance(path, list) else [Path(p) for p in path]
         if not files:
             raise DatasetError(f"{path}: no .h5 dataset files (render them with scripts/render_dataset.py)")

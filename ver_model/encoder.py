@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .cva import CrossViewAttention, depth_cue, project
+from .cva import CrossViewAttention, depth_cue, project, surface_lift
 
 
 def level_shapes(cfg) -> list[tuple[int, int, int]]:
@@ -83,6 +83,8 @@ class VEREncoder(nn.Module):
         # model.depth_cue: the depth maps' verdict on each cell, embedded and added to its content at every level
         self.cue = (nn.Sequential(nn.Linear(5, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.dim))
                     if cfg.depth_cue else None)
+        # model.surface_lift: the image feature where the views' depth puts a surface in the cell, projected and added
+        self.lift = nn.Linear(cfg.dim, cfg.dim) if cfg.surface_lift else None
         self.ups = nn.ModuleList()
         self.refine = nn.ModuleList()
         if cfg.upsample != "none":
@@ -99,26 +101,33 @@ class VEREncoder(nn.Module):
         b, n, c = x.shape
         return x.transpose(1, 2).reshape(b, c, *shape)
 
-    def _project(self, m, intrinsic, extrinsic_vol, image_hw, depth):
-        """Level m's reference points in every view: uv, mask, and the embedded depth cue of its cells (B, N, C),
-        or 0 without model.depth_cue."""
+    def _project(self, m, intrinsic, extrinsic_vol, image_hw, depth, feats):
+        """Level m's reference points in every view: uv, mask, and what the depth maps add to its cells (B, N, C): the
+        embedded depth cue (model.depth_cue) plus the projected surface lift (model.surface_lift), or 0 without
+        either."""
         ref = getattr(self, f"ref{m}")
-        if self.cue is None:
+        if self.cue is None and self.lift is None:
             return (*project(ref, intrinsic, extrinsic_vol, image_hw), 0)
         if depth is None:
-            raise ValueError("model.depth_cue: this model reads the depth of every view (batch['depth'])")
+            name = "depth_cue" if self.cue is not None else "surface_lift"
+            raise ValueError(f"model.{name}: this model reads the depth of every view (batch['depth'])")
         uv, mask, z = project(ref, intrinsic, extrinsic_vol, image_hw, with_depth=True)
         cell = (self.cfg.hi[0] - self.cfg.lo[0]) / self.shapes[m][2]
-        return uv, mask, self.cue(depth_cue(z, uv, mask, depth, cell).to(self.query.dtype))
+        add = 0
+        if self.cue is not None:
+            add = self.cue(depth_cue(z, uv, mask, depth, cell).to(self.query.dtype))
+        if self.lift is not None:
+            add = add + self.lift(surface_lift(feats, z, uv, mask, depth, cell))
+        return uv, mask, add
 
     def forward(self, feats, intrinsic, extrinsic_vol, image_hw, max_level: int | None = None, depth=None):
         """max_level: stop after that level (e.g. 0 for the query grid alone, as the feature export does);
-        depth (B, V, H, W): the views' depth maps, read with model.depth_cue."""
+        depth (B, V, H, W): the views' depth maps, read with model.depth_cue and model.surface_lift."""
         b = feats.shape[0]
         cfg = self.cfg
         m0 = len(self.shapes) - 1 if cfg.upsample == "none" else 0
         ref = getattr(self, f"ref{m0}")
-        uv, mask, cue = self._project(m0, intrinsic, extrinsic_vol, image_hw, depth)
+        uv, mask, cue = self._project(m0, intrinsic, extrinsic_vol, image_hw, depth, feats)
         pos = self.pos(ref)
         x = self.query[None].expand(b, -1, -1) + cue
         for layer in self.layers:
@@ -136,7 +145,7 @@ class VEREncoder(nn.Module):
             vol = up(vol)                                                            # Eq. (2)
             if isinstance(refine, CVALayer):
                 ref = getattr(self, f"ref{m}")
-                uv, mask, cue = self._project(m, intrinsic, extrinsic_vol, image_hw, depth)
+                uv, mask, cue = self._project(m, intrinsic, extrinsic_vol, image_hw, depth, feats)
                 t = vol.flatten(2).transpose(1, 2) + cue
                 vol = self._tokens_to_volume(refine(t, self.pos(ref), feats, uv, mask), self.shapes[m])
             outs.append(vol)
