@@ -34,27 +34,28 @@ def test_depth_cue_of_points_before_on_and_behind_a_wall():
     assert not mask.any() and depth_cue(z, uv, mask, depth, 0.5).abs().sum() == 0
 
 
-def test_a_model_with_the_depth_cue_reads_depth_and_learns_through_it():
-    cfg = load_config("tiny", ["model.depth_cue=true"])
+@pytest.mark.parametrize("key, module", [("depth_cue", "cue"), ("surface_lift", "lift")])
+def test_a_model_with_the_cue_or_the_lift_reads_depth_and_learns_through_it(key, module):
+    cfg = load_config("tiny", [f"model.{key}=true"])
     torch.manual_seed(0)
     model = VERPerception(cfg)
     batch = _batch(cfg)
     batch["depth"] = torch.rand(1, 4, 24, 32) * 4
-    with pytest.raises(ValueError, match="depth_cue"):
+    with pytest.raises(ValueError, match=key):
         model({k: v for k, v in batch.items() if k != "depth"})
-    with torch.device("meta"):                      # nothing of the cue is made off the model's device
+    with torch.device("meta"):                      # nothing of the cue or the lift is made off the model's device
         out = model(batch)
     assert all(v.device.type == "cpu" for v in out["occupancy"])
     loss, _ = model.loss(out, batch)
     loss.backward()
-    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.encoder.cue.parameters())
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in getattr(model.encoder, module).parameters())
     model.eval()
     with torch.no_grad():
         vols = model(batch)["volumes"]
         blind = model(to_device(batch, "cpu", zero_images=True))["volumes"]
     # with the RGB and depth zeroed every cell is unseen: every level changes
     assert all((a - b).abs().amax() > 1e-3 for a, b in zip(vols, blind))
-    assert VERPerception(load_config("tiny")).encoder.cue is None        # off by default (the paper reads RGB)
+    assert getattr(VERPerception(load_config("tiny")).encoder, module) is None   # off by default (the paper reads RGB)
 
 
 def test_checkpoints_from_before_the_cue_resume_without_it(tmp_path):
@@ -97,28 +98,6 @@ def test_surface_lift_of_points_before_on_and_behind_a_wall():
     grad = feats.grad[0]
     assert grad[1:].abs().sum() == 0 and grad[0, 1].abs().sum() == 0             # view 0, channel 0 only
     assert float(grad[0, 0].sum()) == pytest.approx(on_wall, rel=1e-4)           # the bilinear weights sum to 1
-
-
-def test_a_model_with_the_surface_lift_learns_through_it():
-    cfg = load_config("tiny", ["model.surface_lift=true"])
-    torch.manual_seed(0)
-    model = VERPerception(cfg)
-    batch = _batch(cfg)
-    batch["depth"] = torch.rand(1, 4, 24, 32) * 4
-    with pytest.raises(ValueError, match="surface_lift"):
-        model({k: v for k, v in batch.items() if k != "depth"})
-    with torch.device("meta"):                      # nothing of the lift is made off the model's device
-        out = model(batch)
-    assert all(v.device.type == "cpu" for v in out["occupancy"])
-    loss, _ = model.loss(out, batch)
-    loss.backward()
-    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.encoder.lift.parameters())
-    model.eval()
-    with torch.no_grad():
-        vols = model(batch)["volumes"]
-        blind = model(to_device(batch, "cpu", zero_images=True))["volumes"]
-    assert all((a - b).abs().amax() > 1e-3 for a, b in zip(vols, blind))
-    assert VERPerception(load_config("tiny")).encoder.lift is None       # off by default (the paper reads RGB)
 
 
 def test_surface_lift_equals_a_dense_grid_sample_of_every_view_and_cell():
