@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from ver_model.config import load_config
-from ver_model.cva import depth_cue, project, volume_frame_extrinsics
+from ver_model.cva import depth_cue, project, surface_lift, surface_offsets, volume_frame_extrinsics
 from ver_model.data import to_device
 from ver_model.perception import VERPerception
 from tests.test_perception import _batch, _rig
@@ -21,7 +21,7 @@ def test_depth_cue_of_points_before_on_and_behind_a_wall():
     depth[0, 0] = 3.0
     pts = torch.tensor([[[0.0, 1.0, 0.0]], [[0.0, 3.1, 0.0]], [[0.0, 5.0, 0.0]], [[0.0, -2.0, 0.0]]])
     uv, mask, z = project(pts, K, ev, hw, with_depth=True)
-    cue = depth_cue(z, uv, mask, depth, cell=0.5)[0]
+    cue = depth_cue(*surface_offsets(z, uv, mask, depth, cell=0.5))[0]
     clamp, surface, free, behind, seen = cue.T
     assert seen.tolist() == [1, 1, 1, 0]
     assert free.tolist() == [1, 0, 0, 0] and behind.tolist() == [0, 0, 1, 0]
@@ -31,7 +31,7 @@ def test_depth_cue_of_points_before_on_and_behind_a_wall():
     # a point seen by no view at all (below the rig's 60-degree field of view) is unseen too
     low = torch.tensor([[[0.0, 0.2, -3.0]]])
     uv, mask, z = project(low, K, ev, hw, with_depth=True)
-    assert not mask.any() and depth_cue(z, uv, mask, depth, 0.5).abs().sum() == 0
+    assert not mask.any() and depth_cue(*surface_offsets(z, uv, mask, depth, 0.5)).abs().sum() == 0
 
 
 @pytest.mark.parametrize("key, module", [("depth_cue", "cue"), ("surface_lift", "lift")])
@@ -77,7 +77,6 @@ def test_surface_lift_of_points_before_on_and_behind_a_wall():
     """model.surface_lift: the wall 3 m ahead of view 0 again, with a feature map that is each pixel's column: the
     point on the wall gets the feature at its pixel times exp(-s^2 / 2), the points 1 m before it and 2 m behind it
     (|s| >= 3 cells) and the point no view sees get nothing; the gradient reaches the feature map at that pixel."""
-    from ver_model.cva import surface_lift
 
     pos = np.array([2.0, -1.0, 1.45])
     K, E, hw = _rig(pos)
@@ -89,7 +88,7 @@ def test_surface_lift_of_points_before_on_and_behind_a_wall():
     feats = torch.stack([col, 2 * col + 1]).expand(1, 4, 2, fh, fw).clone().requires_grad_(True)
     pts = torch.tensor([[[0.0, 1.0, 0.0]], [[0.0, 3.1, 0.0]], [[0.0, 5.0, 0.0]], [[0.0, -2.0, 0.0]]])
     uv, mask, z = project(pts, K, ev, hw, with_depth=True)
-    lift = surface_lift(feats, z, uv, mask, depth, cell=0.5)[0]
+    lift = surface_lift(feats, uv, *surface_offsets(z, uv, mask, depth, cell=0.5))[0]
     on_wall = float(np.exp(-0.5 * 0.2 ** 2))
     u = float(uv[0, 0, 1, 0, 0]) * fw - 0.5                       # the wall point's column in feature pixels
     assert lift[1].tolist() == pytest.approx([u * on_wall, (2 * u + 1) * on_wall], rel=1e-4)
@@ -104,7 +103,6 @@ def test_surface_lift_equals_a_dense_grid_sample_of_every_view_and_cell():
     """The sparse gather against the dense formula it stands for (B = 2, float64, every pair kept): the mean over the
     views and anchors that see a cell of grid_sample(feature) * exp(-s^2 / 2), values and gradients."""
     import torch.nn.functional as F
-    from ver_model.cva import surface_lift
 
     g = torch.Generator().manual_seed(0)
     b, v, c, fh, fw, n, a, h, w, cell = 2, 3, 5, 6, 7, 50, 2, 12, 14, 0.5
@@ -114,7 +112,8 @@ def test_surface_lift_equals_a_dense_grid_sample_of_every_view_and_cell():
     z = torch.rand(b, v, n, a, dtype=torch.float64, generator=g) * 4
     depth = torch.rand(b, v, h, w, dtype=torch.float64, generator=g) * 4
     depth[0, 1] = 0                                                                      # a view that sees nothing
-    lift = surface_lift(feats, z, uv, mask, depth, cell, band=1e9)
+    offsets = surface_offsets(z, uv, mask, depth, cell)
+    lift = surface_lift(feats, uv, *offsets, band=1e9)
     grid = (2 * uv - 1).reshape(b * v, n * a, 1, 2)
     d = F.grid_sample(depth.reshape(b * v, 1, h, w), grid, mode="nearest", align_corners=False).view(b, v, n, a)
     seen = mask & (d > 0)
@@ -128,4 +127,4 @@ def test_surface_lift_equals_a_dense_grid_sample_of_every_view_and_cell():
     g2, = torch.autograd.grad((dense * up).sum(), feats)
     assert torch.allclose(g1, g2, atol=1e-12)
     # the default band drops only pairs more than 3 cells from the surface, which weigh under exp(-4.5)
-    assert (surface_lift(feats, z, uv, mask, depth, cell) - dense).abs().amax() < 0.05 * dense.abs().amax()
+    assert (surface_lift(feats, uv, *offsets) - dense).abs().amax() < 0.05 * dense.abs().amax()

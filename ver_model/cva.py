@@ -46,18 +46,15 @@ def project(points: torch.Tensor, intrinsic: torch.Tensor, extrinsic_vol: torch.
     return (torch.nan_to_num(uv), mask, z) if with_depth else (torch.nan_to_num(uv), mask)
 
 
-def depth_cue(z: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor, depth: torch.Tensor, cell: float) -> torch.Tensor:
-    """Where each cell lies against the surface the views see: (B, N, 5), a departure from the paper (its encoder
-    reads RGB alone; `model.depth_cue`).
+def surface_offsets(z: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor, depth: torch.Tensor, cell: float):
+    """Where each reference point lies against the surface each view sees, the input of `depth_cue` and
+    `surface_lift`: (seen, s), both [B, V, N, A].
 
     z / uv / mask [B, V, N, A] from `project(..., with_depth=True)` (camera z of the reference points, metres),
-    depth [B, V, H, W] metres along the camera z (0: no hit). Per view that sees a reference point, s = (d - z) /
-    cell is the rendered depth d at its pixel (nearest) less the point's own depth z, in cells of this level: s > 0
-    in front of the surface (seen as free), s < 0 behind it (occluded). Averaged over the views and anchors that see
-    the cell: clamp(s, -3, 3) / 3, exp(-s^2 / 2) (on the surface), [s > 1] (free), [s < -1] (behind); last, whether
-    any view sees it. These are what a fusion of the depth maps knows (ver_sim.fusion.visibility) and what the CVA
-    could only infer by comparing the position embedding with a depth feature: a cell of the finest level is 3 cm of
-    depth against 0.2 m of cell (benchmarks/RESULTS.md, "Why objects are not learned").
+    depth [B, V, H, W] metres along the camera z (0: no hit). seen: the view sees the point and its pixel has a
+    depth. s = (d - z) / cell is the rendered depth d at the point's pixel (nearest) less the point's own depth z,
+    in cells of this level: s > 0 in front of the surface (seen as free), s < 0 behind it (occluded); nan where not
+    seen. Nothing here needs a gradient: the depth is an input.
     """
     b, v, n, a = mask.shape
     h, w = depth.shape[-2:]
@@ -65,40 +62,48 @@ def depth_cue(z: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor, depth: torc
         grid = (2 * uv - 1).reshape(b * v, n * a, 1, 2).to(depth.dtype)
         d = F.grid_sample(depth.reshape(b * v, 1, h, w), grid, mode="nearest", align_corners=False).view(b, v, n, a)
         seen = mask & (d > 0)
-        s = torch.where(seen, (d - z) / cell, torch.nan)                            # nan: not seen by that view
+        return seen, torch.where(seen, (d - z) / cell, torch.nan)
+
+
+def depth_cue(seen: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    """Where each cell lies against the surface the views see: (B, N, 5), a departure from the paper (its encoder
+    reads RGB alone; `model.depth_cue`).
+
+    seen / s [B, V, N, A] from `surface_offsets`. Averaged over the views and anchors that see the cell:
+    clamp(s, -3, 3) / 3, exp(-s^2 / 2) (on the surface), [s > 1] (free), [s < -1] (behind); last, whether any view
+    sees it. These are what a fusion of the depth maps knows (ver_sim.fusion.visibility) and what the CVA could only
+    infer by comparing the position embedding with a depth feature: a cell of the finest level is 3 cm of depth
+    against 0.2 m of cell (benchmarks/RESULTS.md, "Why objects are not learned").
+    """
+    with torch.no_grad():
         count = seen.sum((1, 3))                                                     # (B, N)
         parts = [s.clamp(-3, 3) / 3, torch.exp(-0.5 * s.square()), s > 1, s < -1]   # nan compares False
-        sums = [p.to(depth.dtype).nan_to_num_(0.0).sum((1, 3)) for p in parts]
-        cue = torch.stack(sums + [(count > 0).to(depth.dtype)], -1)
+        sums = [p.to(s.dtype).nan_to_num_(0.0).sum((1, 3)) for p in parts]
+        cue = torch.stack(sums + [(count > 0).to(s.dtype)], -1)
         cue[..., :4] /= count.clamp(min=1)[..., None]
         return cue
 
 
-def surface_lift(feats: torch.Tensor, z: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor, depth: torch.Tensor,
-                 cell: float, band: float = 3.0) -> torch.Tensor:
+def surface_lift(feats: torch.Tensor, uv: torch.Tensor, seen: torch.Tensor, s: torch.Tensor,
+                 band: float = 3.0) -> torch.Tensor:
     """Each cell's image feature where the views' depth puts a surface in it: (B, N, C), a departure from the paper
     (`model.surface_lift`; its encoder reads RGB alone and the CVA samples every cell along a ray alike).
 
-    feats (B, V, C, h, w) the backbone's feature maps; z / uv / mask [B, V, N, A] and depth [B, V, H, W] as
-    `depth_cue`, whose s = (d - z) / cell this reads. Per view and anchor that sees the cell, the feature at its pixel
-    (bilinear, as `grid_sample` with zero padding and align_corners=False) weighted by exp(-s^2 / 2), averaged over
-    the views and anchors that see the cell (the cue's mean): a cell on a surface gets what the images show of that
-    surface, a cell in front of or behind it about nothing. All the cameras of a viewpoint share its centre, so the
-    CVA gives every cell along a ray the same sample; this is the product of the cue's exp(-s^2 / 2) with that
-    sample, which the CVA and the cell's MLP would otherwise have to learn (benchmarks/RESULTS.md, "The surface
-    lift"). BEVDepth and Lift-Splat lift features the same way with a predicted depth; here the depth is rendered.
-    Only (view, anchor, cell) triples with |s| < band are gathered: the rest weigh under exp(-band^2 / 2).
+    feats (B, V, C, h, w) the backbone's feature maps; uv [B, V, N, A, 2] from `project`; seen / s from
+    `surface_offsets`. Per view and anchor that sees the cell, the feature at its pixel (bilinear, as `grid_sample`
+    with zero padding and align_corners=False) weighted by exp(-s^2 / 2), averaged over the views and anchors that
+    see the cell (the cue's mean): a cell on a surface gets what the images show of that surface, a cell in front of
+    or behind it about nothing. All the cameras of a viewpoint share its centre, so the CVA gives every cell along a
+    ray the same sample; this is the product of the cue's exp(-s^2 / 2) with that sample, which the CVA and the
+    cell's MLP would otherwise have to learn (benchmarks/RESULTS.md, "The surface lift"). BEVDepth and Lift-Splat
+    lift features the same way with a predicted depth; here the depth is rendered. Only (view, anchor, cell) triples
+    with |s| < band are gathered: the rest weigh under exp(-band^2 / 2).
     """
     b, v, c, fh, fw = feats.shape
-    n, a = mask.shape[2:]
-    h, w = depth.shape[-2:]
+    n = seen.shape[2]
     with torch.no_grad():
-        grid = (2 * uv - 1).reshape(b * v, n * a, 1, 2).to(depth.dtype)
-        d = F.grid_sample(depth.reshape(b * v, 1, h, w), grid, mode="nearest", align_corners=False).view(b, v, n, a)
-        seen = mask & (d > 0)
         count = seen.sum((1, 3)).clamp(min=1)                                       # (B, N), as depth_cue
-        s = (d - z) / cell
-        bi, vi, ni, ai = (seen & (s.abs() < band)).nonzero(as_tuple=True)
+        bi, vi, ni, ai = (s.abs() < band).nonzero(as_tuple=True)                    # nan (not seen) compares False
         weight = torch.exp(-0.5 * s[bi, vi, ni, ai].square()) / count[bi, ni]
         px = uv[bi, vi, ni, ai] * torch.tensor([fw, fh], dtype=uv.dtype, device=uv.device) - 0.5   # feature pixels
         p0 = px.floor()

@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .cva import CrossViewAttention, depth_cue, project, surface_lift
+from .cva import CrossViewAttention, depth_cue, project, surface_lift, surface_offsets
 
 
 def level_shapes(cfg) -> list[tuple[int, int, int]]:
@@ -113,11 +113,12 @@ class VEREncoder(nn.Module):
             raise ValueError(f"model.{name}: this model reads the depth of every view (batch['depth'])")
         uv, mask, z = project(ref, intrinsic, extrinsic_vol, image_hw, with_depth=True)
         cell = (self.cfg.hi[0] - self.cfg.lo[0]) / self.shapes[m][2]
+        seen, s = surface_offsets(z, uv, mask, depth, cell)                          # read once for both
         add = 0
         if self.cue is not None:
-            add = self.cue(depth_cue(z, uv, mask, depth, cell).to(self.query.dtype))
+            add = self.cue(depth_cue(seen, s).to(self.query.dtype))
         if self.lift is not None:
-            add = add + self.lift(surface_lift(feats, z, uv, mask, depth, cell))
+            add = add + self.lift(surface_lift(feats, uv, seen, s))
         return uv, mask, add
 
     def forward(self, feats, intrinsic, extrinsic_vol, image_hw, max_level: int | None = None, depth=None):
