@@ -38,6 +38,7 @@ from ver_model.train.device import close_distributed
 from ver_model.train.navigation import LossConfig, OptimConfig, feature_stats, resolve_device, train_nav
 from ver_sim.dataset import DatasetError
 from ver_sim.env import VLNEnv
+from ver_sim.episodes.instructions import tokenize
 from ver_sim.scene.errors import InputError, SceneFormatError
 from ver_sim.vector_env import TEACHERS, VectorVLNEnv
 
@@ -46,12 +47,12 @@ PRESETS = {
                   lr=3e-4, pretrain_lr=1e-3, warmup=20, schedule="cosine", fusion="masked", feature_norm="cell",
                   focal_weight=0.1, sigma=1.0, tasks=["sap", "og"], step_embedding=False, local_scores="heatmap",
                   node_features="duet", graph_attention=False, pillar_pool="mean", clause_embedding=False,
-                  view_cone=0.0),
+                  view_cone=0.0, progress_cue=False),
     "paper": dict(dim=768, layers=4, text_layers=4, heads=12, dropout=0.1, batch=8, pretrain_batch=64,
                   lr=1e-5, pretrain_lr=1e-4, warmup=0, schedule="constant", fusion="paper", feature_norm="none",
                   focal_weight=1.0, sigma=3.0, tasks=["mlm", "sap", "og"], step_embedding=False, local_scores="heatmap",
                   node_features="offset", graph_attention=False, pillar_pool="mean", clause_embedding=False,
-                  view_cone=0.0),
+                  view_cone=0.0, progress_cue=False),
 }
 
 
@@ -76,7 +77,21 @@ def agent_config(env: VLNEnv, args, perception=None, max_tokens: int | None = No
                        step_embedding=args.step_embedding, local_scores=args.local_scores,
                        node_features=args.node_features, graph_attention=args.graph_attention,
                        pillar_pool=args.pillar_pool, clause_separators=clause_separators(env, args),
-                       view_cone=args.view_cone)
+                       view_cone=args.view_cone, progress_cue=words_per_metre(env) if args.progress_cue else 0.0)
+
+
+def words_per_metre(env: VLNEnv) -> float:
+    """--progress-cue: the pace of the training instructions, their words over their reference paths' metres
+    (summed over every episode of env, the joined R4R ones included)."""
+    words = sum(len(tokenize(e.instruction)) for e in env.episodes)
+    metres = 0.0
+    for e in env.episodes:
+        g = env.graph(e.scan).graph
+        metres += sum(g.edges[u, v]["weight"] for u, v in zip(e.path, e.path[1:]))
+    if words == 0 or metres <= 0:
+        raise InputError(f"--progress-cue: the {env.dataset} {env.split} episodes have {words} words over "
+                         f"{metres:.1f} m of reference path; the cue needs both")
+    return words / metres
 
 
 CLAUSE_WORDS = (",", ".", "and", "then")       # where the generator's clauses end; R2R's are split the same way
@@ -132,7 +147,8 @@ def init_weights(agent: VERAgent, ck: dict, path: str, vocab: list[str], feature
         raise InputError(f"{path}: --init: config.agent does not fit this version's AgentConfig ({e}); train again "
                          "with this version") from None
     mine = dataclasses.asdict(agent.cfg)
-    diff = [k for k in mine if k != "max_text_len" and _plain(have.get(k)) != _plain(mine[k])]
+    switched_on = {k for k in SWITCH_ON if not have.get(k) and mine[k]}
+    diff = [k for k in mine if k != "max_text_len" and k not in switched_on and _plain(have.get(k)) != _plain(mine[k])]
     if diff:
         items = ", ".join(f"{k}: checkpoint {have.get(k)!r}, here {mine[k]!r}" for k in diff[:5])
         raise InputError(f"{path}: --init needs the agent config the checkpoint was trained with ({items}); "
@@ -150,7 +166,15 @@ def init_weights(agent: VERAgent, ck: dict, path: str, vocab: list[str], feature
         grown = agent.state_dict()[key].clone()
         grown[: state[key].shape[0]] = state[key]
         state[key] = grown
-    agent.load_state_dict(state)
+    missing, unexpected = agent.load_state_dict(state, strict=False)
+    fresh = [k for k in missing if not any(k.startswith(SWITCH_ON[f]) for f in switched_on)]
+    if fresh or unexpected:
+        raise InputError(f"{path}: --init: the checkpoint's weights do not fit this agent (missing {fresh[:3]}, "
+                         f"unexpected {unexpected[:3]}); train again with this version")
+
+
+SWITCH_ON = {"progress_cue": "progress_emb."}   # what --init may add to a checkpoint that lacks it: its weights
+                                                # start at zero, so the agent starts as the checkpoint's
 
 
 def _plain(v):
@@ -191,6 +215,10 @@ def add_agent_flags(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--view-cone", type=float, metavar="DEG",
                     help="candidates also carry the VER in a cone of this half-angle past them, seen from the current "
                          "viewpoint (DUET's candidate view features; not in the paper; 0: off)")
+    ap.add_argument("--progress-cue", action=argparse.BooleanOptionalAction,
+                    help="every word gets an embedding of where it lies against the metres walked, at the training "
+                         "instructions' words per metre (for R4R's joined instructions; not in the paper; --init "
+                         "may add it to a checkpoint without it)")
     ap.add_argument("--no-volume-state", action="store_true")
     ap.add_argument("--no-episodic-memory", action="store_true")
     ap.add_argument("--zero-visual", action="store_true", help="replace the VER by zeros (a diagnostic)")

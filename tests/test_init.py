@@ -69,6 +69,24 @@ def test_init_reads_a_field_the_checkpoint_predates_as_its_default(tmp_path):
         init_weights(_agent(1, view_cone=20.0), ck, path, VOCAB, "oracle")
 
 
+def test_init_may_add_the_progress_cue_at_zero(tmp_path):
+    """An agent with the progress cue starts from a checkpoint without it: every weight loaded, the cue's
+    embedding at zero (the agent decides as the checkpoint's). The other way round, or at another pace, it is
+    another agent: refused."""
+    src = _agent(0)
+    ck, path = _save(tmp_path, src)
+    dst = _agent(1, progress_cue=4.0)
+    init_weights(dst, ck, path, VOCAB, "oracle")
+    have = dst.state_dict()
+    assert all(torch.equal(v, have[k]) for k, v in src.state_dict().items())
+    assert set(have) - set(src.state_dict()) == {"progress_emb.weight"} and not have["progress_emb.weight"].any()
+    ck2, path2 = _save(tmp_path, dst)
+    with pytest.raises(InputError, match="progress_cue: checkpoint 4.0, here 0.0"):
+        init_weights(_agent(1), ck2, path2, VOCAB, "oracle")
+    with pytest.raises(InputError, match="progress_cue: checkpoint 4.0, here 3.0"):
+        init_weights(_agent(1, progress_cue=3.0), ck2, path2, VOCAB, "oracle")
+
+
 def test_init_refuses_another_vocabulary_or_features(tmp_path):
     ck, path = _save(tmp_path, _agent(0))
     with pytest.raises(InputError, match="vocabulary"):

@@ -36,7 +36,7 @@ def test_a_decision_covers_the_memory_nodes(env):
 
 
 OPTIONS = [{}, {"step_embedding": True, "local_scores": "pillar", "node_features": "duet",
-                                "graph_attention": True, "pillar_pool": "max", "view_cone": 20.0}]
+                                "graph_attention": True, "pillar_pool": "max", "view_cone": 20.0, "progress_cue": 4.0}]
 
 
 @pytest.mark.parametrize("kw", OPTIONS, ids=["paper", "options"])
@@ -167,7 +167,8 @@ def test_graph_attention_without_the_walks_is_a_clear_error(env):
 @pytest.mark.parametrize("flags", [{"use_volume_state": False}, {"use_memory": False}, {"omega": 25},
                                    {"zero_visual": True}, {"fusion": "paper"}, {"height_groups": False},
                                    {"local_scores": "pillar"}, {"step_embedding": True}, {"node_features": "duet"},
-                                   {"graph_attention": True}, {"pillar_pool": "max"}, {"view_cone": 20.0}])
+                                   {"graph_attention": True}, {"pillar_pool": "max"}, {"view_cone": 20.0},
+                                   {"progress_cue": 4.0}])
 def test_ablations_run(env, flags):
     agent = tiny_agent(env, **flags)
     venv = VectorVLNEnv(env, 2, pair_walks=agent.cfg.graph_attention)

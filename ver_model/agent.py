@@ -58,6 +58,8 @@ pillars with an MLP instead of p3d; `use_memory=False` keeps only the local prob
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -99,6 +101,8 @@ class AgentConfig:
     bert: str | None = None            # a local BERT folder (transformers' save_pretrained) for the text encoder
     clause_separators: tuple[int, ...] = ()   # token ids ending a clause: words get a clause-index embedding (text.py)
     view_cone: float = 0.0             # > 0: candidates also carry the VER in a cone of this half-angle (deg) past them
+    progress_cue: float = 0.0          # > 0: words per metre of reference path; every word is told where it lies
+                                       # against the metres walked (see _progress); 0: off (the paper)
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -112,6 +116,11 @@ class AgentConfig:
             raise ValueError(f"AgentConfig.local_scores must be one of {LOCAL_SCORES}, got {self.local_scores!r}")
         self.volume_shape, self.lo, self.hi = tuple(self.volume_shape), tuple(self.lo), tuple(self.hi)
         self.clause_separators = tuple(int(i) for i in self.clause_separators)
+        if not (self.progress_cue >= 0.0 and math.isfinite(self.progress_cue)):
+            raise ValueError(f"AgentConfig.progress_cue is words per metre (> 0) or 0 (off), got {self.progress_cue}")
+        if self.bert and self.progress_cue:
+            raise ValueError("AgentConfig.progress_cue counts the agent's own words; a BERT text encoder "
+                             "(AgentConfig.bert) has word pieces and a [CLS]: give one or the other")
         if not 0.0 <= self.view_cone < 180.0:
             raise ValueError(f"AgentConfig.view_cone is a half-angle in degrees in [0, 180) (0: off), got {self.view_cone}")
         if self.bert and self.clause_separators:
@@ -123,9 +132,11 @@ LOCAL_SCORES = ("heatmap", "pillar")
 NODE_FEATURES = ("offset", "duet")
 MAX_HOPS = 10.0                        # DUET's MAX_STEP: the hop count's scale in the "duet" node features
 MAX_STEP_ID = 31                       # visit steps beyond this share the last step embedding
+PROGRESS_BIN_M = 1.0                   # the progress cue's bins: 1 m of path ...
+PROGRESS_BINS = 8                      # ... from 8 m behind the agent to 8 m ahead (the ends take the rest)
 
 # keys of a vector-env batch the agent reads, and their dtypes on the device
-_FLOAT = ("features", "position", "heading", "cand_pos", "node_pos", "node_dist", "node_hops", "node_pair_dist", "obj_box",
+_FLOAT = ("features", "position", "heading", "travelled", "cand_pos", "node_pos", "node_dist", "node_hops", "node_pair_dist", "obj_box",
           "intrinsic_cv", "extrinsic_cv", "depth")
 _LONG = ("current", "cand_node", "tokens", "teacher", "obj_id", "obj_target")
 _BOOL = ("active", "cand_mask", "node_visited", "node_mask", "obj_mask")
@@ -163,6 +174,9 @@ class VERAgent(nn.Module):
             self.step_emb = nn.Embedding(MAX_STEP_ID + 1, cfg.dim)
         if cfg.view_cone > 0:
             self.view_proj = nn.Linear(cfg.dim, cfg.dim)
+        if cfg.progress_cue > 0:                       # zero at first: an agent given the cue starts as it was
+            self.progress_emb = nn.Embedding(2 * PROGRESS_BINS + 1, cfg.dim)
+            nn.init.zeros_(self.progress_emb.weight)
         if cfg.local_scores == "pillar" and cfg.use_volume_state:
             self.pillar_mlp = nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
 
@@ -291,6 +305,20 @@ class VERAgent(nn.Module):
                              "memory nodes: make its env with VectorVLNEnv(env, n, pair_walks=True)")
         return obs["node_pair_dist"]
 
+    def _progress(self, obs: dict, length: int) -> torch.Tensor:
+        """The progress cue's bin of every word (B, L), a departure from the paper (AgentConfig.progress_cue).
+        At `progress_cue` words per metre, word i of an instruction is where a walk that keeps pace with it
+        stands after i / progress_cue metres; its bin is that point against the metres walked so far, in
+        PROGRESS_BIN_M bins from PROGRESS_BINS behind to PROGRESS_BINS ahead. A walk at the end of R4R's first
+        joined instruction then still has half the words ahead of it, which the agent has no other way to
+        count (Zhu et al. 2020, BabyWalk, and the progress monitor of Ma et al. 2019 track the same thing)."""
+        if "travelled" not in obs:
+            raise ValueError("this agent has the progress cue (AgentConfig.progress_cue) and reads obs['travelled'], "
+                             "the metres walked: make its batches with ver_sim.vector_env.VectorVLNEnv")
+        at = torch.arange(length, device=self.device, dtype=torch.float32) / self.cfg.progress_cue
+        ahead = (at[None] - obs["travelled"].float()[:, None]) / PROGRESS_BIN_M
+        return ahead.round().clamp(-PROGRESS_BINS, PROGRESS_BINS).long() + PROGRESS_BINS
+
     def mlm_logits(self, state: dict, obs: dict) -> torch.Tensor:
         """MLM (§3.5): word logits (B, L, vocab) from the text outputs of the global MLT over [E; G]."""
         nodes, nm = self.node_tokens(state, obs)
@@ -352,6 +380,8 @@ class VERAgent(nn.Module):
             feats = torch.zeros_like(feats)
         vol = self.proj(feats)
         text, tmask = state["text"], state["text_mask"]
+        if cfg.progress_cue > 0:
+            text = text + self.progress_emb(self._progress(obs, text.shape[1]))
         b = vol.shape[0]
         active, current, heading = obs["active"], obs["current"], obs["heading"]
         zeros = torch.zeros(b, 1, 3, device=vol.device)

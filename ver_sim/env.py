@@ -232,6 +232,7 @@ class VLNEnv(gym.Env):
         self.visited: set[str] = set()
         self.seen = nx.Graph()
         self.trajectory = [[self.cur]]            # DUET: one sub-list per action
+        self.walked = 0.0                         # metres along the trajectory so far (its TL at the end)
         self._visit(self.cur)
         return self._obs(), self._info()
 
@@ -282,6 +283,7 @@ class VLNEnv(gym.Env):
         prev = self.g.position(route[-2])
         self.heading = float(geometry.direction_to_heading(self.g.position(target) - prev))
         self.trajectory.append(route[1:])
+        self.walked += float(sum(self.seen.edges[u, v]["weight"] for u, v in zip(route, route[1:])))
         self.cur = target
         self._visit(target)
         self.steps += 1

@@ -23,6 +23,7 @@ k + 1. Keys:
     and in edges (DUET's gmap position features)
   node_pair_dist (B, V, V) float32 (only with pair_walks=True): the same walk between every two observed
     nodes (DUET's gmap_pair_dists, for its graph-aware attention); 0 on padding
+  travelled (B,) float32: metres walked so far along the trajectory (`VLNEnv.walked`; the agent's progress cue)
   tokens (B, L) int64 (0 = padding), instruction: list of B strings
   teacher (B,) int64: the expert's node slot (see `teacher_node`); -1 for an idle slot
   features (B, C, Z, Y, X) float32 (obs_mode 'features'); rgb, depth, intrinsic_cv, extrinsic_cv (obs_mode 'rgbd')
@@ -183,6 +184,7 @@ class VectorVLNEnv:
             "node_pos": np.zeros((B, nv, 3), np.float32), "node_visited": np.zeros((B, nv), bool),
             "node_mask": np.zeros((B, nv), bool),
             "node_dist": np.zeros((B, nv), np.float32), "node_hops": np.zeros((B, nv), np.float32),
+            "travelled": np.zeros(B, np.float32),
             "tokens": np.zeros((B, nl), np.int64), "instruction": [""] * B, "teacher": np.full(B, -1, np.int64),
         }
         if self.pair_walks:
@@ -213,6 +215,7 @@ class VectorVLNEnv:
             out["node_visited"][i, :n] = o["nodes"]["visited"][:n].astype(bool)
             out["node_mask"][i, :n] = True
             out["node_dist"][i, :n], out["node_hops"][i, :n] = observed_walks(env)
+            out["travelled"][i] = env.walked
             if self.pair_walks:
                 out["node_pair_dist"][i, :n, :n] = pair_walks(env)
             t = o["instruction_tokens"]
