@@ -53,13 +53,17 @@ is not").
 `clause_separators` (train_nav.py --clause-embedding; off) give every word an embedding of its clause's index
 (text.py), a handle for which clause the agent is at; it did not help (RESULTS "The first step").
 
+`progress_cue` (train_nav.py --progress-cue; off) adds to every word, at every step, an embedding of where it lies
+against the metres walked so far (the vector env's `travelled`), at the training instructions' pace in words per
+metre (`_progress`): R4R joins two instructions, and at the end of the first the agent could not tell the first
+"stop" from the last (RESULTS "R4R on 360 houses": it stops there on 31-41% of episodes).
+
 Ablations (table_overalldesign): `use_volume_state=False` scores the candidates from their pooled
 pillars with an MLP instead of p3d; `use_memory=False` keeps only the local probabilities (W_g = 0).
 """
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -136,8 +140,8 @@ PROGRESS_BIN_M = 1.0                   # the progress cue's bins: 1 m of path ..
 PROGRESS_BINS = 8                      # ... from 8 m behind the agent to 8 m ahead (the ends take the rest)
 
 # keys of a vector-env batch the agent reads, and their dtypes on the device
-_FLOAT = ("features", "position", "heading", "travelled", "cand_pos", "node_pos", "node_dist", "node_hops", "node_pair_dist", "obj_box",
-          "intrinsic_cv", "extrinsic_cv", "depth")
+_FLOAT = ("features", "position", "heading", "travelled", "cand_pos", "node_pos", "node_dist", "node_hops",
+          "node_pair_dist", "obj_box", "intrinsic_cv", "extrinsic_cv", "depth")
 _LONG = ("current", "cand_node", "tokens", "teacher", "obj_id", "obj_target")
 _BOOL = ("active", "cand_mask", "node_visited", "node_mask", "obj_mask")
 
