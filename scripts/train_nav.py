@@ -84,10 +84,7 @@ def words_per_metre(env: VLNEnv) -> float:
     """--progress-cue: the pace of the training instructions, their words over their reference paths' metres
     (summed over every episode of env, the joined R4R ones included)."""
     words = sum(len(tokenize(e.instruction)) for e in env.episodes)
-    metres = 0.0
-    for e in env.episodes:
-        g = env.graph(e.scan).graph
-        metres += sum(g.edges[u, v]["weight"] for u, v in zip(e.path, e.path[1:]))
+    metres = sum(env.graph(e.scan).path_length(e.path) for e in env.episodes)
     if words == 0 or metres <= 0:
         raise InputError(f"--progress-cue: the {env.dataset} {env.split} episodes have {words} words over "
                          f"{metres:.1f} m of reference path; the cue needs both")

@@ -283,7 +283,7 @@ class VLNEnv(gym.Env):
         prev = self.g.position(route[-2])
         self.heading = float(geometry.direction_to_heading(self.g.position(target) - prev))
         self.trajectory.append(route[1:])
-        self.walked += float(sum(self.seen.edges[u, v]["weight"] for u, v in zip(route, route[1:])))
+        self.walked += self.g.path_length(route)
         self.cur = target
         self._visit(target)
         self.steps += 1
