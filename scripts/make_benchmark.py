@@ -1,6 +1,6 @@
 """A procedural VLN benchmark in the real layout: houses, R2R / REVERIE / R4R episodes, splits.
 
-    python scripts/make_benchmark.py --out DIR --seed S --train-houses N --val-unseen-houses M --test-houses K
+    python scripts/make_benchmark.py --out DIR --seed S --train-houses N --val-unseen-houses M --test-houses K [--workers W]
 
 writes DIR/v1/scans/..., DIR/connectivity/... (houses), DIR/R2R/R2R_<split>.json,
 DIR/REVERIE/REVERIE_<split>.json with DIR/REVERIE/BBoxes.json, DIR/R4R/R4R_<split>.json,
@@ -10,6 +10,8 @@ their own. The same arguments give the same files. --extra-train-houses N adds N
 after the test houses (house indices train + val_unseen + test onwards), so the val_unseen and test
 houses and episodes stay those of the same command without it (a larger training set against the same
 evaluation; the vocabulary may grow).
+--workers W builds the houses (files, label grids, REVERIE boxes) in W processes; the episodes are then drawn
+in house order in this process, so every file is the same for any W.
 """
 from __future__ import annotations
 
@@ -38,10 +40,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--paths-per-house", type=int, default=12, help="R2R paths per train house (val and test: half)")
     ap.add_argument("--extra-train-houses", type=int, default=0,
                     help="training houses added after the test houses (val_unseen and test unchanged)")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="processes that build the houses (their files, label grids and boxes); the same files for any count")
     args = ap.parse_args(argv)
     out = Path(args.out)
     if args.extra_train_houses < 0:
         raise SystemExit(f"error: --extra-train-houses must be 0 or more, got {args.extra_train_houses}")
+    if args.workers < 1:
+        raise SystemExit(f"error: --workers must be 1 or more, got {args.workers}")
     counts = {"train": args.train_houses, "val_unseen": args.val_unseen_houses, "test": args.test_houses}
     house_split, index = {}, 0
     for split in ("train", "val_unseen", "test"):
@@ -57,15 +63,13 @@ def main(argv=None) -> dict:
     bboxes: dict[str, dict] = {}
     graphs = {}
     next_id = {"r2r": 0}
-    for i in tqdm(range(index), desc="benchmark houses", unit="house"):
-        h = generate_house(args.seed, i)
-        write_house_files(h, out)
-        scan = Scan.load(out, h.scan)
+    houses = _build_houses(args.seed, index, out, args.workers)
+    for i, (scan_id, house_bboxes) in enumerate(tqdm(houses, total=index, desc="benchmark houses", unit="house")):
+        scan = Scan.load(out, scan_id)
         graphs[scan.id] = scan.graph
-        grid = LabelMaker(scan, cache_dir=out / "cache").grid
+        grid = LabelMaker(scan, cache_dir=out / "cache").grid      # written by _build_house: read from the cache
         rng = np.random.default_rng([args.seed, i, 7])
-        for vid in scan.graph.viewpoints:
-            bboxes[f"{scan.id}_{vid}"] = object_bboxes(scan, grid, vid)
+        bboxes.update(house_bboxes)
         split = house_split[i]
         if split == "train":
             paths = sample_paths(scan, rng, args.paths_per_house + args.paths_per_house // 3)
@@ -94,6 +98,28 @@ def main(argv=None) -> dict:
     print(json.dumps(summary, indent=1))
     print(f"wrote the benchmark to {out}")
     return summary
+
+
+def _build_house(seed: int, i: int, out: Path) -> tuple[str, dict]:
+    """House i's files and label grid (into out/cache), and the REVERIE boxes of its viewpoints: the part of a
+    house that depends on no other house, so that workers can build houses side by side."""
+    h = generate_house(seed, i)
+    write_house_files(h, out)
+    scan = Scan.load(out, h.scan)
+    grid = LabelMaker(scan, cache_dir=out / "cache").grid
+    return scan.id, {f"{scan.id}_{vid}": object_bboxes(scan, grid, vid) for vid in scan.graph.viewpoints}
+
+
+def _build_houses(seed: int, count: int, out: Path, workers: int):
+    """_build_house for houses 0..count-1, yielded in house order (with `workers` processes where above 1)."""
+    if workers == 1:
+        yield from (_build_house(seed, i, out) for i in range(count))
+        return
+    import multiprocessing
+    from functools import partial
+
+    with multiprocessing.get_context("spawn").Pool(workers) as pool:
+        yield from pool.imap(partial(_build_house, seed, out=out), range(count), chunksize=4)
 
 
 if __name__ == "__main__":

@@ -39,3 +39,48 @@ def test_extra_train_houses_refuse_a_negative_count(tmp_path):
 
     with pytest.raises(SystemExit, match="extra-train-houses"):
         make_benchmark.main(["--out", str(tmp_path / "b"), "--extra-train-houses", "-1"])
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_workers_build_the_same_files(benchmark_dir, tmp_path):
+    """--workers 2 builds the houses in two processes (their files, label grids and boxes) and writes every file
+    the one-process build of the session's tiny benchmark wrote, byte for byte: the grids too, computed afresh."""
+    sys.path.insert(0, str(REPO / "scripts"))
+    import make_benchmark
+
+    out = tmp_path / "bench_w"
+    make_benchmark.main(["--out", str(out), "--seed", "3", "--train-houses", "2", "--val-unseen-houses", "1",
+                         "--test-houses", "1", "--paths-per-house", "6", "--workers", "2"])
+    mine, base = _files(out), _files(benchmark_dir)      # other tests may add caches to benchmark_dir, not files
+    assert sorted(k for k in mine if not k.startswith("cache/")) == sorted(k for k in base if not k.startswith("cache/"))
+    assert len([k for k in mine if k.startswith("cache/")]) == 4          # the four houses' label grids
+    assert [k for k in mine if k not in base or mine[k] != base[k]] == []
+
+
+def test_workers_refuse_zero(tmp_path):
+    sys.path.insert(0, str(REPO / "scripts"))
+    import make_benchmark
+
+    with pytest.raises(SystemExit, match="workers"):
+        make_benchmark.main(["--out", str(tmp_path / "b"), "--workers", "0"])
+
+
+def test_r4r_join_equals_every_ordered_pair(benchmark_dir):
+    """r4r_records groups the records by scan; its output is that of the all-pairs join written out here
+    (google-research's r4r_generate_data.py: every ordered pair of one scan within 3 m), in the same order."""
+    from ver_sim.episodes.generate import r4r_records
+    from ver_sim.scene.scan import Scan
+
+    r2r = [r for s in ("train", "val_unseen") for r in json.loads((benchmark_dir / "R2R" / f"R2R_{s}.json").read_text())]
+    graphs = {s: Scan.load(benchmark_dir, s).graph for s in {r["scan"] for r in r2r}}
+    pairs = [(a["path_id"], b["path_id"]) for a in r2r for b in r2r if a is not b and a["scan"] == b["scan"]
+             and graphs[a["scan"]].distance(a["path"][-1], b["path"][0]) <= 3.0]
+    got = r4r_records(r2r, graphs)
+    assert len(pairs) > 10 and len({r["scan"] for r in r2r}) == 3
+    assert [(r["first_path_id"], r["second_path_id"]) for r in got] == pairs
+    for rec in got:
+        assert rec["path"][0] == next(r for r in r2r if r["path_id"] == rec["first_path_id"])["path"][0]
+        assert rec["path"][-1] == next(r for r in r2r if r["path_id"] == rec["second_path_id"])["path"][-1]

@@ -111,11 +111,14 @@ def reverie_records(scan: Scan, grid: SceneGrid, rng: np.random.Generator, paths
 def r4r_records(r2r: list[dict], graphs: dict, threshold: float = 3.0) -> list[dict]:
     """Join every ordered pair of R2R records of one scan whose second start lies within
     `threshold` metres (shortest path) of the first end (google-research r4r_generate_data.py)."""
+    by_scan: dict[str, list[dict]] = {}
+    for rec in r2r:
+        by_scan.setdefault(rec["scan"], []).append(rec)
     out = []
     for first in r2r:
         g = graphs[first["scan"]]
-        for second in r2r:
-            if second is first or second["scan"] != first["scan"]:
+        for second in by_scan[first["scan"]]:          # in r2r's order, as a scan over all of r2r would meet them
+            if second is first:
                 continue
             d = g.distance(first["path"][-1], second["path"][0])
             if d > threshold:
