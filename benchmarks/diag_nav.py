@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 
-from ver_model.train.closed_loop import load_agent  # noqa: E402
+from ver_model.train.closed_loop import WEIGHTS, load_agent  # noqa: E402
 from ver_model.train.navigation import resolve_device, teacher_replay  # noqa: E402
 from ver_sim.env import VLNEnv  # noqa: E402
 from ver_sim.episodes.instructions import Vocab  # noqa: E402
@@ -44,8 +44,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--first-step", action="store_true", help="the first decision by the edges in its named sector")
     ap.add_argument("--r4r-segments", action="store_true",
                     help="R4R: agreement in each part of the joined path (first path, its end, the join, second path)")
+    ap.add_argument("--weights", choices=WEIGHTS, default="auto", help="the checkpoint's weight EMA or trained weights")
     args = ap.parse_args(argv)
-    agent, words, _ = load_agent(args.ckpt, resolve_device(args.device))
+    agent, words, _ = load_agent(args.ckpt, resolve_device(args.device), weights=args.weights)
     from ver_sim.episodes import load_split
 
     eps = load_split(args.data, args.dataset, args.split)

@@ -20,6 +20,7 @@ from ver_sim.graph import NavGraph
 from ver_sim.io import atomic_write_text
 from ver_sim.scene.errors import InputError, SceneFormatError
 from ver_model.train.checkpoint import CheckpointError
+from ver_model.train.closed_loop import END_RULES, WEIGHTS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -45,6 +46,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--amp", action="store_true", help="bf16 mixed precision on CUDA")
     ap.add_argument("--scans", help="comma-separated scans: only their episodes")
     ap.add_argument("--zero-visual", action="store_true", help="evaluate the VER agent with its features zeroed")
+    ap.add_argument("--end-rule", choices=END_RULES, default="limit",
+                    help="VER agent: where an episode ends goes to the visited node with the best recorded STOP "
+                         "probability: duet, on STOP and at the step limit (DUET's rollout); limit, only at the step "
+                         "limit (this project's rule before 2026-12-21)")
+    ap.add_argument("--weights", choices=WEIGHTS, default="auto",
+                    help="VER agent: the checkpoint's weight EMA (train_nav.py --ema) or its trained weights; auto: "
+                         "the EMA where it has one")
     ap.add_argument("--name", help="row name for the VER agent (default: ver)")
     ap.add_argument("--trace", action="store_true",
                     help="VER agent: also write <name>_trace.json (per step p3d, memory graph, fused probabilities) for the viewer")
@@ -115,7 +123,8 @@ def _run(args) -> dict:
             from ver_sim.vector_env import VectorVLNEnv
 
             name = args.name or ("ver_zero_visual" if args.zero_visual else "ver")
-            runner = ClosedLoopVER(ver[0], VectorVLNEnv(env, args.batch, pair_walks=ver[0].cfg.graph_attention), trace=args.trace, amp=args.amp)
+            runner = ClosedLoopVER(ver[0], VectorVLNEnv(env, args.batch, pair_walks=ver[0].cfg.graph_attention),
+                                   trace=args.trace, amp=args.amp, end=args.end_rule)
             results = runner.run(args.limit, desc=f"{name} on {args.split}")
             traces = runner.traces
         else:
@@ -140,7 +149,8 @@ def _ver_agent(args):
     from ver_model.train.closed_loop import load_agent
     from ver_model.train.navigation import resolve_device
 
-    agent, words, _ = load_agent(args.ckpt, resolve_device(args.device), args.zero_visual)
+    agent, words, ck = load_agent(args.ckpt, resolve_device(args.device), args.zero_visual, args.weights)
+    print(f"[evaluate] {args.ckpt}: the {'weight EMA' if ck['weights'] == 'ema' else 'trained weights'}")
     if words is None:
         raise SceneFormatError(args.ckpt, "config.vocab", "the checkpoint carries no word vocabulary",
                                "train it again with this version of scripts/train_nav.py")

@@ -14,7 +14,9 @@ checkpoint's weights (an R2R agent fine-tuned on R4R, say): the same agent flags
 the text positions grow where the new instructions are longer. Pretraining (§3.5: MLM, SAP, and OG on
 REVERIE, one task per mini-batch at equal ratios) writes OUT/pretrain/; DAgger starts from it and writes
 OUT/. Both resume from their checkpoints. The checkpoint carries the agent config, the word vocabulary
-and the feature standardisation, so `evaluate.py` needs nothing else.
+and the feature standardisation, so `evaluate.py` needs nothing else. `--ema DECAY` also keeps an exponential
+moving average of the weights (not in the paper); the checkpoint carries it beside the trained weights, and
+`evaluate.py` (and `--init`) read it unless given `--weights raw`.
 
 Presets: `small` (default) is the recipe measured on this machine (benchmarks/RESULTS.md);
 `paper` sets the paper's values (§3.5: D = 768, 4-layer MLTs, pretraining batch 64 at lr 1e-4, DAgger
@@ -34,6 +36,7 @@ import torch
 from ver_model.agent import LOCAL_SCORES, NODE_FEATURES, AgentConfig, VERAgent
 from ver_model.memory import FUSIONS, PILLAR_POOLS
 from ver_model.train import checkpoint
+from ver_model.train.closed_loop import checkpoint_weights
 from ver_model.train.device import close_distributed
 from ver_model.train.navigation import LossConfig, OptimConfig, feature_stats, resolve_device, train_nav
 from ver_sim.dataset import DatasetError
@@ -157,7 +160,7 @@ def init_weights(agent: VERAgent, ck: dict, path: str, vocab: list[str], feature
     if str(ck["config"].get("features")) != features:
         raise InputError(f"{path}: --init: trained on features {ck['config'].get('features')!r}, not {features!r}; "
                          "give the same --features")
-    state = dict(ck["model"])
+    state = dict(checkpoint_weights(ck, path)[0])     # its weight EMA where it kept one, as evaluate.py reads it
     key = "text.pos.weight"
     if key in state and state[key].shape[0] < agent.state_dict()[key].shape[0]:
         grown = agent.state_dict()[key].clone()
@@ -172,6 +175,10 @@ def init_weights(agent: VERAgent, ck: dict, path: str, vocab: list[str], feature
 
 SWITCH_ON = {"progress_cue": "progress_emb."}   # what --init may add to a checkpoint that lacks it: its weights
                                                 # start at zero, so the agent starts as the checkpoint's
+
+
+def _rank() -> int:
+    return torch.distributed.get_rank() if torch.distributed.is_initialized() else 0
 
 
 def _plain(v):
@@ -256,6 +263,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--lr", type=float)
     ap.add_argument("--warmup", type=int, help="linear learning-rate warm-up steps (each stage)")
     ap.add_argument("--schedule", choices=["constant", "cosine"])
+    ap.add_argument("--ema", type=float, default=0.0,
+                    help="also keep an exponential moving average of the weights with this decay (e.g. 0.999; "
+                         "0: off; not in the paper); the checkpoint carries both, evaluate.py reads the EMA unless "
+                         "given --weights raw")
     ap.add_argument("--focal-weight", type=float, help="weight of the volume-state heatmap focal term")
     ap.add_argument("--sigma", type=float, help="heatmap sigma in cells (paper: 3)")
     ap.add_argument("--tf-weight", type=float, default=0.25,
@@ -335,21 +346,23 @@ def _run(args) -> dict:
     if args.pretrain_steps:
         venvs = {d: VectorVLNEnv(e, args.pretrain_batch, pair_walks=cfg.graph_attention, teacher=args.teacher)
                  for d, e in envs.items()}
-        oc = OptimConfig(lr=args.pretrain_lr, warmup=args.warmup, schedule=args.schedule)
+        oc = OptimConfig(lr=args.pretrain_lr, warmup=args.warmup, schedule=args.schedule, ema=args.ema)
         res["pretrain"] = train_nav(agent, venvs, out / "pretrain", args.pretrain_steps, "pretrain", oc, args.seed,
                                     config=meta, tasks=tuple(args.tasks), loss_cfg=loss, amp=args.amp,
                                     check_sync=args.check_sync, time_limit_min=args.time_limit)
         # the agent now holds the pretrained weights (trained, or loaded from OUT/pretrain on a resume);
-        # DAgger starts from them unless OUT/checkpoint.pt resumes it
+        # DAgger starts from them (the trained ones, not their EMA) unless OUT/checkpoint.pt resumes it
     if args.steps:
         venvs = {d: VectorVLNEnv(e, args.batch, pair_walks=cfg.graph_attention, teacher=args.teacher)
                  for d, e in envs.items()}
-        oc = OptimConfig(lr=args.lr, warmup=args.warmup, schedule=args.schedule)
+        oc = OptimConfig(lr=args.lr, warmup=args.warmup, schedule=args.schedule, ema=args.ema)
         res["dagger"] = train_nav(agent, venvs, out, args.steps, "dagger", oc, args.seed, config=meta, loss_cfg=loss,
                                   amp=args.amp, check_sync=args.check_sync, time_limit_min=args.time_limit)
-    elif args.pretrain_steps:
+    elif args.pretrain_steps and _rank() == 0:   # pretraining only: its weights (and weight EMA) are the agent's
+        pre = checkpoint.load(out / "pretrain" / "checkpoint.pt", "navigation")
+        extra = {"model_ema": pre["model_ema"]} if "model_ema" in pre else {}
         checkpoint.save(out / "checkpoint.pt", kind="navigation", config={**meta, "loss": dataclasses.asdict(loss)},
-                        model=agent.state_dict(), step=0)
+                        model=agent.state_dict(), step=0, **extra)
     print(f"[train_nav] {res} -> {out / 'checkpoint.pt'}")
     return res
 

@@ -207,15 +207,63 @@ def test_closed_loop_reverie_names_an_object_it_sees(reverie_env):
 
 
 def test_end_rule_goes_to_the_best_stop_score():
-    """DUET's end rule: at the step limit the last action goes to the visited node with the highest
-    STOP probability recorded there; before the limit the choice stands."""
+    """The end rules: at the step limit the last action goes to the visited node with the highest STOP
+    probability recorded there; before the limit the choice stands; "duet" sends a STOP there too."""
     from ver_model.train.closed_loop import end_rule
 
     scores = {"a": 0.9, "b": 0.3}
-    assert end_rule("c", "b", scores, steps=3, max_steps=15) == "c"
-    assert end_rule("c", "b", scores, steps=14, max_steps=15) == "a"
-    assert end_rule("b", "b", scores, steps=14, max_steps=15) == "b"          # a STOP stays a STOP
-    assert end_rule("c", "b", {"b": 0.5}, steps=14, max_steps=15) == "b"
+    for rule in ("limit", "duet"):
+        assert end_rule("c", "b", scores, steps=3, max_steps=15, rule=rule) == "c"
+        assert end_rule("c", "b", scores, steps=14, max_steps=15, rule=rule) == "a"
+        assert end_rule("c", "b", {"b": 0.5}, steps=14, max_steps=15, rule=rule) == "b"
+    assert end_rule("b", "b", scores, steps=14, max_steps=15) == "b"          # limit: a STOP stays a STOP
+    assert end_rule("b", "b", scores, steps=3, max_steps=15) == "b"
+    assert end_rule("b", "b", scores, steps=3, max_steps=15, rule="duet") == "a"
+    assert end_rule("b", "b", {"b": 0.5}, steps=3, max_steps=15, rule="duet") == "b"
+    with pytest.raises(ValueError, match="end rule"):
+        end_rule("b", "b", scores, steps=3, max_steps=15, rule="best")
+
+
+class _Scripted:
+    """The tiny agent's inputs and state with scripted decisions: at the first step STOP has 0.4 and the
+    reference's second viewpoint 0.6 (the agent walks on), then STOP with 0.3 (lower than at the start)."""
+
+    def __init__(self, agent, venv):
+        self.a, self.venv, self.device, self.t = agent, venv, agent.device, 0
+
+    def eval(self):
+        return self
+
+    def __getattr__(self, name):          # inputs, start, restart_rows: the real agent's
+        return getattr(self.a, name)
+
+    def step(self, state, obs):
+        d = dict(self.a.step(state, obs))
+        p = torch.zeros_like(d["p_hat"])
+        env = self.venv.envs[0]
+        cur = int(obs["current"][0])
+        if self.t == 0:
+            p[0, cur], p[0, env.node_index[env.ep.path[1]]] = 0.4, 0.6
+        else:
+            p[0, cur] = 0.3
+        self.t += 1
+        d["p_hat"] = p
+        return d
+
+
+@pytest.mark.parametrize("rule, ends", [("limit", 1), ("duet", 0)])
+def test_the_duet_end_rule_takes_a_stop_back_to_the_best_stop_score(env, rule, ends):
+    """In closed loop: a STOP at a node whose STOP probability (0.3) is below the start's (0.4) ends the
+    episode at the start under "duet" (the walk goes back along the observed graph), where it is under "limit"."""
+    from ver_model.train.closed_loop import ClosedLoopVER
+
+    ep = env.episodes[0]
+    venv = VectorVLNEnv(env, 1)
+    runner = ClosedLoopVER(_Scripted(tiny_agent(env), venv), venv, end=rule)
+    res = runner.run(limit=1)
+    walked = [e[0] for e in res[0]["trajectory"]]
+    assert walked[:2] == [ep.path[0], ep.path[1]] and walked[-1] == ep.path[ends]
+    assert len(walked) == (2 if rule == "limit" else 3) and runner.decisions == 2
 
 
 def test_a_local_bert_checkpoint_encodes_the_instruction(env, tmp_path):

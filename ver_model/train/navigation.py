@@ -210,6 +210,33 @@ class OptimConfig:
     min_lr_ratio: float = 0.1
     weight_decay: float = 0.01
     clip: float = 10.0
+    ema: float = 0.0                   # decay of WeightEMA (0: off; not in the paper)
+
+
+class WeightEMA:
+    """An exponential moving average of the weights (Polyak averaging; not in the paper), kept beside the
+    trained ones: after update t, shadow <- d shadow + (1 - d) weights with d = min(decay, (1 + t) / (10 + t)),
+    the warm-up of TensorFlow's ExponentialMovingAverage(num_updates), so the first updates are not frozen at
+    the initial weights. Buffers that are not floating point (counts, masks) are copied."""
+
+    def __init__(self, model: torch.nn.Module, decay: float, state: dict | None = None):
+        if not 0.0 < decay < 1.0:
+            raise ValueError(f"the weight EMA's decay must lie in (0, 1), got {decay}")
+        self.decay = decay
+        now = model.state_dict()
+        if state is not None and set(state) != set(now):
+            raise ValueError("the checkpoint's model_ema does not have the model's entries")
+        self.state = {k: (state[k] if state is not None else v).detach().clone().to(v.device) for k, v in now.items()}
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module, step: int) -> None:
+        d = min(self.decay, (1 + step) / (10 + step))
+        for k, v in model.state_dict().items():
+            s = self.state[k]
+            if s.is_floating_point():
+                s.lerp_(v.detach().to(s.dtype), 1.0 - d)
+            else:
+                s.copy_(v)
 
 
 def lr_at(step: int, steps: int, oc: OptimConfig, time_frac: float = 0.0) -> float:
@@ -248,12 +275,20 @@ def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dag
     torch.manual_seed(seed)
     ck_path = out / "checkpoint.pt"
     step = 0
+    ema_state = None
     if ck_path.exists():
         ck = checkpoint.load(ck_path, "navigation")
         agent.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         step = ck["step"]
+        ema_state = ck.get("model_ema")
         log(f"[train_nav] resumed {stage} from {ck_path} at step {step}")
+    ema = WeightEMA(agent, oc.ema, ema_state) if oc.ema else None
+
+    def save() -> None:
+        extra = {"model_ema": ema.state} if ema else {}
+        checkpoint.save(ck_path, kind="navigation", config=meta, model=agent.state_dict(),
+                        optimizer=opt.state_dict(), step=step, **extra)
     names = sorted(venvs)
     if stage == "pretrain":
         plan = [(t, d) for t in tasks for d in names if t != "og" or d == "reverie"]
@@ -305,6 +340,8 @@ def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dag
         gnorm = torch.nn.utils.clip_grad_norm_(agent.parameters(), oc.clip)
         opt.step()
         step += 1
+        if ema:
+            ema.update(agent, step)
         last = {"step": step, "stage": stage, "task": task, "dataset": dname, "total": float(loss.detach()), **parts,
                 "grad_norm": float(gnorm), "lr": opt.param_groups[0]["lr"], "decisions": decisions,
                 "time_s": time.time() - t0, "world_size": world}
@@ -318,13 +355,11 @@ def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dag
         bar.update(1)
         bar.set_postfix(loss=f"{last['total']:.3f}", task=task)
         if rank == 0 and (step % ckpt_every == 0 or step == steps):
-            checkpoint.save(ck_path, kind="navigation", config=meta, model=agent.state_dict(),
-                            optimizer=opt.state_dict(), step=step)
+            save()
     bar.close()
     if rank == 0:
         log_f.close()
-        checkpoint.save(ck_path, kind="navigation", config=meta, model=agent.state_dict(),
-                        optimizer=opt.state_dict(), step=step)
+        save()
         loss_curve_png(out / "log.jsonl", out / "loss_curve.png")
     return last
 
