@@ -279,7 +279,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--time-limit", type=float, help="minutes per stage (stops early, checkpoint kept)")
     ap.add_argument("--teacher", choices=TEACHERS, default="path",
                     help="the expert: path (the reference path while the walk follows it, then the goal; DUET's R4R "
-                         "teacher) or goal (the shortest way to the goal from anywhere; before 2026-12-17)")
+                         "teacher), first_visits (the reference's viewpoints in the order of their first visits: where "
+                         "it goes back, no visited node is named; for R4R with the masked fusion; not in DUET) or goal "
+                         "(the shortest way to the goal from anywhere; before 2026-12-17)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     ap.add_argument("--check-sync", action="store_true", help="under torchrun: compare the ranks' weights every step")

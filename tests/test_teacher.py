@@ -178,3 +178,55 @@ def test_the_r4r_segments_split_a_joined_reference_into_its_parts(benchmark_dir,
     env = VLNEnv(benchmark_dir, "r4r", "val_unseen", obs_mode="features", features=features, episodes=[bad])
     with pytest.raises(SystemExit, match="is not first"):
         diag_nav.r4r_segments(agent, VectorVLNEnv(env, 1), [0], r2r)
+
+
+def _return_episode(env):
+    """An episode whose reference goes out and back over viewpoints it passed (as 89% of R4R's do here)."""
+    import dataclasses
+
+    for ep in env.episodes:
+        g = env.graph(ep.scan)
+        p = ep.path
+        for w in g.graph.neighbors(p[-1]):
+            if w not in p:
+                back = p + [w] + p[::-1][:2]                        # ... goal, w, goal, the viewpoint before it
+                return dataclasses.replace(ep, instr_id=f"{ep.instr_id}_back", path=back)
+    pytest.skip("no reference to extend in the tiny benchmark")
+
+
+def test_the_first_visits_teacher_never_names_a_visited_node(benchmark_dir, features):
+    """On a reference that goes back, the path teacher's labels there are visited nodes (no legal action under
+    the masked fusion); the first-visits teacher names every viewpoint of the reference in the order of its first
+    visit, each unvisited when named, and ends with STOP; on R2R's references the two teachers agree."""
+    from ver_model.memory import legal_nodes
+
+    base = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features)
+    ep = _return_episode(base)
+    env = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features, episodes=[ep])
+    agent = tiny_agent(env)
+    illegal = {}
+    for teacher in ("path", "first_visits"):
+        venv = VectorVLNEnv(env, 1, teacher=teacher)
+        obs = agent.inputs(venv.reset([0]))
+        n_illegal, named = 0, []
+        while venv.active.any():
+            t = obs["teacher"].clamp(min=0)
+            legal = legal_nodes(obs["node_mask"], obs["node_visited"], obs["current"])
+            n_illegal += int(not legal[0, t[0]])
+            e = venv.envs[0]
+            named.append(e.nodes[int(t[0])])
+            action = 0 if int(t[0]) == int(obs["current"][0]) else int(t[0]) + 1
+            obs = agent.inputs(venv.step(np.array([action])))
+        illegal[teacher] = n_illegal
+        if teacher == "first_visits":
+            assert named[:-1] == list(dict.fromkeys(ep.path))[1:] and named[-1] == named[-2]   # then STOP
+            first = list(dict.fromkeys(ep.path))
+            assert venv.envs[0].path()[-1] == first[-1] != ep.goal   # the last new viewpoint: the goal lies behind
+    assert illegal["path"] >= 1 and illegal["first_visits"] == 0
+    r2r = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features)
+    a, b = VectorVLNEnv(r2r, 4, teacher="path"), VectorVLNEnv(r2r, 4, teacher="first_visits")
+    oa, ob = a.reset([0, 1, 2, 3]), b.reset([0, 1, 2, 3])
+    while a.active.any():
+        assert (oa["teacher"] == ob["teacher"]).all()
+        act = np.where(oa["teacher"] == oa["current"], 0, oa["teacher"] + 1) * a.active
+        oa, ob = a.step(act), b.step(act)

@@ -41,7 +41,7 @@ import numpy as np
 from .env import VLNEnv
 
 
-TEACHERS = ("path", "goal")
+TEACHERS = ("path", "first_visits", "goal")
 
 
 def teacher_node(env: VLNEnv, exclude_visited: bool = True, teacher: str = "path") -> int:
@@ -52,11 +52,28 @@ def teacher_node(env: VLNEnv, exclude_visited: bool = True, teacher: str = "path
     the reference path, the reference's next viewpoint (STOP at its end), else the goal-directed expert.
     R4R's references are not shortest paths (their goal is often near the start), and an R2R reference
     describes one of the tied shortest paths, so the goal-directed expert can teach a route other than
-    the one the instruction describes."""
+    the one the instruction describes.
+    "first_visits": the path teacher for an action space where visited nodes are no targets (`masked`
+    fusion, DUET's). 89% of R4R val_unseen references walk back over viewpoints they passed, and the path
+    teacher's label there is a visited node: no legal action, so no loss term, on 24% of the references'
+    steps. This teacher reads the reference as the order of its first visits: while the walk's targets are
+    the start of that order, the next one (observed: the viewpoint before it on the reference is visited), the
+    walk going back over visited viewpoints in one action as the agent does; STOP once every viewpoint of
+    the reference is visited (the end rule "duet" takes a STOP back to the best STOP score where the goal is
+    an earlier viewpoint), else the goal-directed expert. On a reference that never goes back (R2R's) it is
+    the path teacher."""
     if teacher not in TEACHERS:
         raise ValueError(f"teacher must be one of {TEACHERS}, got {teacher!r}")
     cur, goal = env.cur, env.ep.goal
     ref = env.ep.path
+    if teacher == "first_visits" and len(ref) > 1:
+        order = list(dict.fromkeys(ref))                                  # the reference's first visits
+        mine = list(dict.fromkeys(sub[-1] for sub in env.trajectory))     # the walk's targets, start first
+        if cur == mine[-1] and mine == order[: len(mine)]:
+            if len(mine) == len(order):
+                return env.node_index[cur]
+            if order[len(mine)] in env.node_index:
+                return env.node_index[order[len(mine)]]
     if teacher == "path" and len(ref) > 1:
         walked = env.path()
         if walked == ref[: len(walked)]:
