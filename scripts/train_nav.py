@@ -277,11 +277,12 @@ def main(argv=None) -> dict:
                     help="cell: subtract the training mean of every (channel, cell), divide by each channel's std; "
                          "cell_std: divide by every (channel, cell)'s own std (before 2026-12-16); none: raw")
     ap.add_argument("--time-limit", type=float, help="minutes per stage (stops early, checkpoint kept)")
-    ap.add_argument("--teacher", choices=TEACHERS, default="path",
-                    help="the expert: path (the reference path while the walk follows it, then the goal; DUET's R4R "
-                         "teacher), first_visits (the reference's viewpoints in the order of their first visits: where "
-                         "it goes back, no visited node is named; for R4R with the masked fusion; not in DUET) or goal "
-                         "(the shortest way to the goal from anywhere; before 2026-12-17)")
+    ap.add_argument("--teacher", choices=TEACHERS, default="first_visits",
+                    help="the expert: first_visits (default: the reference's viewpoints in the order of their first "
+                         "visits, so where an R4R reference goes back no visited node is named; on R2R's and REVERIE's "
+                         "references followed one viewpoint per action, the path teacher), path (the reference path "
+                         "while the walk follows it, then the goal; DUET's R4R teacher; the default before 2026-12-21) "
+                         "or goal (the shortest way to the goal from anywhere; before 2026-12-17)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     ap.add_argument("--check-sync", action="store_true", help="under torchrun: compare the ranks' weights every step")

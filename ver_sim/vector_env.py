@@ -60,8 +60,9 @@ def teacher_node(env: VLNEnv, exclude_visited: bool = True, teacher: str = "path
     the start of that order, the next one (observed: the viewpoint before it on the reference is visited), the
     walk going back over visited viewpoints in one action as the agent does; STOP once every viewpoint of
     the reference is visited (the end rule "duet" takes a STOP back to the best STOP score where the goal is
-    an earlier viewpoint), else the goal-directed expert. On a reference that never goes back (R2R's) it is
-    the path teacher."""
+    an earlier viewpoint), else the goal-directed expert. On a reference that never goes back (R2R's), walked
+    one viewpoint per action, it is the path teacher (a jump over unvisited viewpoints of the reference hands
+    over to the goal-directed expert, where the path teacher would go on along the reference)."""
     if teacher not in TEACHERS:
         raise ValueError(f"teacher must be one of {TEACHERS}, got {teacher!r}")
     cur, goal = env.cur, env.ep.goal
