@@ -61,7 +61,8 @@ def main(argv=None) -> dict:
                  vocab=Vocab(list(words)) if words else None)
     step = max(1, len(eps) // args.episodes)
     episodes = list(range(0, len(eps), step))
-    venv = VectorVLNEnv(env, args.batch, pair_walks=agent.cfg.graph_attention, teacher=args.teacher)
+    venv = VectorVLNEnv(env, args.batch, pair_walks=agent.cfg.graph_attention, teacher=args.teacher,
+                        exclude_visited=agent.cfg.fusion != "revisit")
     if args.first_step:
         return first_step(agent, venv, episodes)
     if args.by_branch:

@@ -148,6 +148,27 @@ def test_masked_fusion_lets_a_confident_stop_reach_one_and_routes_backtracking()
     assert fused[0, 1] == 0 and not legal[0, 1]
 
 
+def test_revisit_fusion_keeps_going_back_legal_and_copies_no_stop():
+    """"revisit": a visited candidate keeps its local mass (the agent can walk back), a visited node that is no
+    candidate takes only p_g's, and a confident STOP still reaches one."""
+    head = GlobalActionHead(8, layers=1, heads=2)
+    v = 5
+    node_mask = torch.ones(1, v, dtype=torch.bool)
+    visited = torch.tensor([[True, True, True, False, False]])           # 0-2 visited, 2 is the current one
+    cur = torch.tensor([2])
+    slots, valid = torch.tensor([[2, 1, 3]]), torch.ones(1, 3, dtype=torch.bool)     # candidates: 1 (visited), 3
+    w = torch.sigmoid(head.w_g)
+    p_g = torch.tensor([[0.1, 0.2, 0.3, 0.3, 0.1]])
+    fused, legal = head.fuse(p_g, torch.tensor([[0.2, 0.5, 0.3]]), slots, valid, node_mask, visited, cur, "revisit")
+    assert legal.tolist() == node_mask.tolist()
+    torch.testing.assert_close(fused, w * p_g + (1 - w) * torch.tensor([[0.0, 0.5, 0.2, 0.3, 0.0]]))
+    stop = torch.tensor([[1.0, 0.0, 0.0]])
+    p_g = torch.zeros(1, v)
+    p_g[0, 2] = 1.0
+    fused, _ = head.fuse(p_g, stop, slots, valid, node_mask, visited, cur, "revisit")
+    assert fused[0, 2] > 0.999
+
+
 def test_tokenizer_and_text_encoder(tmp_path):
     import pytest
 

@@ -230,3 +230,34 @@ def test_the_first_visits_teacher_never_names_a_visited_node(benchmark_dir, feat
         assert (oa["teacher"] == ob["teacher"]).all()
         act = np.where(oa["teacher"] == oa["current"], 0, oa["teacher"] + 1) * a.active
         oa, ob = a.step(act), b.step(act)
+
+
+def test_under_the_revisit_fusion_the_path_teacher_walks_a_returning_reference_to_its_goal(benchmark_dir, features):
+    """`--fusion revisit`: visited nodes are legal, so on a reference that goes back the path teacher's every
+    label is a legal action, the walk retraces the reference viewpoint by viewpoint and STOPs at its goal (an
+    earlier viewpoint); off the reference the goal-directed expert may name a visited goal."""
+    from ver_model.memory import legal_nodes
+    from ver_sim.vector_env import teacher_node
+
+    base = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features)
+    ep = _return_episode(base)
+    env = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features, episodes=[ep])
+    agent = tiny_agent(env, fusion="revisit")
+    venv = VectorVLNEnv(env, 1, teacher="path", exclude_visited=False)
+    obs = agent.inputs(venv.reset([0]))
+    while venv.active.any():
+        t = int(obs["teacher"][0])
+        assert legal_nodes(obs["node_mask"], obs["node_visited"], obs["current"], "revisit")[0, t]
+        obs = agent.inputs(venv.step(np.array([0 if t == int(obs["current"][0]) else t + 1])))
+    e = venv.envs[0]
+    assert e.path() == ep.path and e.cur == ep.goal and ep.goal in ep.path[:-1]
+    st, _, _ = rollout(agent, VectorVLNEnv(env, 1, teacher="path", exclude_visited=False), [0], "teacher")
+    assert torch.isfinite(action_total(st))
+    # the goal-directed expert one step past the goal, the goal visited: it names the goal, legal here
+    venv = VectorVLNEnv(env, 1, teacher="goal", exclude_visited=False)
+    venv.reset([0])
+    e = venv.envs[0]
+    for v in ep.path[1:ep.path.index(ep.goal) + 2]:
+        venv.step(np.array([e.node_index[v] + 1]))
+    assert e.cur != ep.goal and ep.goal in e.visited
+    assert e.nodes[teacher_node(e, exclude_visited=False, teacher="goal")] == ep.goal

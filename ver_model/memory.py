@@ -14,6 +14,11 @@ Fusion (Eq. 9), two forms (`fusion`):
   not legal; the local mass of visited candidates (going back) is the backtracking mass, shared by
   the unvisited nodes that are not candidates; both p_g and the local distribution sum to one over
   the legal nodes, so p_hat does too and a confident STOP can reach 1.
+- "revisit" (not in the paper nor DUET): every observed node is legal, visited ones too, so the agent can
+  walk back (an R4R reference goes back over viewpoints it passed on 85% of its training instructions, and
+  ends at one on 15%); the local distribution stays on the current node (STOP) and the candidates, the
+  nodes that are no candidates take no local mass (nothing of p_stop is copied), and p_hat sums to one
+  over the legal nodes as in "masked".
 """
 from __future__ import annotations
 
@@ -24,7 +29,7 @@ from torch import nn
 
 from .state import MLT, cell_centres, neighbourhood
 
-FUSIONS = ("masked", "paper")
+FUSIONS = ("masked", "paper", "revisit")
 PILLAR_POOLS = ("mean", "max")
 
 
@@ -140,8 +145,8 @@ def slot_mask(n_nodes: int, slots: torch.Tensor, valid: torch.Tensor) -> torch.T
 
 def legal_nodes(node_mask: torch.Tensor, visited: torch.Tensor, current: torch.Tensor, fusion: str = "masked"):
     """(B, V) bool: the nodes an action may name. "masked": the unvisited nodes and the current one
-    (STOP); "paper": every observed node."""
-    if fusion == "paper":
+    (STOP); "paper" and "revisit": every observed node."""
+    if fusion in ("paper", "revisit"):
         return node_mask
     if fusion != "masked":
         raise ValueError(f"fusion must be one of {FUSIONS}, got {fusion!r}")
@@ -194,6 +199,9 @@ class GlobalActionHead(nn.Module):
         if fusion == "paper":
             local = torch.zeros(b, v, device=p2d.device).scatter_add(1, idx, p2d)
             local = torch.where(is_cand, local, p2d[:, :1].expand(-1, v)) * legal
+        elif fusion == "revisit":                                      # the local mass where it points
+            local = torch.zeros(b, v, device=p2d.device).scatter_add(1, idx, p2d) * legal
+            local = local / local.sum(1, keepdim=True).clamp(min=1e-12)
         else:
             cand_visited = torch.gather(visited & ~is_cur, 1, idx) & valid
             back = (p2d * cand_visited).sum(1, keepdim=True)          # local mass of going back
