@@ -279,8 +279,9 @@ def main(argv=None) -> dict:
                     help="cell: subtract the training mean of every (channel, cell), divide by each channel's std; "
                          "cell_std: divide by every (channel, cell)'s own std (before 2026-12-16); none: raw")
     ap.add_argument("--time-limit", type=float, help="minutes per stage (stops early, checkpoint kept)")
-    ap.add_argument("--teacher", choices=TEACHERS, default="first_visits",
-                    help="the expert: first_visits (default: the reference's viewpoints in the order of their first "
+    ap.add_argument("--teacher", choices=TEACHERS,
+                    help="the expert (default: path under --fusion revisit, else first_visits): first_visits (the "
+                         "reference's viewpoints in the order of their first "
                          "visits, so where an R4R reference goes back no visited node is named; on R2R's and REVERIE's "
                          "references followed one viewpoint per action, the path teacher), path (the reference path "
                          "while the walk follows it, then the goal; DUET's R4R teacher; the default before 2026-12-21) "
@@ -293,6 +294,8 @@ def main(argv=None) -> dict:
     add_agent_flags(ap)
     args = ap.parse_args(argv)
     apply_preset(args)
+    if args.teacher is None:      # where visited nodes are targets the reference itself is the label
+        args.teacher = "path" if args.fusion == "revisit" else "first_visits"
     try:
         res = _run(args)
     except (SceneFormatError, DatasetError, checkpoint.CheckpointError, ValueError, FileNotFoundError) as e:

@@ -332,3 +332,21 @@ def test_train_and_evaluate_scripts(benchmark_dir, tmp_path):
                         "--vocab", str(tmp_path / "other.txt"), "--out", str(tmp_path / "ev2")],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 2 and "differ" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_the_revisit_fusion_trains_with_the_path_teacher_and_evaluates(benchmark_dir, tmp_path):
+    """`train_nav.py --fusion revisit` takes the path teacher unless told otherwise (the reference itself is then a
+    legal label) and records both in the checkpoint; evaluate.py runs the agent it wrote."""
+    from ver_model.train import checkpoint
+
+    common = ["--data", str(benchmark_dir), "--split", "val_unseen", "--features", "oracle", "--device", "cpu"]
+    r = subprocess.run([sys.executable, "scripts/train_nav.py", *common, "--out", str(tmp_path / "nav"), "--steps", "1",
+                        "--batch", "2", "--dim", "16", "--fusion", "revisit"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    cfg = checkpoint.load(tmp_path / "nav" / "checkpoint.pt", "navigation")["config"]
+    assert cfg["agent"]["fusion"] == "revisit" and cfg["args"]["teacher"] == "path"
+    r = subprocess.run([sys.executable, "scripts/evaluate.py", *common, "--agent", "ver", "--batch", "4",
+                        "--ckpt", str(tmp_path / "nav" / "checkpoint.pt"), "--out", str(tmp_path / "ev")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (tmp_path / "ev" / "ver_metrics.json").exists()
