@@ -201,7 +201,7 @@ def add_agent_flags(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--dropout", type=float)
     ap.add_argument("--fusion", choices=FUSIONS, help="Eq. (9): masked (DUET's legal set), paper (as written) or revisit (every "
                     "observed node legal, visited ones too, the local mass only on the candidates; not in the paper; "
-                    "with --teacher path on R4R)")
+                    "R4R's recipe; the teacher then defaults to path)")
     ap.add_argument("--neighbourhood", type=int, default=9, help="|Omega_n|: 4, 9, 16 or 25")
     ap.add_argument("--step-embedding", action=argparse.BooleanOptionalAction,
                     help="memory nodes carry the step of their last visit (DUET's graph step ids; not in the paper)")
@@ -351,10 +351,10 @@ def _run(args) -> dict:
             "features": str(args.features)}
     loss = LossConfig(focal_weight=args.focal_weight, sigma=args.sigma, tf_weight=args.tf_weight, student=args.student)
     res = {}
-    revisit_off = cfg.fusion != "revisit"    # the goal-directed expert may name a visited node where it is legal
+    exclude_visited = cfg.fusion != "revisit"    # the goal-directed expert may name a visited node where it is legal
     if args.pretrain_steps:
         venvs = {d: VectorVLNEnv(e, args.pretrain_batch, pair_walks=cfg.graph_attention, teacher=args.teacher,
-                                 exclude_visited=revisit_off)
+                                 exclude_visited=exclude_visited)
                  for d, e in envs.items()}
         oc = OptimConfig(lr=args.pretrain_lr, warmup=args.warmup, schedule=args.schedule, ema=args.ema)
         res["pretrain"] = train_nav(agent, venvs, out / "pretrain", args.pretrain_steps, "pretrain", oc, args.seed,
@@ -364,7 +364,7 @@ def _run(args) -> dict:
         # DAgger starts from them (the trained ones, not their EMA) unless OUT/checkpoint.pt resumes it
     if args.steps:
         venvs = {d: VectorVLNEnv(e, args.batch, pair_walks=cfg.graph_attention, teacher=args.teacher,
-                                 exclude_visited=revisit_off)
+                                 exclude_visited=exclude_visited)
                  for d, e in envs.items()}
         oc = OptimConfig(lr=args.lr, warmup=args.warmup, schedule=args.schedule, ema=args.ema)
         res["dagger"] = train_nav(agent, venvs, out, args.steps, "dagger", oc, args.seed, config=meta, loss_cfg=loss,

@@ -6,7 +6,7 @@ seen again averages its embeddings. The memory of B episodes is one padded tenso
 episode b is the env's observed node k (ver_sim.vector_env), so the graph's edges and visited flags
 live in the env and the memory holds the running means.
 Global action (Eq. 8): MLT over [E; G], MLP, softmax over the legal nodes.
-Fusion (Eq. 9), two forms (`fusion`):
+Fusion (Eq. 9), three forms (`fusion`):
 - "paper": p_hat = W_g p_g + (1 - W_g) [p_backtrack; p2d], every node that is not a current candidate
   taking the local STOP probability as its backtracking mass, visited nodes legal, then normalised.
   Copying p_stop onto every other node caps the fused STOP near 1 / (number of nodes) (issue 10).
