@@ -12,7 +12,7 @@ is visible (REVERIE's goal viewpoints, as DUET supervises it).
 The teacher (ver_sim.vector_env.teacher_node; train_nav.py --teacher) follows the reference path while the walk
 does (read as the order of its first visits by default, so no visited node is named where an R4R reference goes
 back), else it is DUET's goal-directed expert: STOP at the goal, else the observed, unvisited node with the least
-d(cur, j) + d(j, goal). Per decision the action loss is the NLL of the fused
+d(cur, j) + d(j, goal) (visited ones too under the "revisit" fusion, where they are legal). Per decision the action loss is the NLL of the fused
 p_hat (Eq. 9) at the teacher's node, plus the cross-entropy of the global p_g (§3.5), plus
 `focal_weight` x CenterNet's focal loss of the volume state against a Gaussian heatmap (`sigma` cells)
 around the teacher's cell when the teacher is local (STOP or a candidate) (§3.5); the mean over the
