@@ -268,3 +268,80 @@ def test_graph_attention_bias_of_zero_is_the_plain_mlt_and_a_bias_moves_attentio
     head = GlobalActionHead(16, layers=1, heads=2, graph_attention=True)
     assert head.bias(torch.ones(2, 4, 4)).abs().max() == 0        # starts neutral: weight and bias zero
     assert GlobalActionHead(16, layers=1, heads=2).bias(torch.ones(2, 4, 4)) is None
+
+
+def test_mlt_skips_the_text_rows_of_its_last_layer_and_computes_the_same_tokens():
+    """The token outputs of the MLT, whose last layer computes the token rows alone (forward_rows), are those of
+    the whole encoder (the path of return_text=True), outputs and gradients, in training and in evaluation,
+    with padded text and tokens, with and without the graph bias; forward_rows of one layer is the layer's own
+    output at those rows."""
+    from torch import nn
+
+    from ver_model.layers import EncoderLayer
+    from ver_model.state import MLT
+
+    torch.manual_seed(3)
+    mlt = MLT(16, layers=2, heads=4, ffn=32, dropout=0.0)
+    text, tmask = torch.randn(3, 7, 16, requires_grad=True), torch.ones(3, 7, dtype=torch.bool)
+    tmask[1, 4:] = False
+    nodes, nmask = torch.randn(3, 5, 16, requires_grad=True), torch.ones(3, 5, dtype=torch.bool)
+    nmask[2, 3:] = False
+    probe = torch.randn(3, 5, 16)
+    for bias in (None, torch.randn(3, 5, 5)):
+        for train in (True, False):
+            mlt.train(train)
+            full = mlt(text, tmask, nodes, nmask, return_text=True, token_bias=bias)[0]
+            rows = mlt(text, tmask, nodes, nmask, token_bias=bias)
+            torch.testing.assert_close(rows[nmask], full[nmask], rtol=1e-5, atol=1e-5)
+            if train:
+                params = [text, nodes, *mlt.parameters()]
+                g_full = torch.autograd.grad((full * probe)[nmask].sum(), params, allow_unused=True)
+                g_rows = torch.autograd.grad((rows * probe)[nmask].sum(), params, allow_unused=True)
+                for a, b in zip(g_full, g_rows):
+                    if a is None:
+                        assert b is None or b.abs().max() == 0
+                    else:
+                        torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-5)
+    layer = EncoderLayer(16, 4, 32, 0.0, batch_first=True, norm_first=True).eval()
+    x = torch.randn(2, 9, 16)
+    pad = torch.zeros(2, 9, dtype=torch.bool)
+    pad[0, 7:] = True
+    whole = nn.TransformerEncoder(layer, 1, enable_nested_tensor=False)(x, src_key_padding_mask=pad)
+    torch.testing.assert_close(layer.forward_rows(x, 4, ~pad[:, None, None, :]), whole[:, 4:], rtol=1e-5, atol=1e-5)
+
+
+def test_the_agent_without_volume_state_pools_its_pillars_before_projecting_and_gets_the_same_decision():
+    """Without the volume-state MLT the agent averages the raw VER over each pillar and projects the means
+    (pool_before_projection); projecting every cell first and then averaging gives the same step outputs and
+    the same gradients (the projection is affine, a pillar mean a convex combination)."""
+    from ver_model.agent import AgentConfig, VERAgent
+
+    torch.manual_seed(0)
+    agent = VERAgent(AgentConfig(dim=16, feat_dim=6, vocab_size=20, state_layers=1, global_layers=1, text_layers=1,
+                                 heads=2, dropout=0.0, use_volume_state=False))
+    b, nc, nv = 3, 4, 7
+    obs = {"features": torch.randn(b, 6, 4, 15, 15), "tokens": torch.randint(2, 20, (b, 9)),
+           "active": torch.tensor([True, True, False]), "current": torch.tensor([0, 2, 1]),
+           "position": torch.zeros(b, 3), "heading": torch.tensor([0.0, 1.0, -2.0]),
+           "cand_pos": torch.randn(b, nc, 3) * 4, "cand_node": torch.tensor([[1, 2, 3, 4], [0, 3, 5, -1], [0, 2, -1, -1]]),
+           "cand_mask": torch.tensor([[True] * 4, [True] * 3 + [False], [True] * 2 + [False] * 2]),
+           "node_pos": torch.randn(b, nv, 3), "node_visited": torch.zeros(b, nv, dtype=torch.bool),
+           "node_mask": torch.ones(b, nv, dtype=torch.bool), "node_dist": torch.rand(b, nv) * 5,
+           "node_hops": torch.randint(0, 3, (b, nv)).float(), "travelled": torch.zeros(b)}
+    obs["tokens"][1, 6:] = 0
+    obs["node_visited"][torch.arange(b), obs["current"]] = True
+    outs, grads = [], []
+    for first in (True, False):
+        agent.pool_before_projection = first
+        agent.zero_grad()
+        d = agent.step(agent.start(obs), obs)
+        loss = -(d["p_hat"][obs["active"]].clamp(min=1e-8).log() * d["legal"][obs["active"]]).sum()
+        loss.backward()
+        outs.append(d)
+        grads.append({n: p.grad.clone() for n, p in agent.named_parameters() if p.grad is not None})
+    agent.pool_before_projection = True
+    for key in ("p_hat", "p_g", "p2d"):
+        torch.testing.assert_close(outs[0][key], outs[1][key], rtol=1e-5, atol=1e-6)
+    assert grads[0].keys() == grads[1].keys() and "proj.weight" in grads[0]
+    for n in grads[0]:
+        torch.testing.assert_close(grads[0][n], grads[1][n], rtol=1e-4, atol=1e-6)

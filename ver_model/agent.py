@@ -147,6 +147,8 @@ _BOOL = ("active", "cand_mask", "node_visited", "node_mask", "obj_mask")
 
 
 class VERAgent(nn.Module):
+    pool_before_projection = True      # False: project every cell, then pool (the same values; a test compares)
+
     def __init__(self, cfg: AgentConfig):
         super().__init__()
         self.cfg = cfg
@@ -382,16 +384,21 @@ class VERAgent(nn.Module):
         feats = (feats - self.feat_mean) / self.feat_std
         if cfg.zero_visual:
             feats = torch.zeros_like(feats)
-        vol = self.proj(feats)
+        # Without the volume-state MLT the projected volume is read only through the pillar means (Eq. 7): the
+        # 1x1x1 projection is affine and a pillar mean a convex combination (its own cell is always in the grid),
+        # so the pillars of the raw VER are projected instead of every cell (the same values; bench_nav).
+        pooled_first = (self.pool_before_projection and not cfg.use_volume_state and cfg.pillar_pool == "mean" and cfg.view_cone <= 0
+                        and not (cfg.grounding and "obj_box" in obs))
+        vol = None if pooled_first else self.proj(feats)
         text, tmask = state["text"], state["text_mask"]
         if cfg.progress_cue > 0:
             text = text + self.progress_emb(self._progress(obs, text.shape[1]))
-        b = vol.shape[0]
+        b, dev = feats.shape[0], feats.device
         active, current, heading = obs["active"], obs["current"], obs["heading"]
-        zeros = torch.zeros(b, 1, 3, device=vol.device)
+        zeros = torch.zeros(b, 1, 3, device=dev)
         rel = torch.cat([zeros, obs["cand_pos"]], 1)                                      # [current] + candidates
         cells = candidate_cells(rel, cfg.lo, cfg.hi, cfg.volume_shape[1:])
-        valid = torch.cat([torch.ones(b, 1, dtype=torch.bool, device=vol.device), obs["cand_mask"]], 1)
+        valid = torch.cat([torch.ones(b, 1, dtype=torch.bool, device=dev), obs["cand_mask"]], 1)
         slots = torch.cat([current[:, None], obs["cand_node"]], 1)
         obj_tok = obj_mask = obj_logits = None
         if cfg.grounding and "obj_box" in obs:
@@ -409,7 +416,11 @@ class VERAgent(nn.Module):
             logits, vol_t = None, vol
             if obj_tok is not None:
                 obj_logits = self.obj_mlp(obj_tok.mean(1) + t_mean[:, None])[..., 0]
-        emb = pillar_embeddings(vol_t, cells, cfg.omega, cfg.pillar_pool)                 # Eq. (7)
+        if pooled_first:                                                                 # Eq. (7), see above
+            w = self.proj.weight
+            emb = nn.functional.linear(pillar_embeddings(feats, cells, cfg.omega), w.view(w.shape[0], w.shape[1]), self.proj.bias)
+        else:
+            emb = pillar_embeddings(vol_t, cells, cfg.omega, cfg.pillar_pool)             # Eq. (7)
         if cfg.view_cone > 0:                   # a departure from Eq. (7): what lies past each candidate
             emb = emb + self.view_proj(view_embeddings(vol_t, rel, cfg.lo, cfg.hi, cfg.view_cone))
         if cfg.use_volume_state and cfg.local_scores == "pillar":   # a departure from Eq. (6), see the module text
@@ -433,7 +444,7 @@ class VERAgent(nn.Module):
         else:                                   # local actions only: [STOP] + candidates on their node slots
             p_g = None
             legal = slot_mask(nm.shape[1], slots, valid)
-            p_hat = torch.zeros(nm.shape, device=vol.device).scatter_add(1, slots.clamp(min=0), p2d * valid)
+            p_hat = torch.zeros(nm.shape, device=dev).scatter_add(1, slots.clamp(min=0), p2d * valid)
         return {"p_hat": p_hat, "legal": legal, "p_g": p_g, "p2d": p2d, "state_logits": logits, "cells": cells,
                 "slots": slots, "valid": valid, "obj_logits": obj_logits}
 

@@ -34,6 +34,28 @@ class EncoderLayer(nn.TransformerEncoderLayer):
         return self.dropout1(a.out_proj(o.transpose(1, 2).reshape(b, n, e)))
 
 
+    def forward_rows(self, x: torch.Tensor, start: int, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """The layer's output at rows x[:, start:] alone, each attending to every row of x (B, S, E), as
+        `forward` gives them: the queries, the attention and the feed-forward of the other rows are not
+        computed. For a last layer whose other rows nobody reads (the MLTs' text rows). mask: None, a bool
+        (B, 1, 1|S, S) with True = attend, or an additive float (B, 1, 1|S, S). Pre-norm layers only."""
+        a = self.self_attn
+        if not self.norm_first or not a.batch_first or not a._qkv_same_embed_dim:
+            raise ValueError("forward_rows needs a norm_first, batch_first layer with one packed projection")
+        b, n, e = x.shape
+        h = a.num_heads
+        y = self.norm1(x)
+        w, bias = a.in_proj_weight, a.in_proj_bias
+        q = F.linear(y[:, start:], w[:e], bias[:e]).view(b, n - start, h, e // h).transpose(1, 2)
+        kv = F.linear(y, w[e:], bias[e:]).view(b, n, 2, h, e // h).permute(2, 0, 3, 1, 4)
+        if mask is not None and mask.shape[-2] != 1:
+            mask = mask[..., start:, :]
+        o = F.scaled_dot_product_attention(q, kv[0], kv[1], attn_mask=mask,
+                                           dropout_p=a.dropout if self.training else 0.0)
+        r = x[:, start:] + self.dropout1(a.out_proj(o.transpose(1, 2).reshape(b, n - start, e)))
+        return r + self._ff_block(self.norm2(r))
+
+
 class MemoryDecoderLayer(nn.TransformerDecoderLayer):
     """nn.TransformerDecoderLayer whose cross-attention never projects the memory.
 

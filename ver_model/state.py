@@ -33,22 +33,27 @@ class MLT(nn.Module):
         """token_mask (B, N) bool, True = a real token (default: all). token_bias (B, N, N): added to the
         attention logits between tokens, every head, every layer (DUET's graph-aware self-attention)."""
         b, n, _ = tokens.shape
+        l = text.shape[1]
         x = torch.cat([text + self.token_type.weight[0], tokens + self.token_type.weight[1]], 1)
         tok_pad = torch.zeros(b, n, dtype=torch.bool, device=tokens.device) if token_mask is None else ~token_mask
         pad = torch.cat([~text_mask, tok_pad], 1)
-        if token_bias is None:
+        if token_bias is None and return_text:
             y = self.encoder(x, src_key_padding_mask=pad)
-        else:                  # an additive (B, 1, S, S) mask: the layers' own blocks, not the encoder's fast path
-            l = text.shape[1]
+            return y[:, l:], y[:, :l]
+        if token_bias is None:
+            mask = ~pad[:, None, None, :]                                       # (B, 1, 1, S), True = attend
+        else:                  # an additive (B, 1, S, S) mask: DUET's graph-aware bias between the tokens
             mask = x.new_zeros(b, 1, l + n, l + n)
             mask[:, 0, l:, l:] = token_bias.to(x.dtype)
             mask = mask.masked_fill(pad[:, None, None, :], float("-inf"))
-            y = x
-            for layer in self.encoder.layers:                                   # norm_first, as built above
-                y = y + layer._sa_block(layer.norm1(y), mask, None)
-                y = y + layer._ff_block(layer.norm2(y))
-        l = text.shape[1]
-        return (y[:, l:], y[:, :l]) if return_text else y[:, l:]
+        layers = self.encoder.layers                                            # norm_first, as built above
+        y = x
+        for layer in layers[:-1] if not return_text else layers:
+            y = y + layer._sa_block(layer.norm1(y), mask, None)
+            y = y + layer._ff_block(layer.norm2(y))
+        if return_text:
+            return y[:, l:], y[:, :l]
+        return layers[-1].forward_rows(y, l, mask)    # the text rows of the last layer: read by nobody, not computed
 
 
 class VolumeStateEstimator(nn.Module):

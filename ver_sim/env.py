@@ -233,6 +233,9 @@ class VLNEnv(gym.Env):
         self.seen = nx.Graph()
         self.trajectory = [[self.cur]]            # DUET: one sub-list per action
         self.walked = 0.0                         # metres along the trajectory so far (its TL at the end)
+        # the instruction's observation is the episode's: made once, not at every step (bench_nav)
+        self._instruction = "".join(ch for ch in self.ep.instruction if ch in _TEXT_CHARS)[:4000]
+        self._tokens = self.vocab.encode(self.ep.instruction, self.max_tokens)
         self._visit(self.cur)
         return self._obs(), self._info()
 
@@ -313,8 +316,7 @@ class VLNEnv(gym.Env):
         obs = {
             "position": pos.astype(np.float32), "heading": np.array([self.heading], np.float32),
             "candidates": cand, "nodes": nodes, "action_mask": self.legal_actions(),
-            "instruction": "".join(ch for ch in self.ep.instruction if ch in _TEXT_CHARS)[:4000],
-            "instruction_tokens": self.vocab.encode(self.ep.instruction, self.max_tokens),
+            "instruction": self._instruction, "instruction_tokens": self._tokens.copy(),
         }
         if self.obs_mode == "rgbd":
             v = self._views(cur)
