@@ -2,10 +2,12 @@
 rollout, loss, backward, step) and for closed-loop evaluation, at several batch sizes, in one run.
 
     python benchmarks/bench_nav.py [--batches 1,8,32] [--device cpu|cuda] [--seconds 40] [--dim 64 --layers 2]
+        [--channels 64] [--no-volume-state] [--threads 0]
 
 Each (mode, B) runs in a fresh process (peak memory is per process: max RSS on the CPU, torch's peak
 allocation on CUDA) on a procedural benchmark of 2 houses with random VER features of the exported
-shape (64 x 4 x 15 x 15); a decision is one agent step of one episode. B = 1 is the per-episode
+shape (64 x 4 x 15 x 15; `--channels 17` is the oracle VER's); `--no-volume-state` measures the agent of
+the oracle recipe (benchmarks/RESULTS.md) instead of the full model; a decision is one agent step of one episode. B = 1 is the per-episode
 behaviour of the batch-1 code this replaced.
 """
 from __future__ import annotations
@@ -55,11 +57,14 @@ def worker(args) -> dict:
     from ver_sim.vector_env import VectorVLNEnv
 
     dev = resolve_device(args.device)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     root = Path(args.root)
     env = VLNEnv(root, "r2r", "train", obs_mode="features", features=root / "feats")
     torch.manual_seed(0)
     agent = VERAgent(AgentConfig(dim=args.dim, feat_dim=args.channels, vocab_size=len(env.vocab), state_layers=args.layers,
-                                 global_layers=args.layers, text_layers=args.layers, heads=4)).to(dev)
+                                 global_layers=args.layers, text_layers=args.layers, heads=4,
+                                 use_volume_state=not args.no_volume_state)).to(dev)
     venv = VectorVLNEnv(env, args.batch)
     rng = np.random.default_rng(0)
     n = len(env.episodes)
@@ -120,6 +125,8 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--dim", type=int, default=64)
     ap.add_argument("--layers", type=int, default=2)
     ap.add_argument("--channels", type=int, default=64)
+    ap.add_argument("--no-volume-state", action="store_true", help="the agent without the volume-state MLT")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads per worker (0: torch's default)")
     ap.add_argument("--root", help="benchmark folder (default: a temporary one)")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--mode", help=argparse.SUPPRESS)
@@ -136,9 +143,10 @@ def main(argv=None) -> list[dict]:
     rows = []
     for mode in args.modes.split(","):
         for b in [int(x) for x in args.batches.split(",")]:
-            cmd = [sys.executable, __file__, "--worker", "--mode", mode, "--batch", str(b), "--root", args.root,
+            cmd = ([sys.executable, __file__, "--worker", "--mode", mode, "--batch", str(b), "--root", args.root,
                    "--device", args.device, "--seconds", str(args.seconds), "--dim", str(args.dim),
-                   "--layers", str(args.layers), "--channels", str(args.channels)] + (["--amp"] if args.amp else [])
+                   "--layers", str(args.layers), "--channels", str(args.channels), "--threads", str(args.threads)]
+                   + (["--amp"] if args.amp else []) + (["--no-volume-state"] if args.no_volume_state else []))
             r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
             if r.returncode:
                 raise SystemExit(r.stderr[-3000:])
@@ -149,7 +157,8 @@ def main(argv=None) -> list[dict]:
     for r in rows:
         print(f"| {r['mode']} | {r['batch']} | {r['decisions_per_s']:.1f} | {r['decisions_per_s'] / base[r['mode']]:.1f}x "
               f"| {r['peak_mb']:.0f} |")
-    print(f"device {rows[0]['device']}, D = {args.dim}, {args.layers}-layer MLTs, features {args.channels}x4x15x15")
+    print(f"device {rows[0]['device']}, D = {args.dim}, {args.layers}-layer MLTs, features {args.channels}x4x15x15"
+          + (", no volume state" if args.no_volume_state else ""))
     return rows
 
 
