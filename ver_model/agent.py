@@ -387,8 +387,9 @@ class VERAgent(nn.Module):
         # Without the volume-state MLT the projected volume is read only through the pillar means (Eq. 7): the
         # 1x1x1 projection is affine and a pillar mean a convex combination (its own cell is always in the grid),
         # so the pillars of the raw VER are projected instead of every cell (the same values; bench_nav).
-        pooled_first = (self.pool_before_projection and not cfg.use_volume_state and cfg.pillar_pool == "mean" and cfg.view_cone <= 0
-                        and not (cfg.grounding and "obj_box" in obs))
+        objects = cfg.grounding and "obj_box" in obs
+        pooled_first = (self.pool_before_projection and not cfg.use_volume_state and cfg.pillar_pool == "mean"
+                        and cfg.view_cone <= 0 and not objects)
         vol = None if pooled_first else self.proj(feats)
         text, tmask = state["text"], state["text_mask"]
         if cfg.progress_cue > 0:
@@ -401,7 +402,7 @@ class VERAgent(nn.Module):
         valid = torch.cat([torch.ones(b, 1, dtype=torch.bool, device=dev), obs["cand_mask"]], 1)
         slots = torch.cat([current[:, None], obs["cand_node"]], 1)
         obj_tok = obj_mask = obj_logits = None
-        if cfg.grounding and "obj_box" in obs:
+        if objects:
             obj_mask = obs["obj_mask"]
             obj_tok = self._object_tokens(vol, obs["obj_box"], obj_mask, heading)
         t_mean = (text * tmask[..., None]).sum(1) / tmask.sum(1, keepdim=True)
@@ -417,8 +418,8 @@ class VERAgent(nn.Module):
             if obj_tok is not None:
                 obj_logits = self.obj_mlp(obj_tok.mean(1) + t_mean[:, None])[..., 0]
         if pooled_first:                                                                 # Eq. (7), see above
-            w = self.proj.weight
-            emb = nn.functional.linear(pillar_embeddings(feats, cells, cfg.omega), w.view(w.shape[0], w.shape[1]), self.proj.bias)
+            w = self.proj.weight.flatten(1)                                               # (D, C): the 1x1x1 kernel
+            emb = nn.functional.linear(pillar_embeddings(feats, cells, cfg.omega), w, self.proj.bias)
         else:
             emb = pillar_embeddings(vol_t, cells, cfg.omega, cfg.pillar_pool)             # Eq. (7)
         if cfg.view_cone > 0:                   # a departure from Eq. (7): what lies past each candidate

@@ -33,7 +33,6 @@ class EncoderLayer(nn.TransformerEncoderLayer):
                                            dropout_p=a.dropout if self.training else 0.0)
         return self.dropout1(a.out_proj(o.transpose(1, 2).reshape(b, n, e)))
 
-
     def forward_rows(self, x: torch.Tensor, start: int, mask: torch.Tensor | None = None) -> torch.Tensor:
         """The layer's output at rows x[:, start:] alone, each attending to every row of x (B, S, E), as
         `forward` gives them: the queries, the attention and the feed-forward of the other rows are not

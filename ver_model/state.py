@@ -48,7 +48,7 @@ class MLT(nn.Module):
             mask = mask.masked_fill(pad[:, None, None, :], float("-inf"))
         layers = self.encoder.layers                                            # norm_first, as built above
         y = x
-        for layer in layers[:-1] if not return_text else layers:
+        for layer in layers if return_text else layers[:-1]:
             y = y + layer._sa_block(layer.norm1(y), mask, None)
             y = y + layer._ff_block(layer.norm2(y))
         if return_text:
