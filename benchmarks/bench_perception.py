@@ -3,7 +3,7 @@
     python benchmarks/bench_perception.py [--configs tiny,small] [--device cpu|cuda] [--batch 2] [--steps 4]
         [--paper-eval]   (also one forward of the paper config: minutes and ~20 GB on a CPU)
 
-Synthetic viewpoints (36 views at --size, random pictures and depth, labels of the config's levels,
+Synthetic viewpoints (36 views at --size, random pictures, depth and pixel classes, labels of the config's levels,
 three boxes) so that no dataset is needed; each (config, mode) runs in a fresh process so that its peak
 memory is its own (max RSS on the CPU, torch's peak allocation on CUDA). The first step is a warm-up
 and is not timed.
@@ -34,6 +34,7 @@ def _batch(cfg, b: int, size: int, views: int, device):
                           [0.5, -2.0, -0.8, 0.6, 0.6, 1.0, 1.0]])
     batch = {"rgb": torch.randint(0, 255, (b, views, size, size, 3), dtype=torch.uint8), "intrinsic_cv": t(m["intrinsic_cv"]),
              "extrinsic_cv": t(m["extrinsic_cv"]), "position": torch.zeros(b, 3), "depth": torch.rand(b, views, size, size) * 5,
+             "semantic": torch.randint(0, 17, (b, views, size, size), dtype=torch.uint8),
              "occupancy": occ, "targets": [(torch.tensor([0, 3, 5]), boxes)] * b,
              "layout": torch.tensor([[0.5, 0.3, 0.0, 4.0, 3.5, 2.8, 0.0]] * b), "layout_valid": torch.ones(b, dtype=torch.bool),
              "ids": [str(i) for i in range(b)]}

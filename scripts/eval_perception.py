@@ -54,6 +54,14 @@ def table(results: dict[str, dict]) -> str:
     for name, res in results.items():
         lines.append(f"| {name} | {res['map@0.25']:.2f} | {res['mar@0.25']:.2f} | {res['map@0.5']:.2f} | "
                      f"{res['mar@0.5']:.2f} | {res['layout_iou']:.2f} |")
+    if any("image_semantic" in res for res in results.values()):
+        lines += ["", "The 2D semantic head (model.image_semantic), per-pixel IoU (%) over the labelled pixels:", "",
+                  "| model | pixel acc. | mIoU | " + " | ".join(names) + " |", "|---|---|---|" + "---|" * len(names)]
+        for name, res in results.items():
+            if "image_semantic" in res:
+                m = res["image_semantic"]
+                cells = ["-" if v is None else f"{v:.1f}" for v in m["per_class_iou"]]
+                lines.append(f"| {name} | {m['pixel_acc']:.1f} | {m['miou']:.2f} | " + " | ".join(cells) + " |")
     lines.append(f"\n{first['samples']} viewpoints.")
     return "\n".join(lines) + "\n"
 

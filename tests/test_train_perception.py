@@ -56,6 +56,23 @@ def test_train_resume_evaluate_export(tiny_dataset, benchmark_dir, tmp_path):
     assert env.observation_space["features"].shape == (16, 4, 15, 15)
 
 
+def test_the_2d_semantic_head_trains_and_is_evaluated_per_pixel(tiny_dataset, tmp_path):
+    run = tmp_path / "run"
+    r = _run("scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(run),
+             "train.steps=2", "model.image_semantic=true")
+    assert r.returncode == 0, r.stderr
+    log = [json.loads(l) for l in (run / "log.jsonl").read_text().splitlines()]
+    assert log[-1]["image_semantic"] > 0
+    r = _run("scripts/eval_perception.py", "--ckpt", str(run / "checkpoint.pt"), "--data", str(tiny_dataset),
+             "--out", str(tmp_path / "ev"), "--zero-images", "--device", "cpu")
+    assert r.returncode == 0, r.stderr
+    both = json.loads((tmp_path / "ev" / "perception_metrics.json").read_text())
+    for res in both.values():
+        m = res["image_semantic"]
+        assert len(m["per_class_iou"]) == 16 and 0 <= m["miou"] <= 100 and 0 <= m["pixel_acc"] <= 100
+    assert "The 2D semantic head" in (tmp_path / "ev" / "perception_metrics.md").read_text()
+
+
 def test_a_dataset_without_the_needed_grid_is_named(tiny_dataset, tmp_path):
     r = _run("scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(tmp_path / "r"),
              "model.queries=[5,15,15]")

@@ -46,6 +46,9 @@ class ModelConfig:
                                                  # query at every level (a departure: ver_model.cva.depth_cue)
     surface_lift: bool = False                   # each cell's image feature where the views' depth puts a surface in
                                                  # it, added at every level (a departure: ver_model.cva.surface_lift)
+    image_semantic: bool = False                 # a 2D semantic head on the backbone's maps, trained on the rendered
+                                                 # per-pixel classes (a departure: the paper supervises in 3D alone;
+                                                 # MonoOcc's auxiliary semantic loss; heads.image_semantic)
     heading_stride: int = 1                      # read every k-th heading of the rendered rig (2: 6 of 12 headings,
                                                  # 18 of 36 views; live mode renders CameraRig(headings=12 // k))
     det_all_levels: bool = True                  # paper: detection and layout supervised at every level,
@@ -80,6 +83,7 @@ class LossConfig:
     class_weights: str = "none"                  # none | frequency: 1 / log(count + 0.001) over the training
                                                  # labels (MonoScene / SurroundOcc), normalised to mean 1
     scal: bool = False                           # MonoScene's geo_scal + sem_scal terms (scene-class affinity)
+    image_semantic: float = 1.0                  # weight of the 2D semantic loss, where model.image_semantic builds its head
 
     def effective(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """(task weights, detection cls/L1/GIoU weights) after `released_weights`."""
@@ -216,7 +220,7 @@ def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
 
 
 # model keys added after checkpoints were written, with the value those checkpoints were made with
-LEGACY_MODEL = {"box_head": "dense", "depth_cue": False, "surface_lift": False}
+LEGACY_MODEL = {"box_head": "dense", "depth_cue": False, "surface_lift": False, "image_semantic": False}
 
 
 def config_from_dict(d: dict) -> Config:

@@ -25,6 +25,7 @@ class PerceptionDataset(Dataset):
     def __init__(self, path: str | Path | list, model_cfg, limit: int | None = None):
         self.depth = bool(getattr(model_cfg, "depth_input", False) or getattr(model_cfg, "depth_cue", False)
                           or getattr(model_cfg, "surface_lift", False))
+        self.semantic = bool(getattr(model_cfg, "image_semantic", False))
         files = sorted(Path(path).glob("*.h5")) if not isinstance(path, list) else [Path(p) for p in path]
         if not files:
             raise DatasetError(f"{path}: no .h5 dataset files (render them with scripts/render_dataset.py)")
@@ -82,6 +83,8 @@ class PerceptionDataset(Dataset):
         layout = g["layout"][()].astype(np.float32)
         sel = slice(None) if self.views is None else self.views
         extra = {"depth": torch.from_numpy(g["depth"][()][sel].astype(np.float32))} if self.depth else {}
+        if self.semantic:
+            extra["semantic"] = torch.from_numpy(np.ascontiguousarray(g["semantic"][()][sel]))
         return {**extra,
             "rgb": torch.from_numpy(np.ascontiguousarray(g["rgb"][()][sel])),
             "intrinsic_cv": torch.from_numpy(g["intrinsic_cv"][()][sel].astype(np.float32)),
@@ -97,7 +100,7 @@ class PerceptionDataset(Dataset):
 
 
 def collate(items: list[dict]) -> dict:
-    extra = {"depth": torch.stack([x["depth"] for x in items])} if "depth" in items[0] else {}
+    extra = {k: torch.stack([x[k] for x in items]) for k in ("depth", "semantic") if k in items[0]}
     return {**extra,
         "rgb": torch.stack([x["rgb"] for x in items]),
         "intrinsic_cv": torch.stack([x["intrinsic_cv"] for x in items]),

@@ -10,6 +10,7 @@ from ver_sim.categories import NUM_CLASSES, OBJECT_CLASSES
 from .backbone import build_backbone
 from .cva import volume_frame_extrinsics
 from .encoder import VEREncoder, level_shapes
+from .heads.image_semantic import ImageSemanticHead, image_semantic_loss
 from .heads.occupancy import OccupancyHead
 from .heads.query import DeformableQueryHead, QueryHead
 from .losses import detection_loss, layout_loss, occupancy_loss
@@ -39,6 +40,7 @@ class VERPerception(nn.Module):
                                     prior_size=4.0)
         else:
             raise ValueError(f"model.box_head must be deformable or dense, got {m.box_head!r}")
+        self.image_semantic = ImageSemanticHead(m.dim) if m.image_semantic else None
         self.register_buffer("class_weights", torch.ones(NUM_CLASSES))   # set from the training labels (LossConfig.class_weights)
 
     @property
@@ -52,25 +54,29 @@ class VERPerception(nn.Module):
             raise ValueError(f"model.det_level {lvl} is outside the {n} levels")
         return [lvl % n]
 
-    def encode(self, rgb, intrinsic, extrinsic, position, max_level: int | None = None, depth=None):
+    def encode(self, rgb, intrinsic, extrinsic, position, max_level: int | None = None, depth=None,
+               return_maps: bool = False):
         """rgb (B, V, H, W, 3) uint8, intrinsic (B, V, 3, 3), extrinsic (B, V, 3, 4) world -> camera,
         position (B, 3), depth (B, V, H, W) metres (with model.depth_input or depth_cue) -> [F3d(0..M)] each
-        (B, C, Z, Y, X) in the volume frame of the viewpoint."""
+        (B, C, Z, Y, X) in the volume frame of the viewpoint; with return_maps also the backbone's maps
+        (B*V, C, H/s, W/s)."""
         b, v, h, w, _ = rgb.shape
         img = rgb.reshape(b * v, h, w, 3).permute(0, 3, 1, 2)
         if self.cfg.model.depth_input:
             if depth is None:
                 raise ValueError("model.depth_input: this model reads the depth of every view too (batch['depth'])")
             img = torch.cat([img.float(), depth.reshape(b * v, 1, h, w).float()], 1)
-        feats = self.backbone(img)
-        feats = feats.view(b, v, *feats.shape[1:])
-        return self.encoder(feats, intrinsic, volume_frame_extrinsics(extrinsic, position), (h, w), max_level,
-                            depth=depth)
+        maps = self.backbone(img)
+        vols = self.encoder(maps.view(b, v, *maps.shape[1:]), intrinsic, volume_frame_extrinsics(extrinsic, position),
+                            (h, w), max_level, depth=depth)
+        return (vols, maps) if return_maps else vols
 
     def forward(self, batch: dict) -> dict:
-        vols = self.encode(batch["rgb"], batch["intrinsic_cv"], batch["extrinsic_cv"], batch["position"],
-                           depth=batch.get("depth"))
+        vols, maps = self.encode(batch["rgb"], batch["intrinsic_cv"], batch["extrinsic_cv"], batch["position"],
+                                 depth=batch.get("depth"), return_maps=True)
         out = {"volumes": vols, "occupancy": self.occ(vols), "det_layers": [], "layout_layers": []}
+        if self.image_semantic is not None:
+            out["image_semantic"] = self.image_semantic(maps)       # (B*V, 17, H/s, W/s)
         for lvl in self.box_levels:                   # per level, the outputs of every decoder layer, last = prediction
             if self.cfg.model.box_head == "deformable":
                 det, lay = self.det(vols[lvl]), self.layout(vols[lvl])
@@ -114,6 +120,13 @@ class VERPerception(nn.Module):
                 l_lay = l_lay + l / len(lays)
             total = total + w_lay * l_lay
             parts.update(p, layout=float(l_lay.detach()))
+        if self.image_semantic is not None and lc.image_semantic:
+            if "semantic" not in batch:
+                raise ValueError("model.image_semantic: the batch has no per-pixel classes (batch['semantic'])")
+            cw = self.class_weights if lc.class_weights == "frequency" else None
+            l_sem = image_semantic_loss(out["image_semantic"], batch["semantic"], cw)
+            total = total + lc.image_semantic * l_sem
+            parts["image_semantic"] = float(l_sem.detach())
         parts["total"] = float(total.detach())
         return total, parts
 

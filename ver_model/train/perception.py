@@ -20,6 +20,7 @@ from ver_sim.categories import IGNORE
 from ver_sim.fusion import OBSERVED
 
 from ..data import PerceptionDataset, collate, label_counts, to_device
+from ..heads.image_semantic import pixel_confusion
 from ..losses import class_frequency_weights
 from ..perception import VERPerception
 from ..perception_metrics import DetectionMetric, LayoutMetric, OccupancyMetric
@@ -155,6 +156,17 @@ def decode_detections(logits: torch.Tensor, boxes: torch.Tensor, score_threshold
 DET_THRESHOLDS = (0.25, 0.5)
 
 
+def pixel_iou(confusion: np.ndarray) -> dict:
+    """Per-pixel IoU of the 2D semantic head from its (17, 17) confusion: per class 1..16 (None where a class is
+    neither labelled nor predicted), their mean over the classes labelled, and pixel accuracy."""
+    tp = np.diag(confusion).astype(float)
+    union = confusion.sum(0) + confusion.sum(1) - tp
+    labelled = confusion.sum(1) > 0
+    per = [float(100 * tp[k] / union[k]) if union[k] else None for k in range(1, len(tp))]
+    miou = float(np.mean([100 * tp[k] / union[k] for k in range(1, len(tp)) if labelled[k]])) if labelled[1:].any() else 0.0
+    return {"miou": miou, "per_class_iou": per, "pixel_acc": float(100 * tp.sum() / max(confusion.sum(), 1))}
+
+
 @torch.no_grad()
 def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None = None, device=None,
              zero_images: bool = False, amp: bool = False) -> dict:
@@ -170,6 +182,7 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
     det = {t: DetectionMetric(t) for t in DET_THRESHOLDS}
     lay = LayoutMetric()
     n = len(dataset) if limit is None else min(limit, len(dataset))
+    confusion = None                                            # 2D (label, prediction) counts (model.image_semantic)
     for i in tqdm(range(n), desc="evaluate (images zeroed)" if zero_images else "evaluate", unit="vp"):
         b = to_device(collate([dataset[i]]), dev, zero_images)
         with autocast(dev, amp):
@@ -181,6 +194,9 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
             if vis is not None:
                 occ_seen[lvl].add(pred, np.where(vis == OBSERVED, gt, IGNORE))
                 seen_count[lvl] += 1
+        if "image_semantic" in out and "semantic" in b:
+            c = pixel_confusion(out["image_semantic"], b["semantic"])
+            confusion = c if confusion is None else confusion + c
         pb, pc, ps = decode_detections(out["det_logits"][0], out["det_boxes"][0])
         tcls, tbox = b["targets"][0]
         for m in det.values():
@@ -196,6 +212,8 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
         res[f"map@{t}"], res[f"mar@{t}"], res[f"det_per_class@{t}"] = r["map"], r["mar"], r["per_class"]
     res["map"], res["mar"] = res["map@0.5"], res["mar@0.5"]
     res.update(lay.compute())
+    if confusion is not None:
+        res["image_semantic"] = pixel_iou(confusion.cpu().numpy())
     res["samples"] = n
     res["zero_images"] = zero_images
     return res

@@ -1,0 +1,55 @@
+"""The 2D semantic head (model.image_semantic; a departure from the paper, which supervises the volume alone).
+
+Each view's backbone map is classified per pixel and trained on the renderer's per-pixel classes, so that the
+features the CVA samples already say what a surface is. The 3D labels name an object in a few hundred cells of a
+viewpoint; the views name it in thousands of pixels. This is MonoOcc's auxiliary semantic loss on the 2D features
+(Zheng et al., ICRA 2024), with the rendered classes in place of projected LiDAR labels.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ver_sim.categories import EMPTY, IGNORE, NUM_CLASSES
+
+from ..losses import softmax_focal
+
+
+class ImageSemanticHead(nn.Module):
+    """Backbone maps (N, C, h, w) -> class logits (N, 17, h, w); class 0 (empty) is never a pixel's label."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.net = nn.Sequential(nn.Conv2d(dim, dim, 3, 1, 1, bias=False), nn.GroupNorm(min(8, dim), dim),
+                                 nn.ReLU(inplace=True), nn.Conv2d(dim, NUM_CLASSES, 1))
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        return self.net(feats)
+
+
+def pixel_targets(semantic: torch.Tensor) -> torch.Tensor:
+    """The renderer's classes (B, V, H, W) uint8 -> (B*V, H, W) long, with 0 (a surface of no class of ours) and
+    255 ignored."""
+    t = semantic.reshape(-1, *semantic.shape[-2:]).long()
+    return torch.where(t == EMPTY, torch.full_like(t, IGNORE), t)
+
+
+def image_semantic_loss(logits: torch.Tensor, semantic: torch.Tensor,
+                        class_weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Cross-entropy of the logits (N, 17, h, w), bilinearly up-sampled to the labels' (B, V, H, W) size (as
+    DeepLab trains at stride 8), over the labelled pixels; class_weights (17,) weigh each pixel by its class."""
+    target = pixel_targets(semantic)
+    up = F.interpolate(logits.float(), size=target.shape[-2:], mode="bilinear", align_corners=False)
+    return softmax_focal(up, target, 0.0, class_weights)
+
+
+@torch.no_grad()
+def pixel_confusion(logits: torch.Tensor, semantic: torch.Tensor) -> torch.Tensor:
+    """(17, 17) counts of (label, prediction) over the labelled pixels, for per-class 2D IoU."""
+    target = pixel_targets(semantic)
+    up = F.interpolate(logits.float(), size=target.shape[-2:], mode="bilinear", align_corners=False)
+    pred = up.argmax(1)
+    valid = target != IGNORE
+    idx = target[valid] * NUM_CLASSES + pred[valid]
+    return torch.bincount(idx, minlength=NUM_CLASSES ** 2).view(NUM_CLASSES, NUM_CLASSES)
