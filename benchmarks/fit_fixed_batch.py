@@ -51,6 +51,13 @@ def report(model, batch, step: int, parts: dict, t0: float) -> None:
         iou = per_class_iou(logits, target)
         text = ", ".join(f"{k} {v:.1f}" for k, v in iou.items())
         print(f"  {'x'.join(map(str, target.shape[1:]))}: {text}", flush=True)
+    if "image_semantic" in out:                       # model.image_semantic: the 2D head's per-pixel IoU on the batch
+        from ver_model.heads.image_semantic import pixel_confusion
+        from ver_model.train.perception import pixel_iou
+
+        res = pixel_iou(pixel_confusion(out["image_semantic"], batch["semantic"]).numpy())
+        text = ", ".join(f"{CLASS_NAMES[k + 1]} {v:.1f}" for k, v in enumerate(res["per_class_iou"]) if v is not None)
+        print(f"  2D pixels: accuracy {res['pixel_acc']:.1f}, mIoU {res['miou']:.1f}: {text}", flush=True)
 
 
 def main(argv=None) -> None:
