@@ -473,6 +473,17 @@ def test_class_frequency_weights_follow_monoscene():
     torch.testing.assert_close(flat, softmax_focal(logits, target, 2.0))
 
 
+def test_class_enet_weights_follow_enet():
+    from ver_model.losses import class_enet_weights
+
+    counts = np.array([8e5, 1.5e5, 4e4, 1e4, 0])
+    w = class_enet_weights(counts)
+    raw = 1 / np.log(1.02 + counts[:4] / counts.sum())
+    np.testing.assert_allclose(w[:4].numpy(), raw / raw.mean(), rtol=1e-5)
+    assert w[4] == 1.0 and w[3] > w[2] > w[1] > w[0]
+    assert w[3] / w[0] > 15                         # 1% of the labels weighs 20x the empty 80% (1/log: under 1.5x)
+
+
 def test_no_tensor_of_a_perception_forward_is_made_off_the_model_device():
     """With the default device set to 'meta', a tensor created in the forward without device= would
     land there and meet the CPU model: an error."""

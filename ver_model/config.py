@@ -81,7 +81,8 @@ class LossConfig:
     match_giou: float = 0.0
     level_weights: str = "equal"                 # equal | surroundocc (0.5^(M-i), coarse to fine)
     class_weights: str = "none"                  # none | frequency: 1 / log(count + 0.001) over the training
-                                                 # labels (MonoScene / SurroundOcc), normalised to mean 1
+                                                 # labels (MonoScene / SurroundOcc), normalised to mean 1 |
+                                                 # enet: 1 / ln(1.02 + share) (ENet), far stronger
     scal: bool = False                           # MonoScene's geo_scal + sem_scal terms (scene-class affinity)
     image_semantic: float = 1.0                  # weight of the 2D semantic loss, where model.image_semantic builds its head
 

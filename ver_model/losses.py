@@ -91,6 +91,17 @@ def class_frequency_weights(counts) -> torch.Tensor:
     return (w / w[seen].mean()).where(seen, torch.ones_like(w)).float()
 
 
+def class_enet_weights(counts, c: float = 1.02) -> torch.Tensor:
+    """ENet's (Paszke et al. 2016): w_k = 1 / ln(c + p_k), p_k the class's share of the labels, bounded by
+    1 / ln(c) (50.5 at c = 1.02); far stronger than 1 / log(count) (class_frequency_weights), whose weights differ
+    by less than 2x between the empty cells and a class of a thousandth of them. Normalised to mean 1 over the
+    classes seen; classes never seen get weight 1."""
+    n = torch.as_tensor(counts, dtype=torch.float64)
+    seen = n > 1
+    w = 1.0 / torch.log(c + n / n.sum().clamp(min=1))
+    return (w / w[seen].mean()).where(seen, torch.ones_like(w)).float()
+
+
 def detection_loss(logits, boxes, targets, cfg, weights=(1.0, 1.0, 1.0)):
     """logits (B, Q, 11), boxes (B, Q, 7); targets list of (classes, boxes); weights of the focal class,
     L1 and GIoU terms. Matching costs: cfg.match_cls, match_l1, match_giou. Returns (loss, parts)."""

@@ -21,7 +21,7 @@ from ver_sim.fusion import OBSERVED
 
 from ..data import PerceptionDataset, collate, label_counts, to_device
 from ..heads.image_semantic import pixel_confusion
-from ..losses import class_frequency_weights
+from ..losses import class_enet_weights, class_frequency_weights
 from ..perception import VERPerception
 from ..perception_metrics import DetectionMetric, LayoutMetric, OccupancyMetric
 from . import checkpoint
@@ -40,10 +40,11 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, device: s
     np.random.seed(tc.seed)
     dataset = PerceptionDataset(data, cfg.model)
     model = VERPerception(cfg)
-    if cfg.loss.class_weights == "frequency":
-        model.class_weights.copy_(class_frequency_weights(label_counts(dataset)))
+    if cfg.loss.class_weights in ("frequency", "enet"):
+        weigh = class_frequency_weights if cfg.loss.class_weights == "frequency" else class_enet_weights
+        model.class_weights.copy_(weigh(label_counts(dataset)))
     elif cfg.loss.class_weights != "none":
-        raise ValueError(f"loss.class_weights must be none or frequency, got {cfg.loss.class_weights!r}")
+        raise ValueError(f"loss.class_weights must be none, frequency or enet, got {cfg.loss.class_weights!r}")
     model.to(dev)
     opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     step = 0
