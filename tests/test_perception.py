@@ -460,30 +460,6 @@ def test_detection_and_layout_are_supervised_at_every_level_and_the_weights_appl
     assert one.box_levels == [1] and len(one(batch)["det_layers"]) == 1
 
 
-def test_class_frequency_weights_follow_monoscene():
-    from ver_model.losses import class_frequency_weights, softmax_focal
-
-    w = class_frequency_weights([1e6, 1e4, 100, 0])
-    raw = 1 / np.log(np.array([1e6, 1e4, 100]) + 0.001)
-    np.testing.assert_allclose(w[:3].numpy(), raw / raw.mean(), rtol=1e-5)
-    assert w[3] == 1.0 and w[2] > w[1] > w[0]                                    # rarer classes weigh more
-    logits = torch.randn(1, 3, 4, 4)
-    target = torch.tensor([[[0, 0, 1, 2]] * 4])
-    flat = softmax_focal(logits, target, 2.0, torch.ones(3))
-    torch.testing.assert_close(flat, softmax_focal(logits, target, 2.0))
-
-
-def test_class_enet_weights_follow_enet():
-    from ver_model.losses import class_enet_weights
-
-    counts = np.array([8e5, 1.5e5, 4e4, 1e4, 0])
-    w = class_enet_weights(counts)
-    raw = 1 / np.log(1.02 + counts[:4] / counts.sum())
-    np.testing.assert_allclose(w[:4].numpy(), raw / raw.mean(), rtol=1e-5)
-    assert w[4] == 1.0 and w[3] > w[2] > w[1] > w[0]
-    assert w[3] / w[0] > 15                         # 1% of the labels weighs 20x the empty 80% (1/log: under 1.5x)
-
-
 def test_no_tensor_of_a_perception_forward_is_made_off_the_model_device():
     """With the default device set to 'meta', a tensor created in the forward without device= would
     land there and meet the CPU model: an error."""

@@ -97,9 +97,9 @@ class VERPerception(nn.Module):
         lc = self.cfg.loss
         (w_occ, w_det, w_lay), det_w = lc.effective()
         parts, total = {}, out["det_boxes"].sum() * 0
+        cw = self.class_weights if lc.class_weights != "none" else None
         if "occupancy" in lc.tasks:
             levels = range(len(self.shapes)) if self.cfg.model.supervise_all_levels else [len(self.shapes) - 1]
-            cw = self.class_weights if lc.class_weights != "none" else None
             l_occ = occupancy_loss([out["occupancy"][i] for i in levels], [batch["occupancy"][i] for i in levels],
                                    lc.focal_gamma, lc.level_weights, cw, lc.scal)
             total = total + w_occ * l_occ
@@ -123,7 +123,6 @@ class VERPerception(nn.Module):
         if self.image_semantic is not None and lc.image_semantic:
             if "semantic" not in batch:
                 raise ValueError("model.image_semantic: the batch has no per-pixel classes (batch['semantic'])")
-            cw = self.class_weights if lc.class_weights != "none" else None
             l_sem = image_semantic_loss(out["image_semantic"], batch["semantic"], cw)
             total = total + lc.image_semantic * l_sem
             parts["image_semantic"] = float(l_sem.detach())

@@ -35,20 +35,25 @@ def pixel_targets(semantic: torch.Tensor) -> torch.Tensor:
     return torch.where(t == EMPTY, torch.full_like(t, IGNORE), t)
 
 
+def _at_label_size(logits: torch.Tensor, semantic: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The logits (N, 17, h, w) bilinearly up-sampled to the labels' (B, V, H, W) size (as DeepLab trains at
+    stride 8), and the labels as targets."""
+    target = pixel_targets(semantic)
+    return F.interpolate(logits.float(), size=target.shape[-2:], mode="bilinear", align_corners=False), target
+
+
 def image_semantic_loss(logits: torch.Tensor, semantic: torch.Tensor,
                         class_weights: torch.Tensor | None = None) -> torch.Tensor:
-    """Cross-entropy of the logits (N, 17, h, w), bilinearly up-sampled to the labels' (B, V, H, W) size (as
-    DeepLab trains at stride 8), over the labelled pixels; class_weights (17,) weigh each pixel by its class."""
-    target = pixel_targets(semantic)
-    up = F.interpolate(logits.float(), size=target.shape[-2:], mode="bilinear", align_corners=False)
+    """Cross-entropy of the up-sampled logits over the labelled pixels; class_weights (17,) weigh each pixel by
+    its class."""
+    up, target = _at_label_size(logits, semantic)
     return softmax_focal(up, target, 0.0, class_weights)
 
 
 @torch.no_grad()
 def pixel_confusion(logits: torch.Tensor, semantic: torch.Tensor) -> torch.Tensor:
     """(17, 17) counts of (label, prediction) over the labelled pixels, for per-class 2D IoU."""
-    target = pixel_targets(semantic)
-    up = F.interpolate(logits.float(), size=target.shape[-2:], mode="bilinear", align_corners=False)
+    up, target = _at_label_size(logits, semantic)
     pred = up.argmax(1)
     valid = target != IGNORE
     idx = target[valid] * NUM_CLASSES + pred[valid]
