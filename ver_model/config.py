@@ -82,7 +82,9 @@ class LossConfig:
     level_weights: str = "equal"                 # equal | surroundocc (0.5^(M-i), coarse to fine)
     class_weights: str = "none"                  # none | frequency: 1 / log(count + 0.001) over the training
                                                  # labels (MonoScene / SurroundOcc), normalised to mean 1 |
-                                                 # enet: 1 / ln(1.02 + share) (ENet), far stronger
+                                                 # enet: 1 / ln(c + share) (ENet), far stronger
+    enet_c: float = 1.02                         # ENet's c (its paper's 1.02: weights bounded by 1 / ln c = 50.5);
+                                                 # a larger c is milder (1.10: bound 10.5)
     scal: bool = False                           # MonoScene's geo_scal + sem_scal terms (scene-class affinity)
     image_semantic: float = 1.0                  # weight of the 2D semantic loss, where model.image_semantic builds its head
 

@@ -96,6 +96,8 @@ def class_enet_weights(counts, c: float = 1.02) -> torch.Tensor:
     1 / ln(c) (50.5 at c = 1.02); far stronger than 1 / log(count) (class_frequency_weights), whose weights differ
     by less than 2x between the empty cells and a class of a thousandth of them. Normalised to mean 1 over the
     classes seen; classes never seen get weight 1."""
+    if not c > 1:
+        raise ValueError(f"loss.enet_c must be above 1 (ENet's is 1.02; 1 / ln c bounds the weights), got {c}")
     n = torch.as_tensor(counts, dtype=torch.float64)
     seen = n > 1
     w = 1.0 / torch.log(c + n / n.sum().clamp(min=1))

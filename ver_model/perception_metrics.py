@@ -92,6 +92,15 @@ class DetectionMetric:
                 "per_class": per}
 
 
+def boxes_localised(query_boxes: np.ndarray, gt_boxes: np.ndarray, threshold: float = 0.25) -> int:
+    """How many ground-truth boxes [G, 7] some query box [Q, 7] overlaps at IoU > threshold, whatever the
+    queries' scores and classes: the ceiling the box regression puts on recall (a diagnostic, not a metric of
+    the peers)."""
+    if not len(gt_boxes) or not len(query_boxes):
+        return 0
+    return int((box3d_iou(query_boxes, gt_boxes).max(0) > threshold).sum())
+
+
 class LayoutMetric:
     def __init__(self):
         self.ious = []

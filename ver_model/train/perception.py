@@ -16,14 +16,14 @@ import torch
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
-from ver_sim.categories import IGNORE
+from ver_sim.categories import CLASS_NAMES, IGNORE
 from ver_sim.fusion import OBSERVED
 
 from ..data import PerceptionDataset, collate, label_counts, to_device
 from ..heads.image_semantic import pixel_confusion
 from ..losses import class_enet_weights, class_frequency_weights
 from ..perception import VERPerception
-from ..perception_metrics import DetectionMetric, LayoutMetric, OccupancyMetric
+from ..perception_metrics import DetectionMetric, LayoutMetric, OccupancyMetric, boxes_localised
 from . import checkpoint
 from .curves import loss_curve_png
 from .device import autocast, init_distributed, resolve_device  # noqa: F401 (init_distributed: re-exported)
@@ -41,8 +41,12 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, device: s
     dataset = PerceptionDataset(data, cfg.model)
     model = VERPerception(cfg)
     if cfg.loss.class_weights in ("frequency", "enet"):
-        weigh = class_frequency_weights if cfg.loss.class_weights == "frequency" else class_enet_weights
-        model.class_weights.copy_(weigh(label_counts(dataset)))
+        counts = label_counts(dataset)
+        model.class_weights.copy_(class_frequency_weights(counts) if cfg.loss.class_weights == "frequency"
+                                  else class_enet_weights(counts, cfg.loss.enet_c))
+        if rank == 0:
+            log(f"[train] class weights ({cfg.loss.class_weights}): " + ", ".join(
+                f"{CLASS_NAMES[k]} {float(w):.2f}" for k, w in enumerate(model.class_weights)))
     elif cfg.loss.class_weights != "none":
         raise ValueError(f"loss.class_weights must be none, frequency or enet, got {cfg.loss.class_weights!r}")
     model.to(dev)
@@ -181,6 +185,7 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
     keys = ["x".join(str(v) for v in shape) for shape in model.shapes]
     seen_count = [0] * n_levels
     det = {t: DetectionMetric(t) for t in DET_THRESHOLDS}
+    det_diag = {"kept": 0, "gt": 0, "localised": 0}
     lay = LayoutMetric()
     n = len(dataset) if limit is None else min(limit, len(dataset))
     confusion = None                                            # 2D (label, prediction) counts (model.image_semantic)
@@ -202,6 +207,9 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
         tcls, tbox = b["targets"][0]
         for m in det.values():
             m.add(b["ids"][0], pb, pc, ps, tbox.cpu().numpy(), tcls.cpu().numpy())
+        det_diag["kept"] += len(pb)
+        det_diag["gt"] += len(tbox)
+        det_diag["localised"] += boxes_localised(out["det_boxes"][0].float().cpu().numpy(), tbox.cpu().numpy())
         if bool(b["layout_valid"][0]):
             lay.add(out["layout"][0].float().cpu().numpy(), b["layout"][0].cpu().numpy())
     res = {"levels": {}}
@@ -212,6 +220,11 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
         r = m.compute()
         res[f"map@{t}"], res[f"mar@{t}"], res[f"det_per_class@{t}"] = r["map"], r["mar"], r["per_class"]
     res["map"], res["mar"] = res["map@0.5"], res["mar@0.5"]
+    # detection diagnostics: detections kept (score >= 0.05) and ground-truth boxes per viewpoint, and the share of
+    # ground-truth boxes that some query's box overlaps at IoU > 0.25 whatever its score and class
+    res["det_kept_per_viewpoint"] = det_diag["kept"] / max(n, 1)
+    res["det_gt_per_viewpoint"] = det_diag["gt"] / max(n, 1)
+    res["det_localised@0.25"] = 100 * det_diag["localised"] / max(det_diag["gt"], 1)
     res.update(lay.compute())
     if confusion is not None:
         res["image_semantic"] = pixel_iou(confusion.cpu().numpy())
