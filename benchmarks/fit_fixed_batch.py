@@ -6,7 +6,8 @@
 A capacity and optimisation check, not a result: the model trains on the same few viewpoints (AdamW at the
 config's lr, no schedule, no class-frequency weights) and is measured on them. A head that gives the same output
 for every viewpoint, or a level that cannot fit two viewpoints, shows here within minutes (benchmarks/RESULTS.md,
-"The released code's box head" and "Why objects are not learned").
+"The released code's box head" and "Why objects are not learned"). The boxes line says whether the detection head
+can fit the batch's boxes at all (RESULTS, "Head + lift with a milder ENet weighting").
 """
 from __future__ import annotations
 
@@ -37,6 +38,23 @@ def per_class_iou(logits: torch.Tensor, target: torch.Tensor) -> dict[str, float
     return out
 
 
+def report_boxes(out: dict, batch: dict) -> None:
+    """Detection on the batch: mAP@0.25 of the kept detections, and the share of ground-truth boxes that some
+    query's box overlaps at IoU > 0.25 whatever its score (can the box regression fit these boxes at all?)."""
+    from ver_model.perception_metrics import DetectionMetric, boxes_localised
+    from ver_model.train.perception import decode_detections
+
+    m, hit, n = DetectionMetric(0.25), 0, 0
+    for b, (tcls, tbox) in enumerate(batch["targets"]):
+        pb, pc, ps = decode_detections(out["det_logits"][b], out["det_boxes"][b])
+        m.add(b, pb, pc, ps, tbox.numpy(), tcls.numpy())
+        hit += boxes_localised(out["det_boxes"][b].float().numpy(), tbox.numpy())
+        n += len(tbox)
+    r = m.compute()
+    print(f"  boxes: {n} in the batch, {100 * hit / max(n, 1):.0f}% localised by some query (IoU > 0.25), "
+          f"mAP@0.25 {r['map']:.1f}, mAR@0.25 {r['mar']:.1f}", flush=True)
+
+
 def report(model, batch, step: int, parts: dict, t0: float) -> None:
     with torch.no_grad():
         model.eval()
@@ -51,6 +69,7 @@ def report(model, batch, step: int, parts: dict, t0: float) -> None:
         iou = per_class_iou(logits, target)
         text = ", ".join(f"{k} {v:.1f}" for k, v in iou.items())
         print(f"  {'x'.join(map(str, target.shape[1:]))}: {text}", flush=True)
+    report_boxes(out, batch)
     if "image_semantic" in out:                       # model.image_semantic: the 2D head's per-pixel IoU on the batch
         from ver_model.heads.image_semantic import pixel_confusion
         from ver_model.train.perception import pixel_iou
