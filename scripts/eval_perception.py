@@ -54,8 +54,8 @@ def table(results: dict[str, dict]) -> str:
               "viewpoint | boxes some query localises (IoU > 0.25) |", "|---|---|---|---|---|---|---|---|"]
     for name, res in results.items():
         lines.append(f"| {name} | {res['map@0.25']:.2f} | {res['mar@0.25']:.2f} | {res['map@0.5']:.2f} | "
-                     f"{res['mar@0.5']:.2f} | {res['layout_iou']:.2f} | {res.get('det_kept_per_viewpoint', 0):.1f} / "
-                     f"{res.get('det_gt_per_viewpoint', 0):.1f} | {res.get('det_localised@0.25', 0):.1f}% |")
+                     f"{res['mar@0.5']:.2f} | {res['layout_iou']:.2f} | {res['det_kept_per_viewpoint']:.1f} / "
+                     f"{res['det_gt_per_viewpoint']:.1f} | {res['det_localised@0.25']:.1f}% |")
     if any("image_semantic" in res for res in results.values()):
         lines += ["", "The 2D semantic head (model.image_semantic), per-pixel IoU (%) over the labelled pixels:", "",
                   "| model | pixel acc. | mIoU | " + " | ".join(names) + " |", "|---|---|---|" + "---|" * len(names)]

@@ -204,12 +204,12 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
             c = pixel_confusion(out["image_semantic"], b["semantic"])
             confusion = c if confusion is None else confusion + c
         pb, pc, ps = decode_detections(out["det_logits"][0], out["det_boxes"][0])
-        tcls, tbox = b["targets"][0]
+        tcls, tbox = (t.cpu().numpy() for t in b["targets"][0])
         for m in det.values():
-            m.add(b["ids"][0], pb, pc, ps, tbox.cpu().numpy(), tcls.cpu().numpy())
+            m.add(b["ids"][0], pb, pc, ps, tbox, tcls)
         det_diag["kept"] += len(pb)
         det_diag["gt"] += len(tbox)
-        det_diag["localised"] += boxes_localised(out["det_boxes"][0].float().cpu().numpy(), tbox.cpu().numpy())
+        det_diag["localised"] += boxes_localised(out["det_boxes"][0].float().cpu().numpy(), tbox)
         if bool(b["layout_valid"][0]):
             lay.add(out["layout"][0].float().cpu().numpy(), b["layout"][0].cpu().numpy())
     res = {"levels": {}}
