@@ -51,11 +51,13 @@ def table(results: dict[str, dict]) -> str:
             cells = ["-" if v is None else f"{v:.1f}" for v in m["per_class_iou"]]
             lines.append(f"| {name} | {key} | " + " | ".join(cells) + " |")
     lines += ["", "| model | mAP@0.25 | mAR@0.25 | mAP@0.5 | mAR@0.5 | layout 3D IoU | detections kept / boxes per "
-              "viewpoint | boxes some query localises (IoU > 0.25) |", "|---|---|---|---|---|---|---|---|"]
+              "viewpoint | boxes some query localises (IoU > 0.25) | boxes a query starts in |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for name, res in results.items():
         lines.append(f"| {name} | {res['map@0.25']:.2f} | {res['mar@0.25']:.2f} | {res['map@0.5']:.2f} | "
                      f"{res['mar@0.5']:.2f} | {res['layout_iou']:.2f} | {res['det_kept_per_viewpoint']:.1f} / "
-                     f"{res['det_gt_per_viewpoint']:.1f} | {res['det_localised@0.25']:.1f}% |")
+                     f"{res['det_gt_per_viewpoint']:.1f} | {res['det_localised@0.25']:.1f}% | "
+                     f"{'-' if res['det_seeded'] is None else format(res['det_seeded'], '.1f') + '%'} |")
     if any("image_semantic" in res for res in results.values()):
         lines += ["", "The 2D semantic head (model.image_semantic), per-pixel IoU (%) over the labelled pixels:", "",
                   "| model | pixel acc. | mIoU | " + " | ".join(names) + " |", "|---|---|---|" + "---|" * len(names)]

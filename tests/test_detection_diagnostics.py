@@ -13,3 +13,15 @@ def test_boxes_localised_counts_the_ground_truth_some_query_overlaps():
     assert boxes_localised(queries, gt, 0.5) == 0
     assert boxes_localised(np.stack([shifted, gt[1]]), gt, 0.25) == 2
     assert boxes_localised(queries, gt[:0]) == 0 and boxes_localised(queries[:0], gt) == 0
+
+
+def test_boxes_seeded_counts_the_ground_truth_a_reference_point_lies_in():
+    from ver_model.perception_metrics import boxes_seeded
+
+    gt = np.array([[0, 0, 1, 4, 3, 2.5, np.pi / 2], [6, 6, 0.5, 1, 1, 1, 0.0]])
+    inside_rotated = [0.0, 1.9, 1.0]           # 1.9 m along y is inside the first box only because it is turned 90 deg
+    outside_rotated = [1.9, 0.0, 1.0]
+    assert boxes_seeded(np.array([inside_rotated]), gt) == 1
+    assert boxes_seeded(np.array([outside_rotated]), gt) == 0
+    assert boxes_seeded(np.array([inside_rotated, [6.2, 5.8, 0.9], [6.1, 6.1, 0.4]]), gt) == 2   # each box once
+    assert boxes_seeded(np.zeros((0, 3)), gt) == 0 and boxes_seeded(np.array([inside_rotated]), gt[:0]) == 0

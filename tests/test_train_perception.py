@@ -43,12 +43,12 @@ def test_train_resume_evaluate_export(tiny_dataset, benchmark_dir, tmp_path):
     both = json.loads((tmp_path / "ev" / "perception_metrics.json").read_text())
     m, z = both["tiny"], both["tiny, images zeroed"]
     assert set(m["levels"]) == {"4x15x15", "8x30x30"} and {"map@0.25", "map@0.5", "mar@0.5", "layout_iou"} <= set(m)
-    assert 0 <= m["det_localised@0.25"] <= 100 and m["det_gt_per_viewpoint"] >= 0 and m["det_kept_per_viewpoint"] >= 0
+    assert 0 <= m["det_localised@0.25"] <= 100 and 0 <= m["det_seeded"] <= 100 and m["det_gt_per_viewpoint"] >= 0 and m["det_kept_per_viewpoint"] >= 0
     assert z["zero_images"] and not m["zero_images"] and len(m["levels"]["4x15x15"]["per_class_iou"]) == 16
     assert set(m["levels_observed"]) == {"4x15x15", "8x30x30"}             # the observed-cell metrics too
     md = (tmp_path / "ev" / "perception_metrics.md").read_text()
     assert "tiny, images zeroed" in md and "Per-class IoU" in md and "| wall |" in md and "Observed cells only" in md
-    assert "some query localises" in md
+    assert "some query localises" in md and "boxes a query starts in" in md
     feats = tmp_path / "feats"
     r = _run("scripts/eval_perception.py", "--ckpt", str(run / "checkpoint.pt"), "--data", str(tiny_dataset), "--out", str(feats),
              "--export-features")

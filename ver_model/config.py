@@ -57,6 +57,11 @@ class ModelConfig:
     box_head: str = "deformable"                 # deformable: the released code's 3D deformable decoder with reference
                                                  # points and box refinement (BEVFormer); dense: DETR's global attention
     det_queries: int = 100
+    det_seeds: str = "learned"                   # learned: each query's reference point is a parameter (paper,
+                                                 # released code) | occupancy: the cells the occupancy head finds
+                                                 # most likely objects (a departure: heads.query, two-stage
+                                                 # Deformable DETR's query selection) | oracle: the
+                                                 # same from the labels (an upper bound, no model)
     decoder_layers: int = 6
     dropout: float = 0.1
 

@@ -12,7 +12,7 @@ from .cva import volume_frame_extrinsics
 from .encoder import VEREncoder, level_shapes
 from .heads.image_semantic import ImageSemanticHead, image_semantic_loss
 from .heads.occupancy import OccupancyHead
-from .heads.query import DeformableQueryHead, QueryHead
+from .heads.query import DeformableQueryHead, QueryHead, objectness_seeds
 from .losses import detection_loss, layout_loss, occupancy_loss
 
 N_DET_CLASSES = len(OBJECT_CLASSES)      # detection classes 0..10 = our classes 6..16
@@ -28,9 +28,15 @@ class VERPerception(nn.Module):
         self.shapes = level_shapes(m)
         self.occ = OccupancyHead(m.dim, len(self.shapes))
         # one detection head and one layout head, shared by the levels they are supervised at
+        if m.det_seeds not in ("learned", "occupancy", "oracle"):
+            raise ValueError(f"model.det_seeds must be learned, occupancy or oracle, got {m.det_seeds!r}")
+        if m.det_seeds != "learned" and m.box_head != "deformable":
+            raise ValueError(f"model.det_seeds={m.det_seeds} seeds the deformable head's reference points: "
+                             "it needs model.box_head=deformable")
         if m.box_head == "deformable":
             self.det = DeformableQueryHead(m.dim, m.det_queries, N_DET_CLASSES, m.decoder_layers, m.heads, m.points,
-                                           m.ffn_dim, m.lo, m.hi, m.queries, m.dropout)
+                                           m.ffn_dim, m.lo, m.hi, m.queries, m.dropout,
+                                           seeded=m.det_seeds != "learned")
             self.layout = DeformableQueryHead(m.dim, 1, 0, m.decoder_layers, m.heads, m.points, m.ffn_dim, m.lo, m.hi,
                                               m.queries, m.dropout, prior_size=4.0)
         elif m.box_head == "dense":
@@ -79,7 +85,14 @@ class VERPerception(nn.Module):
             out["image_semantic"] = self.image_semantic(maps)       # (B*V, 17, H/s, W/s)
         for lvl in self.box_levels:                   # per level, the outputs of every decoder layer, last = prediction
             if self.cfg.model.box_head == "deformable":
-                det, lay = self.det(vols[lvl]), self.layout(vols[lvl])
+                seeds = None
+                if self.det.seeded:                   # the cells this level's occupancy finds most likely objects
+                    seeds = objectness_seeds(self._seed_scores(out["occupancy"][lvl], batch, lvl),
+                                             self.cfg.model.det_queries, OBJECT_CLASSES)
+                det, lay = self.det(vols[lvl], seeds), self.layout(vols[lvl])
+                # where the queries start, in [0, 1] of the volume; the evaluated (last) level's stays (a diagnostic)
+                refs = seeds if seeds is not None else self.det.learned_refs()[None].expand(len(vols[lvl]), -1, -1)
+                out["det_refs"] = refs
             else:
                 mem = vols[lvl].flatten(2).transpose(1, 2)
                 pos = self.encoder.pos(getattr(self.encoder, f"ref{lvl}"))
@@ -89,6 +102,17 @@ class VERPerception(nn.Module):
         out["det_logits"], out["det_boxes"] = out["det_layers"][-1][-1]
         out["layout"] = out["layout_layers"][-1][-1]
         return out
+
+    def _seed_scores(self, logits: torch.Tensor, batch: dict, lvl: int) -> torch.Tensor:
+        """What the seeds are chosen from: the predicted occupancy, or (det_seeds=oracle, a diagnostic upper bound
+        that reads the labels and is no model) the ground truth as logits, unlabelled cells empty."""
+        if self.cfg.model.det_seeds != "oracle":
+            return logits.detach()
+        if "occupancy" not in batch:
+            raise ValueError("model.det_seeds=oracle reads the occupancy labels: the batch has none")
+        gt = batch["occupancy"][lvl].long()
+        gt = torch.where((gt >= 0) & (gt < NUM_CLASSES), gt, 0)
+        return 10.0 * torch.nn.functional.one_hot(gt, NUM_CLASSES).permute(0, 4, 1, 2, 3).to(logits.dtype)
 
     def loss(self, out: dict, batch: dict) -> tuple[torch.Tensor, dict]:
         """The multi-task loss: task weights applied once (LossConfig.effective); detection and layout

@@ -15,7 +15,7 @@ from collections import defaultdict
 import numpy as np
 
 from ver_sim.categories import IGNORE, NUM_CLASSES
-from ver_sim.geometry import box3d_iou
+from ver_sim.geometry import box3d_iou, points_in_boxes
 
 
 class OccupancyMetric:
@@ -99,6 +99,14 @@ def boxes_localised(query_boxes: np.ndarray, gt_boxes: np.ndarray, threshold: fl
     if not len(gt_boxes) or not len(query_boxes):
         return 0
     return int((box3d_iou(query_boxes, gt_boxes).max(0) > threshold).sum())
+
+
+def boxes_seeded(points: np.ndarray, gt_boxes: np.ndarray) -> int:
+    """How many ground-truth boxes [G, 7] hold at least one of the query reference points [Q, 3] (metres) the
+    box head starts from (a diagnostic: a box no query starts in must be reached by the regression alone)."""
+    if not len(gt_boxes) or not len(points):
+        return 0
+    return int(points_in_boxes(points, gt_boxes).any(0).sum())
 
 
 class LayoutMetric:

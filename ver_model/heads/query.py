@@ -11,6 +11,14 @@ Two decoders (`model.box_head`):
   nor layouts in two epochs: at init a query's softmax over the 57,600 cells of the 16x60x60 level is near
   uniform, so its output is the volume's mean and barely depends on the input; benchmarks/RESULTS.md).
 
+Where the deformable head's reference points start (`model.det_seeds`):
+- `learned` (the paper and the released code): one learned reference point per query, the same for every
+  viewpoint; a query finds its object only by the offsets its few samples around that fixed point suggest.
+- `occupancy` (a departure; two-stage Deformable DETR's query selection with DINO's "mixed" queries): the
+  reference points are the cells the occupancy head finds most likely an object at that viewpoint (the
+  peaks of P(object class) smoothed over 3x3x3 cells), their position embedded by an MLP; the content
+  half stays learned. The selection is not differentiated; the occupancy loss trains the scores.
+
 Box parameters: centre in the volume frame inside [lo, hi]; size = exp (metres); yaw = atan2(sin, cos).
 Boxes come out as [cx, cy, cz, dx, dy, dz, yaw] (DESIGN.md).
 """
@@ -139,15 +147,42 @@ class DeformableDecoderLayer(nn.Module):
         return self.norm3(tgt + self.drop(self.ffn(tgt)))
 
 
+def objectness_seeds(logits: torch.Tensor, n: int, classes, kernel: int = 3) -> torch.Tensor:
+    """Occupancy logits (B, K, Z, Y, X) -> the n cells most likely inside an object, as reference points
+    (B, n, 3) in [0, 1] of the volume, (x, y, z) at cell centres. A cell's score is P(one of `classes`)
+    averaged over its kernel^3 neighbourhood, itself counted twice (so a blob's middle outranks its rim, a
+    flat blob of labels still has one top, and a one-cell-thin object its own cells). The local maxima of
+    the score over kernel^3 cells come first, best first (CenterNet's max-pool suppression), then the other
+    cells; exact ties go to the lower index (1e-7 a cell: about one float32 step at scores near 1)."""
+    b, _, nz, ny, nx = logits.shape
+    if n > nz * ny * nx:
+        raise ValueError(f"{n} seeds asked of a {nz}x{ny}x{nx} volume")
+    p = logits.float().softmax(1)[:, list(classes)].sum(1, keepdim=True)       # (B, 1, Z, Y, X) P(object)
+    score = F.avg_pool3d(p, kernel, 1, kernel // 2, count_include_pad=False) + p / kernel ** 3   # itself twice
+    score = score - 1e-7 * torch.arange(score.numel() // b, device=score.device).view_as(score[0])   # ties
+    peak = score == F.max_pool3d(score, kernel, 1, kernel // 2)
+    score = torch.where(peak, score, score - 2.0).flatten(1)                 # every peak before any other cell
+    idx = score.topk(n, 1).indices
+    z, y, x = idx // (ny * nx), (idx // nx) % ny, idx % nx
+    return torch.stack([(x + 0.5) / nx, (y + 0.5) / ny, (z + 0.5) / nz], -1)
+
+
 class DeformableQueryHead(nn.Module):
-    """The deformable head: volume (B, C, Z, Y, X) -> per decoder layer (logits (B, Q, K) or None,
-    boxes (B, Q, 7)), first layer first (the last is the prediction; the others are supervised too)."""
+    """The deformable head: volume (B, C, Z, Y, X) [, seeds (B, Q, 3) in [0, 1]] -> per decoder layer
+    (logits (B, Q, K) or None, boxes (B, Q, 7)), first layer first (the last is the prediction; the others
+    are supervised too). With `seeded` the reference points come from the caller (objectness_seeds) and
+    their positions are embedded; otherwise every query's is learned."""
 
     def __init__(self, dim: int, n_queries: int, n_classes: int, layers: int, heads: int, points: int, ffn: int,
-                 lo, hi, unit, dropout: float = 0.0, prior_size: float = 0.5):
+                 lo, hi, unit, dropout: float = 0.0, prior_size: float = 0.5, seeded: bool = False):
         super().__init__()
-        self.queries = nn.Embedding(n_queries, 2 * dim)                 # content and position halves
-        self.ref = nn.Linear(dim, 3)                                    # initial reference point from the position
+        self.seeded = seeded
+        if seeded:
+            self.queries = nn.Embedding(n_queries, dim)                 # content; the position comes from the seed
+            self.seed_pos = nn.Sequential(nn.Linear(3, dim), nn.ReLU(inplace=True), nn.Linear(dim, dim))
+        else:
+            self.queries = nn.Embedding(n_queries, 2 * dim)             # content and position halves
+            self.ref = nn.Linear(dim, 3)                                # initial reference point from the position
         self.layers = nn.ModuleList(DeformableDecoderLayer(dim, heads, points, ffn, dropout, unit) for _ in range(layers))
         self.box = nn.ModuleList(box_branch(dim, prior_size) for _ in range(layers))
         self.cls = nn.ModuleList(nn.Linear(dim, n_classes) for _ in range(layers)) if n_classes else None
@@ -157,10 +192,21 @@ class DeformableQueryHead(nn.Module):
         self.register_buffer("lo", torch.tensor(lo, dtype=torch.float32), persistent=False)
         self.register_buffer("hi", torch.tensor(hi, dtype=torch.float32), persistent=False)
 
-    def forward(self, volume):
+    def learned_refs(self) -> torch.Tensor:
+        """(Q, 3) in [0, 1]: the unseeded head's reference points, the same at every viewpoint."""
+        return torch.sigmoid(self.ref(self.queries.weight.chunk(2, -1)[0]))
+
+    def forward(self, volume, seeds: torch.Tensor | None = None):
         b = volume.shape[0]
-        pos, tgt = self.queries.weight[None].expand(b, -1, -1).chunk(2, -1)
-        ref = torch.sigmoid(self.ref(pos))
+        if self.seeded != (seeds is not None):
+            raise ValueError("a seeded head needs seeds (B, Q, 3); a learned one takes none")
+        if self.seeded:
+            ref = seeds.to(volume.dtype)
+            tgt = self.queries.weight[None].expand(b, -1, -1)
+            pos = self.seed_pos(ref)
+        else:
+            pos, tgt = self.queries.weight[None].expand(b, -1, -1).chunk(2, -1)
+            ref = self.learned_refs()[None].expand(b, -1, -1)
         outs = []
         for i, layer in enumerate(self.layers):
             tgt = layer(tgt, pos, ref, volume)

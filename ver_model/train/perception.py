@@ -23,7 +23,7 @@ from ..data import PerceptionDataset, collate, label_counts, to_device
 from ..heads.image_semantic import pixel_confusion
 from ..losses import class_enet_weights, class_frequency_weights
 from ..perception import VERPerception
-from ..perception_metrics import DetectionMetric, LayoutMetric, OccupancyMetric, boxes_localised
+from ..perception_metrics import DetectionMetric, LayoutMetric, OccupancyMetric, boxes_localised, boxes_seeded
 from . import checkpoint
 from .curves import loss_curve_png
 from .device import autocast, init_distributed, resolve_device  # noqa: F401 (init_distributed: re-exported)
@@ -185,7 +185,8 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
     keys = ["x".join(str(v) for v in shape) for shape in model.shapes]
     seen_count = [0] * n_levels
     det = {t: DetectionMetric(t) for t in DET_THRESHOLDS}
-    det_diag = {"kept": 0, "gt": 0, "localised": 0}
+    det_diag = {"kept": 0, "gt": 0, "localised": 0, "seeded": 0}
+    lo, hi = (torch.tensor(v, device=dev) for v in (model.cfg.model.lo, model.cfg.model.hi))
     lay = LayoutMetric()
     n = len(dataset) if limit is None else min(limit, len(dataset))
     confusion = None                                            # 2D (label, prediction) counts (model.image_semantic)
@@ -210,6 +211,8 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
         det_diag["kept"] += len(pb)
         det_diag["gt"] += len(tbox)
         det_diag["localised"] += boxes_localised(out["det_boxes"][0].float().cpu().numpy(), tbox)
+        if "det_refs" in out:                                   # the deformable head's starting points, in metres
+            det_diag["seeded"] += boxes_seeded((lo + out["det_refs"][0].float() * (hi - lo)).cpu().numpy(), tbox)
         if bool(b["layout_valid"][0]):
             lay.add(out["layout"][0].float().cpu().numpy(), b["layout"][0].cpu().numpy())
     res = {"levels": {}}
@@ -221,10 +224,13 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
         res[f"map@{t}"], res[f"mar@{t}"], res[f"det_per_class@{t}"] = r["map"], r["mar"], r["per_class"]
     res["map"], res["mar"] = res["map@0.5"], res["mar@0.5"]
     # detection diagnostics: detections kept (score >= 0.05) and ground-truth boxes per viewpoint, and the share of
-    # ground-truth boxes that some query's box overlaps at IoU > 0.25 whatever its score and class
+    # ground-truth boxes that some query's box overlaps at IoU > 0.25 whatever its score and class; with the
+    # deformable head, the share of boxes that hold one of the reference points the queries start from
     res["det_kept_per_viewpoint"] = det_diag["kept"] / max(n, 1)
     res["det_gt_per_viewpoint"] = det_diag["gt"] / max(n, 1)
     res["det_localised@0.25"] = 100 * det_diag["localised"] / max(det_diag["gt"], 1)
+    deformable = model.cfg.model.box_head == "deformable"
+    res["det_seeded"] = 100 * det_diag["seeded"] / max(det_diag["gt"], 1) if deformable else None
     res.update(lay.compute())
     if confusion is not None:
         res["image_semantic"] = pixel_iou(confusion.cpu().numpy())
