@@ -25,3 +25,21 @@ def test_boxes_seeded_counts_the_ground_truth_a_reference_point_lies_in():
     assert boxes_seeded(np.array([outside_rotated]), gt) == 0
     assert boxes_seeded(np.array([inside_rotated, [6.2, 5.8, 0.9], [6.1, 6.1, 0.4]]), gt) == 2   # each box once
     assert boxes_seeded(np.zeros((0, 3)), gt) == 0 and boxes_seeded(np.array([inside_rotated]), gt[:0]) == 0
+
+
+def test_diag_boxes_measures_the_best_query_box_of_each_ground_truth_box():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from diag_boxes import box_errors
+
+    gt = np.array([[1.0, 2.0, 0.5, 2.0, 1.0, 1.0, 0.0]])
+    # the best query: 0.3 m off in x and 0.1 m in z, twice as long, turned a half turn (the same box) plus 10 deg
+    best = [1.3, 2.0, 0.6, 4.0, 1.0, 1.0, np.pi + np.radians(10)]
+    far = [5.0, -4.0, 0.5, 1.0, 1.0, 1.0, 0.0]
+    (row,) = box_errors(np.array([far, best]), gt, np.array([[1.0, 2.5, 0.5], [9.0, 9.0, 0.0]]))
+    assert row[0] > 0.25
+    assert np.allclose(row[1:], [0.3, 0.1, np.log(2), 0, 0, 10, 0.5, np.hypot(0.3, 0.1)], atol=1e-6)
+    (row,) = box_errors(np.array([far, best]), gt, None)
+    assert np.isnan(row[7])

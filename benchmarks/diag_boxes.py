@@ -1,0 +1,76 @@
+"""Where the box head's boxes go wrong: for every ground-truth box, the query box that overlaps it best (whatever
+its score), and how far off its centre, sizes and yaw are. A diagnostic of issue 11's detection, not a metric.
+
+    python benchmarks/diag_boxes.py --ckpt RUN/checkpoint.pt --data out/pdata40p/hold4 [--limit 60]
+
+Prints, over the ground-truth boxes: the median IoU of the best query box and the share above 0.25; for that box the
+median centre error (m, horizontal and vertical), the median |log| size ratio of each side, the median yaw error
+(deg, boxes being symmetric under a half turn); and the median distance from a box's centre to the nearest query
+reference point the head started from (det_refs) and to the nearest final box centre.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from ver_model.data import PerceptionDataset, collate  # noqa: E402
+from ver_model.perception import load_perception  # noqa: E402
+from ver_sim.geometry import box3d_iou  # noqa: E402
+
+
+def box_errors(q: np.ndarray, gt: np.ndarray, refs: np.ndarray | None) -> list[list[float]]:
+    """Per ground-truth box [G, 7], of the query box [Q, 7] that overlaps it best: [IoU, centre error xy (m), z (m),
+    |log size ratio| dx, dy, dz, yaw error (deg, modulo a half turn), distance to the nearest start point refs [R, 3]
+    (nan without), distance to the nearest query box centre]."""
+    iou = box3d_iou(q, gt)                                              # (Q, G)
+    rows = []
+    for g, k in enumerate(iou.argmax(0)):
+        b, t = q[k], gt[g]
+        dyaw = np.abs((b[6] - t[6] + np.pi / 2) % np.pi - np.pi / 2)
+        rows.append([iou[k, g], np.linalg.norm(b[:2] - t[:2]), abs(b[2] - t[2]), *np.abs(np.log(b[3:6] / t[3:6])),
+                     np.degrees(dyaw), np.linalg.norm(refs - t[:3], axis=1).min() if refs is not None else np.nan,
+                     np.linalg.norm(q[:, :3] - t[:3], axis=1).min()])
+    return rows
+
+
+@torch.no_grad()
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--ckpt", required=True)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--limit", type=int, default=60, help="viewpoints, evenly spaced over the dataset")
+    args = ap.parse_args(argv)
+    if args.limit < 1:
+        raise SystemExit(f"error: --limit must be at least 1, got {args.limit}")
+    model = load_perception(args.ckpt)
+    ds = PerceptionDataset(args.data, model.cfg.model)
+    lo, hi = np.array(model.cfg.model.lo), np.array(model.cfg.model.hi)
+    rows = []
+    for i in np.linspace(0, len(ds) - 1, min(args.limit, len(ds))).astype(int):
+        item = ds[int(i)]
+        out = model(collate([item]))
+        q = out["det_boxes"][0].float().numpy()
+        gt = item["boxes"].numpy()
+        if not len(gt):
+            continue
+        refs = lo + out["det_refs"][0].float().numpy() * (hi - lo) if "det_refs" in out else None
+        rows += box_errors(q, gt, refs)
+    if not rows:
+        raise SystemExit(f"error: the {min(args.limit, len(ds))} viewpoints read from {args.data} hold no ground-truth box")
+    r = np.array(rows)
+    med = np.nanmedian(r, 0)
+    res = {"boxes": len(r), "iou_median": med[0], "iou>0.25 %": 100 * float((r[:, 0] > 0.25).mean()),
+           "centre_xy_m": med[1], "centre_z_m": med[2], "log_size_dx": med[3], "log_size_dy": med[4],
+           "log_size_dz": med[5], "yaw_deg": med[6], "nearest_ref_m": med[7], "nearest_centre_m": med[8]}
+    print(f"{args.ckpt}: " + ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in res.items()))
+    return res
+
+
+if __name__ == "__main__":
+    main()
