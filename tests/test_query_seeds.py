@@ -79,3 +79,18 @@ def test_the_model_seeds_from_its_occupancy_or_the_labels_and_checks_the_option(
         VERPerception(load_config("tiny", ["model.det_seeds=occupancy", "model.box_head=dense"]))
     with pytest.raises(ValueError, match="occupancy labels"):
         model({k: v for k, v in batch.items() if k != "occupancy"})
+
+
+@pytest.mark.parametrize("seeds", ["occupancy", "oracle"])
+def test_seeding_makes_no_tensor_off_the_model_device(seeds):
+    """As tests/test_perception.py's check: under the 'meta' default device, a tensor the seeding made without
+    device= would meet the CPU model and fail."""
+    from tests.test_perception import _batch
+
+    cfg = load_config("tiny", [f"model.det_seeds={seeds}"])
+    model = VERPerception(cfg)
+    batch = _batch(cfg)
+    with torch.device("meta"):
+        out = model(batch)
+        loss, _ = model.loss(out, batch)
+    assert loss.device.type == "cpu" and out["det_refs"].device.type == "cpu"
