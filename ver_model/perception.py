@@ -90,15 +90,15 @@ class VERPerception(nn.Module):
                     seeds = objectness_seeds(self._seed_scores(out["occupancy"][lvl], batch, lvl),
                                              self.cfg.model.det_queries, OBJECT_CLASSES)
                 det, lay = self.det(vols[lvl], seeds), self.layout(vols[lvl])
-                # where the queries start, in [0, 1] of the volume; the evaluated (last) level's stays (a diagnostic)
-                refs = seeds if seeds is not None else self.det.learned_refs()[None].expand(len(vols[lvl]), -1, -1)
-                out["det_refs"] = refs
             else:
                 mem = vols[lvl].flatten(2).transpose(1, 2)
                 pos = self.encoder.pos(getattr(self.encoder, f"ref{lvl}"))
                 det, lay = [self.det(mem, pos)], [self.layout(mem, pos)]
             out["det_layers"].append(det)
             out["layout_layers"].append([boxes[:, 0] for _, boxes in lay])
+        if self.cfg.model.box_head == "deformable":   # where the evaluated level's queries start (a diagnostic)
+            b = len(batch["rgb"])
+            out["det_refs"] = seeds if self.det.seeded else self.det.learned_refs()[None].expand(b, -1, -1)
         out["det_logits"], out["det_boxes"] = out["det_layers"][-1][-1]
         out["layout"] = out["layout_layers"][-1][-1]
         return out
