@@ -6,7 +6,9 @@ its score), and how far off its centre, sizes and yaw are. A diagnostic of issue
 Prints, over the ground-truth boxes: the median IoU of the best query box and the share above 0.25; for that box the
 median centre error (m, horizontal and vertical), the median |log| size ratio of each side, the median yaw error
 (deg, boxes being symmetric under a half turn); and the median distance from a box's centre to the nearest query
-reference point the head started from (det_refs) and to the nearest final box centre.
+reference point the head started from (det_refs) and to the nearest final box centre. Then, of the boxes localised
+(best IoU > 0.25), the share whose best query box names the right class (the top class of its score), and with
+`model.det_seeds=heatmap` the share of all boxes that hold a seed of their own class.
 """
 from __future__ import annotations
 
@@ -21,21 +23,27 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ver_model.data import PerceptionDataset, collate  # noqa: E402
 from ver_model.perception import load_perception  # noqa: E402
-from ver_sim.geometry import box3d_iou  # noqa: E402
+from ver_sim.geometry import box3d_iou, points_in_boxes  # noqa: E402
 
 
-def box_errors(q: np.ndarray, gt: np.ndarray, refs: np.ndarray | None) -> list[list[float]]:
+def box_errors(q: np.ndarray, gt: np.ndarray, refs: np.ndarray | None, q_cls: np.ndarray | None = None,
+               gt_cls: np.ndarray | None = None, ref_cls: np.ndarray | None = None) -> list[list[float]]:
     """Per ground-truth box [G, 7], of the query box [Q, 7] that overlaps it best: [IoU, centre error xy (m), z (m),
     |log size ratio| dx, dy, dz, yaw error (deg, modulo a half turn), distance to the nearest start point refs [R, 3]
-    (nan without), distance to the nearest query box centre]."""
+    (nan without), distance to the nearest query box centre, 1 if that query's top class q_cls [Q] is the box's
+    gt_cls [G] else 0 (nan without), 1 if the box holds a start point of its own class ref_cls [R] else 0 (nan
+    without)]."""
     iou = box3d_iou(q, gt)                                              # (Q, G)
+    inside = points_in_boxes(refs, gt) if refs is not None and ref_cls is not None else None     # (R, G)
     rows = []
     for g, k in enumerate(iou.argmax(0)):
         b, t = q[k], gt[g]
         dyaw = np.abs((b[6] - t[6] + np.pi / 2) % np.pi - np.pi / 2)
         rows.append([iou[k, g], np.linalg.norm(b[:2] - t[:2]), abs(b[2] - t[2]), *np.abs(np.log(b[3:6] / t[3:6])),
                      np.degrees(dyaw), np.linalg.norm(refs - t[:3], axis=1).min() if refs is not None else np.nan,
-                     np.linalg.norm(q[:, :3] - t[:3], axis=1).min()])
+                     np.linalg.norm(q[:, :3] - t[:3], axis=1).min(),
+                     float(q_cls[k] == gt_cls[g]) if q_cls is not None else np.nan,
+                     float((inside[:, g] & (ref_cls == gt_cls[g])).any()) if inside is not None else np.nan])
     return rows
 
 
@@ -60,14 +68,18 @@ def main(argv=None) -> dict:
         if not len(gt):
             continue
         refs = lo + out["det_refs"][0].float().numpy() * (hi - lo) if "det_refs" in out else None
-        rows += box_errors(q, gt, refs)
+        seed_cls = out["det_seed_classes"][0].numpy() if "det_seed_classes" in out else None
+        rows += box_errors(q, gt, refs, out["det_logits"][0].argmax(-1).numpy(), item["box_classes"].numpy(), seed_cls)
     if not rows:
         raise SystemExit(f"error: the {min(args.limit, len(ds))} viewpoints read from {args.data} hold no ground-truth box")
     r = np.array(rows)
     med = np.nanmedian(r, 0)
+    loc = r[:, 0] > 0.25
     res = {"boxes": len(r), "iou_median": med[0], "iou>0.25 %": 100 * float((r[:, 0] > 0.25).mean()),
            "centre_xy_m": med[1], "centre_z_m": med[2], "log_size_dx": med[3], "log_size_dy": med[4],
-           "log_size_dz": med[5], "yaw_deg": med[6], "nearest_ref_m": med[7], "nearest_centre_m": med[8]}
+           "log_size_dz": med[5], "yaw_deg": med[6], "nearest_ref_m": med[7], "nearest_centre_m": med[8],
+           "localised_class_right %": 100 * float(r[loc, 9].mean()) if loc.any() else float("nan"),
+           "seed_of_own_class %": 100 * float(np.nanmean(r[:, 10])) if not np.isnan(r[:, 10]).all() else float("nan")}
     print(f"{args.ckpt}: " + ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in res.items()))
     return res
 

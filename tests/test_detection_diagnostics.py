@@ -40,6 +40,12 @@ def test_diag_boxes_measures_the_best_query_box_of_each_ground_truth_box():
     far = [5.0, -4.0, 0.5, 1.0, 1.0, 1.0, 0.0]
     (row,) = box_errors(np.array([far, best]), gt, np.array([[1.0, 2.5, 0.5], [9.0, 9.0, 0.0]]))
     assert row[0] > 0.25
-    assert np.allclose(row[1:], [0.3, 0.1, np.log(2), 0, 0, 10, 0.5, np.hypot(0.3, 0.1)], atol=1e-6)
+    assert np.allclose(row[1:9], [0.3, 0.1, np.log(2), 0, 0, 10, 0.5, np.hypot(0.3, 0.1)], atol=1e-6)
     (row,) = box_errors(np.array([far, best]), gt, None)
-    assert np.isnan(row[7])
+    assert np.isnan(row[7]) and np.isnan(row[9]) and np.isnan(row[10])
+    # the best query names the box's class 3; only the start point at (1.0, 2.5) lies inside the box
+    refs = np.array([[1.0, 2.5, 0.5], [9.0, 9.0, 0.0]])
+    (row,) = box_errors(np.array([far, best]), gt, refs, np.array([0, 3]), np.array([3]), np.array([5, 3]))
+    assert row[9] == 1 and row[10] == 0                 # the right class; the seed inside is of class 5, not 3
+    (row,) = box_errors(np.array([far, best]), gt, refs, np.array([3, 0]), np.array([3]), np.array([3, 5]))
+    assert row[9] == 0 and row[10] == 1

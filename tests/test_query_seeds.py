@@ -81,7 +81,7 @@ def test_the_model_seeds_from_its_occupancy_or_the_labels_and_checks_the_option(
         model({k: v for k, v in batch.items() if k != "occupancy"})
 
 
-@pytest.mark.parametrize("seeds", ["occupancy", "oracle"])
+@pytest.mark.parametrize("seeds", ["occupancy", "oracle", "heatmap"])
 def test_seeding_makes_no_tensor_off_the_model_device(seeds):
     """As tests/test_perception.py's check: under the 'meta' default device, a tensor the seeding made without
     device= would meet the CPU model and fail."""

@@ -61,7 +61,9 @@ class ModelConfig:
                                                  # released code) | occupancy: the cells the occupancy head finds
                                                  # most likely objects (a departure: heads.query, two-stage
                                                  # Deformable DETR's query selection) | oracle: the
-                                                 # same from the labels (an upper bound, no model)
+                                                 # same from the labels (an upper bound, no model) |
+                                                 # heatmap: the peaks of a centre heatmap per class (a departure:
+                                                 # CenterPoint's heatmap, TransFusion's query initialisation)
     decoder_layers: int = 6
     dropout: float = 0.1
 
@@ -92,6 +94,8 @@ class LossConfig:
                                                  # a larger c is milder (1.10: bound 10.5)
     scal: bool = False                           # MonoScene's geo_scal + sem_scal terms (scene-class affinity)
     image_semantic: float = 1.0                  # weight of the 2D semantic loss, where model.image_semantic builds its head
+    centre_heatmap: float = 1.0                  # weight of CenterNet's focal loss on the centre heatmaps, where
+                                                 # model.det_seeds=heatmap builds them (TransFusion's heatmap weight)
 
     def effective(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """(task weights, detection cls/L1/GIoU weights) after `released_weights`."""

@@ -12,8 +12,10 @@ from .cva import volume_frame_extrinsics
 from .encoder import VEREncoder, level_shapes
 from .heads.image_semantic import ImageSemanticHead, image_semantic_loss
 from .heads.occupancy import OccupancyHead
-from .heads.query import DeformableQueryHead, QueryHead, objectness_seeds
+from .heads.query import (CentreHeatmapHead, DeformableQueryHead, QueryHead, centre_heatmap_targets, heatmap_seeds,
+                          objectness_seeds, transfusion_scores)
 from .losses import detection_loss, layout_loss, occupancy_loss
+from .state import centernet_focal
 
 N_DET_CLASSES = len(OBJECT_CLASSES)      # detection classes 0..10 = our classes 6..16
 
@@ -28,15 +30,16 @@ class VERPerception(nn.Module):
         self.shapes = level_shapes(m)
         self.occ = OccupancyHead(m.dim, len(self.shapes))
         # one detection head and one layout head, shared by the levels they are supervised at
-        if m.det_seeds not in ("learned", "occupancy", "oracle"):
-            raise ValueError(f"model.det_seeds must be learned, occupancy or oracle, got {m.det_seeds!r}")
+        if m.det_seeds not in ("learned", "occupancy", "oracle", "heatmap"):
+            raise ValueError(f"model.det_seeds must be learned, occupancy, oracle or heatmap, got {m.det_seeds!r}")
         if m.det_seeds != "learned" and m.box_head != "deformable":
             raise ValueError(f"model.det_seeds={m.det_seeds} seeds the deformable head's reference points: "
                              "it needs model.box_head=deformable")
         if m.box_head == "deformable":
             self.det = DeformableQueryHead(m.dim, m.det_queries, N_DET_CLASSES, m.decoder_layers, m.heads, m.points,
                                            m.ffn_dim, m.lo, m.hi, m.queries, m.dropout,
-                                           seeded=m.det_seeds != "learned")
+                                           seeded=m.det_seeds != "learned",
+                                           seed_classes=N_DET_CLASSES if m.det_seeds == "heatmap" else 0)
             self.layout = DeformableQueryHead(m.dim, 1, 0, m.decoder_layers, m.heads, m.points, m.ffn_dim, m.lo, m.hi,
                                               m.queries, m.dropout, prior_size=4.0)
         elif m.box_head == "dense":
@@ -47,6 +50,8 @@ class VERPerception(nn.Module):
         else:
             raise ValueError(f"model.box_head must be deformable or dense, got {m.box_head!r}")
         self.image_semantic = ImageSemanticHead(m.dim) if m.image_semantic else None
+        # det_seeds=heatmap: CenterPoint's centre heatmap, shared by the levels like the box head
+        self.centre = CentreHeatmapHead(m.dim, N_DET_CLASSES) if m.det_seeds == "heatmap" else None
         self.register_buffer("class_weights", torch.ones(NUM_CLASSES))   # set from the training labels (LossConfig.class_weights)
 
     @property
@@ -80,16 +85,21 @@ class VERPerception(nn.Module):
     def forward(self, batch: dict) -> dict:
         vols, maps = self.encode(batch["rgb"], batch["intrinsic_cv"], batch["extrinsic_cv"], batch["position"],
                                  depth=batch.get("depth"), return_maps=True)
-        out = {"volumes": vols, "occupancy": self.occ(vols), "det_layers": [], "layout_layers": []}
+        out = {"volumes": vols, "occupancy": self.occ(vols), "det_layers": [], "layout_layers": [],
+               "centre_heatmaps": []}
         if self.image_semantic is not None:
             out["image_semantic"] = self.image_semantic(maps)       # (B*V, 17, H/s, W/s)
         for lvl in self.box_levels:                   # per level, the outputs of every decoder layer, last = prediction
             if self.cfg.model.box_head == "deformable":
-                seeds = None
-                if self.det.seeded:                   # the cells this level's occupancy finds most likely objects
+                seeds = seed_cls = None
+                if self.centre is not None:           # the class-wise peaks of this level's centre heatmap
+                    out["centre_heatmaps"].append(self.centre(vols[lvl]))
+                    seeds, seed_cls, heat = heatmap_seeds(out["centre_heatmaps"][-1].detach(),
+                                                          self.cfg.model.det_queries)
+                elif self.det.seeded:                 # the cells this level's occupancy finds most likely objects
                     seeds = objectness_seeds(self._seed_scores(out["occupancy"][lvl], batch, lvl),
                                              self.cfg.model.det_queries, OBJECT_CLASSES)
-                det, lay = self.det(vols[lvl], seeds), self.layout(vols[lvl])
+                det, lay = self.det(vols[lvl], seeds, seed_cls), self.layout(vols[lvl])
             else:
                 mem = vols[lvl].flatten(2).transpose(1, 2)
                 pos = self.encoder.pos(getattr(self.encoder, f"ref{lvl}"))
@@ -100,6 +110,9 @@ class VERPerception(nn.Module):
             b = len(batch["rgb"])
             out["det_refs"] = seeds if self.det.seeded else self.det.learned_refs()[None].expand(b, -1, -1)
         out["det_logits"], out["det_boxes"] = out["det_layers"][-1][-1]
+        if self.centre is not None:                   # TransFusion's score: the seed's class, times its heat
+            out["det_logits"] = transfusion_scores(out["det_logits"], seed_cls, heat)
+            out["det_seed_classes"] = seed_cls
         out["layout"] = out["layout_layers"][-1][-1]
         return out
 
@@ -136,6 +149,14 @@ class VERPerception(nn.Module):
                 l_det = l_det + l / len(dets)
             total = total + w_det * l_det
             parts.update(p, detection=float(l_det.detach()))       # the parts: the finest level's last layer
+        if out["centre_heatmaps"] and "detection" in lc.tasks:      # CenterNet's focal loss at every box level
+            lo, hi = (torch.tensor(v, device=out["det_boxes"].device) for v in (self.cfg.model.lo, self.cfg.model.hi))
+            l_hm = 0
+            for lvl, logits in zip(self.box_levels, out["centre_heatmaps"]):
+                gt = centre_heatmap_targets(batch["targets"], N_DET_CLASSES, self.shapes[lvl], lo, hi)
+                l_hm = l_hm + centernet_focal(torch.sigmoid(logits.float()), gt) / len(out["centre_heatmaps"])
+            total = total + lc.centre_heatmap * l_hm
+            parts["centre_heatmap"] = float(l_hm.detach())
         if "layout" in lc.tasks:
             lays = [x for level in out["layout_layers"] for x in level]
             l_lay = 0

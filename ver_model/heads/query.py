@@ -18,6 +18,11 @@ Where the deformable head's reference points start (`model.det_seeds`):
   reference points are the cells the occupancy head finds most likely an object at that viewpoint (the
   peaks of P(object class) smoothed over 3x3x3 cells), their position embedded by an MLP; the content
   half stays learned. The selection is not differentiated; the occupancy loss trains the scores.
+- `heatmap` (a departure; CenterPoint's centre heatmap with TransFusion's query initialisation): a small conv
+  head predicts, per detection class, a heatmap of object centres, trained with CenterNet's focal loss on a
+  Gaussian at each box centre. The reference points are its class-wise local maxima, best first over every
+  (class, cell); each query adds an embedding of its peak's class to its content, and its score is the
+  decoder's probability of that class times the peak's heat (TransFusion's rule at inference).
 
 Box parameters: centre in the volume frame inside [lo, hi]; size = exp (metres); yaw = atan2(sin, cos).
 Boxes come out as [cx, cy, cz, dx, dy, dz, yaw] (DESIGN.md).
@@ -167,6 +172,76 @@ def objectness_seeds(logits: torch.Tensor, n: int, classes, kernel: int = 3) -> 
     return torch.stack([(x + 0.5) / nx, (y + 0.5) / ny, (z + 0.5) / nz], -1)
 
 
+class CentreHeatmapHead(nn.Module):
+    """CenterPoint's heatmap branch: volume (B, C, Z, Y, X) -> logits (B, K, Z, Y, X) of "the centre of an object
+    of class k is in this cell". A per-cell MLP like the occupancy head (the volume's cells already mix their
+    neighbours in the encoder; CenterPoint's 3x3 conv, made 3x3x3 here, made a training step 1.4x as long on
+    this CPU); the bias at prior 0.01 (RetinaNet's, so the negatives' share of CenterNet's loss starts small)."""
+
+    def __init__(self, dim: int, n_classes: int):
+        super().__init__()
+        self.net = nn.Sequential(nn.Conv3d(dim, dim, 1), nn.ReLU(inplace=True), nn.Conv3d(dim, n_classes, 1))
+        nn.init.constant_(self.net[-1].bias, -4.6)
+
+    def forward(self, volume):
+        return self.net(volume)
+
+
+def centre_heatmap_targets(targets, n_classes: int, shape, lo: torch.Tensor, hi: torch.Tensor,
+                           min_sigma: float = 0.5) -> torch.Tensor:
+    """The heatmap labels (B, K, Z, Y, X) of CenterNet: for each box (class k, centre inside the volume) a
+    Gaussian centred on the cell that holds its centre (value 1 there), sigma per axis (extent in cells + 1) / 6
+    (CenterNet's diameter / 6, the extent that of the box's axis-aligned footprint), at least `min_sigma`
+    cells; the maximum where boxes of one class overlap. targets: list of (classes (N,), boxes (N, 7))."""
+    nz, ny, nx = shape
+    n = torch.tensor([nx, ny, nz], device=lo.device, dtype=torch.float32)
+    cell = (hi - lo) / n
+    grid = torch.stack(torch.meshgrid(*(torch.arange(k, device=lo.device, dtype=torch.float32) for k in (nx, ny, nz)),
+                                      indexing="ij"), -1)                 # (X, Y, Z, 3) as (x, y, z)
+    out = torch.zeros(len(targets), n_classes, nx, ny, nz, device=lo.device)
+    for b, (cls, boxes) in enumerate(targets):
+        if not len(boxes):
+            continue
+        c01 = (boxes[:, :3] - lo) / (hi - lo)
+        inside = ((c01 >= 0) & (c01 < 1)).all(-1)
+        cls, boxes, c01 = cls[inside], boxes[inside], c01[inside]
+        if not len(boxes):
+            continue
+        peak = (c01 * n).floor()                                             # (N, 3) the cell of the centre
+        cs, sn = boxes[:, 6].cos().abs(), boxes[:, 6].sin().abs()
+        ext = torch.stack([boxes[:, 3] * cs + boxes[:, 4] * sn, boxes[:, 3] * sn + boxes[:, 4] * cs, boxes[:, 5]], -1)
+        sigma = ((ext / cell + 1) / 6).clamp(min=min_sigma)                 # (N, 3) in cells
+        d2 = ((grid[None] - peak[:, None, None, None]) / sigma[:, None, None, None]) ** 2
+        g = torch.exp(-0.5 * d2.sum(-1))                                      # (N, X, Y, Z)
+        idx = cls.long()[:, None, None, None].expand_as(g)
+        out[b] = out[b].scatter_reduce(0, idx, g, reduce="amax")
+    return out.permute(0, 1, 4, 3, 2).contiguous()                           # (B, K, Z, Y, X)
+
+
+def heatmap_seeds(logits: torch.Tensor, n: int, kernel: int = 3):
+    """Centre heatmap logits (B, K, Z, Y, X) -> the n best class-wise local maxima over every (class, cell)
+    (TransFusion's query initialisation; CenterNet's max-pool suppression within each class): reference points
+    (B, n, 3) in [0, 1] (x, y, z) at cell centres, their classes (B, n) and heats (B, n). A cell may seed one
+    query per class; the non-peaks come after every peak, should fewer than n peaks exist."""
+    b, k, nz, ny, nx = logits.shape
+    if n > k * nz * ny * nx:
+        raise ValueError(f"{n} seeds asked of {k} heatmaps of {nz}x{ny}x{nx} cells")
+    heat = torch.sigmoid(logits.float())
+    peak = heat == F.max_pool3d(heat, kernel, 1, kernel // 2)
+    idx = torch.where(peak, heat, heat - 2.0).flatten(1).topk(n, 1).indices
+    cls, cell = idx // (nz * ny * nx), idx % (nz * ny * nx)
+    z, y, x = cell // (ny * nx), (cell // nx) % ny, cell % nx
+    refs = torch.stack([(x + 0.5) / nx, (y + 0.5) / ny, (z + 0.5) / nz], -1)
+    return refs, cls, heat.flatten(1).gather(1, idx)
+
+
+def transfusion_scores(logits: torch.Tensor, seed_classes: torch.Tensor, heat: torch.Tensor) -> torch.Tensor:
+    """TransFusion's inference score as logits: P(class) of the decoder times the query's heat, for its seed's
+    class only (the others at probability 0). logits (B, Q, K), seed_classes (B, Q), heat (B, Q) -> (B, Q, K)."""
+    onehot = F.one_hot(seed_classes, logits.shape[-1]).to(torch.float32)
+    return inverse_sigmoid(torch.sigmoid(logits.float()) * heat[..., None].float() * onehot)
+
+
 class DeformableQueryHead(nn.Module):
     """The deformable head: volume (B, C, Z, Y, X) [, seeds (B, Q, 3) in [0, 1]] -> per decoder layer
     (logits (B, Q, K) or None, boxes (B, Q, 7)), first layer first (the last is the prediction; the others
@@ -174,9 +249,13 @@ class DeformableQueryHead(nn.Module):
     their positions are embedded; otherwise every query's is learned."""
 
     def __init__(self, dim: int, n_queries: int, n_classes: int, layers: int, heads: int, points: int, ffn: int,
-                 lo, hi, unit, dropout: float = 0.0, prior_size: float = 0.5, seeded: bool = False):
+                 lo, hi, unit, dropout: float = 0.0, prior_size: float = 0.5, seeded: bool = False,
+                 seed_classes: int = 0):
         super().__init__()
         self.seeded = seeded
+        if seed_classes and not seeded:
+            raise ValueError("seed_classes embeds the class of each seed: the head must be seeded")
+        self.seed_cls = nn.Embedding(seed_classes, dim) if seed_classes else None     # TransFusion's category embedding
         if seeded:
             self.queries = nn.Embedding(n_queries, dim)                 # content; the position comes from the seed
             self.seed_pos = nn.Sequential(nn.Linear(3, dim), nn.ReLU(inplace=True), nn.Linear(dim, dim))
@@ -196,13 +275,17 @@ class DeformableQueryHead(nn.Module):
         """(Q, 3) in [0, 1]: the unseeded head's reference points, the same at every viewpoint."""
         return torch.sigmoid(self.ref(self.queries.weight.chunk(2, -1)[0]))
 
-    def forward(self, volume, seeds: torch.Tensor | None = None):
+    def forward(self, volume, seeds: torch.Tensor | None = None, seed_classes: torch.Tensor | None = None):
         b = volume.shape[0]
         if self.seeded != (seeds is not None):
             raise ValueError("a seeded head needs seeds (B, Q, 3); a learned one takes none")
+        if (self.seed_cls is not None) != (seed_classes is not None):
+            raise ValueError("a head built with seed_classes needs the class of every seed (B, Q), and only then")
         if self.seeded:
             ref = seeds.to(volume.dtype)
             tgt = self.queries.weight[None].expand(b, -1, -1)
+            if self.seed_cls is not None:
+                tgt = tgt + self.seed_cls(seed_classes)
             pos = self.seed_pos(ref)
         else:
             pos, tgt = self.queries.weight[None].expand(b, -1, -1).chunk(2, -1)
