@@ -75,7 +75,7 @@ def main(argv=None) -> dict:
     r = np.array(rows)
     med = np.nanmedian(r, 0)
     loc = r[:, 0] > 0.25
-    res = {"boxes": len(r), "iou_median": med[0], "iou>0.25 %": 100 * float((r[:, 0] > 0.25).mean()),
+    res = {"boxes": len(r), "iou_median": med[0], "iou>0.25 %": 100 * float(loc.mean()),
            "centre_xy_m": med[1], "centre_z_m": med[2], "log_size_dx": med[3], "log_size_dy": med[4],
            "log_size_dz": med[5], "yaw_deg": med[6], "nearest_ref_m": med[7], "nearest_centre_m": med[8],
            "localised_class_right %": 100 * float(r[loc, 9].mean()) if loc.any() else float("nan"),

@@ -150,10 +150,9 @@ class VERPerception(nn.Module):
             total = total + w_det * l_det
             parts.update(p, detection=float(l_det.detach()))       # the parts: the finest level's last layer
         if out["centre_heatmaps"] and "detection" in lc.tasks:      # CenterNet's focal loss at every box level
-            lo, hi = (torch.tensor(v, device=out["det_boxes"].device) for v in (self.cfg.model.lo, self.cfg.model.hi))
             l_hm = 0
             for lvl, logits in zip(self.box_levels, out["centre_heatmaps"]):
-                gt = centre_heatmap_targets(batch["targets"], N_DET_CLASSES, self.shapes[lvl], lo, hi)
+                gt = centre_heatmap_targets(batch["targets"], N_DET_CLASSES, self.shapes[lvl], self.det.lo, self.det.hi)
                 l_hm = l_hm + centernet_focal(torch.sigmoid(logits.float()), gt) / len(out["centre_heatmaps"])
             total = total + lc.centre_heatmap * l_hm
             parts["centre_heatmap"] = float(l_hm.detach())

@@ -18,8 +18,8 @@ Where the deformable head's reference points start (`model.det_seeds`):
   reference points are the cells the occupancy head finds most likely an object at that viewpoint (the
   peaks of P(object class) smoothed over 3x3x3 cells), their position embedded by an MLP; the content
   half stays learned. The selection is not differentiated; the occupancy loss trains the scores.
-- `heatmap` (a departure; CenterPoint's centre heatmap with TransFusion's query initialisation): a small conv
-  head predicts, per detection class, a heatmap of object centres, trained with CenterNet's focal loss on a
+- `heatmap` (a departure; CenterPoint's centre heatmap with TransFusion's query initialisation): a per-cell
+  MLP predicts, per detection class, a heatmap of object centres, trained with CenterNet's focal loss on a
   Gaussian at each box centre. The reference points are its class-wise local maxima, best first over every
   (class, cell); each query adds an embedding of its peak's class to its content, and its score is the
   decoder's probability of that class times the peak's heat (TransFusion's rule at inference).
