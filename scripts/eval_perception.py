@@ -58,6 +58,14 @@ def table(results: dict[str, dict]) -> str:
                      f"{res['mar@0.5']:.2f} | {res['layout_iou']:.2f} | {res['det_kept_per_viewpoint']:.1f} / "
                      f"{res['det_gt_per_viewpoint']:.1f} | {res['det_localised@0.25']:.1f}% | "
                      f"{'-' if res['det_seeded'] is None else format(res['det_seeded'], '.1f') + '%'} |")
+    if any(res.get("det_protocols") for res in results.values()):
+        lines += ["", "Detection under each protocol (how query boxes become scored detections; the first is the "
+                  "table above):", "", "| model | protocol | mAP@0.25 | mAR@0.25 | mAP@0.5 | mAR@0.5 | "
+                  "detections per viewpoint |", "|---|---|---|---|---|---|---|"]
+        for name, res in results.items():
+            for proto, m in res.get("det_protocols", {}).items():
+                lines.append(f"| {name} | {proto} | {m['map@0.25']:.2f} | {m['mar@0.25']:.2f} | {m['map@0.5']:.2f} | "
+                             f"{m['mar@0.5']:.2f} | {m['kept_per_viewpoint']:.1f} |")
     if any("image_semantic" in res for res in results.values()):
         lines += ["", "The 2D semantic head (model.image_semantic), per-pixel IoU (%) over the labelled pixels:", "",
                   "| model | pixel acc. | mIoU | " + " | ".join(names) + " |", "|---|---|---|" + "---|" * len(names)]

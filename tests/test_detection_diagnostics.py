@@ -49,3 +49,43 @@ def test_diag_boxes_measures_the_best_query_box_of_each_ground_truth_box():
     assert row[9] == 1 and row[10] == 0                 # the right class; the seed inside is of class 5, not 3
     (row,) = box_errors(np.array([far, best]), gt, refs, np.array([3, 0]), np.array([3]), np.array([3, 5]))
     assert row[9] == 0 and row[10] == 1
+
+
+def test_decode_detections_top_class_or_every_class():
+    import torch
+
+    from ver_model.train.perception import decode_detections
+
+    p = torch.tensor([[0.9, 0.2], [0.04, 0.03], [0.3, 0.6]])           # 3 queries, 2 classes
+    logits, boxes = torch.logit(p), torch.arange(21.0).reshape(3, 7)
+    b, c, s = decode_detections(logits, boxes, 0.05)
+    assert np.array_equal(c, [0, 1]) and np.allclose(s, [0.9, 0.6]) and np.array_equal(b, boxes[[0, 2]].numpy())
+    b, c, s = decode_detections(logits, boxes, 0.0)
+    assert np.array_equal(c, [0, 0, 1]) and len(b) == 3
+    b, c, s = decode_detections(logits, boxes, 0.05, per_class=True)   # queries 0 and 2, each for both classes
+    assert np.array_equal(c, [0, 1, 0, 1]) and np.allclose(s, [0.9, 0.2, 0.3, 0.6])
+    assert np.array_equal(b, boxes[[0, 0, 2, 2]].numpy())
+
+
+def test_average_precision_never_falls_when_lower_scored_detections_are_added():
+    from ver_model.perception_metrics import DetectionMetric
+
+    rng = np.random.default_rng(0)
+    gt = np.array([[0, 0, 0.5, 1, 1, 1, 0.0], [3, 0, 0.5, 1, 1, 1, 0.0], [6, 0, 0.5, 1, 1, 1, 0.0]])
+    preds = gt[[0, 1, 2, 0]] + np.array([[0.1, 0, 0, 0, 0, 0, 0], [2.0, 2.0, 0, 0, 0, 0, 0], [0, 0.1, 0, 0, 0, 0, 0],
+                                         [0, 0, 0, 0, 0, 0, 0]])
+    scores = np.array([0.9, 0.8, 0.3, 0.02])        # a hit, a miss, a hit, a duplicate of the first box
+    aps = []
+    for thr in (0.5, 0.05, 0.0):
+        m = DetectionMetric(0.25)
+        k = scores >= thr
+        m.add("vp", preds[k], np.zeros(k.sum(), int), scores[k], gt, np.zeros(3, int))
+        aps.append(m.compute()["map"])
+    assert np.isclose(aps[0], 100 / 3) and np.isclose(aps[1], aps[2]) and aps[1] > aps[0]   # 1/3 recall at 1; 2/3 at 2/3
+    assert np.isclose(aps[1], 100 * (1 / 3 + 1 / 3 * 2 / 3))
+    for _ in range(20):                              # random detections appended below the rest never lower AP
+        extra = gt[rng.integers(0, 3, 5)] + np.c_[rng.normal(0, 0.4, (5, 2)), np.zeros((5, 5))]
+        m1, m2 = DetectionMetric(0.25), DetectionMetric(0.25)
+        m1.add("vp", preds, np.zeros(4, int), scores, gt, np.zeros(3, int))
+        m2.add("vp", np.r_[preds, extra], np.zeros(9, int), np.r_[scores, rng.uniform(0, 0.01, 5)], gt, np.zeros(3, int))
+        assert m2.compute()["map"] >= m1.compute()["map"] - 1e-9

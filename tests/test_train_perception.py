@@ -49,6 +49,12 @@ def test_train_resume_evaluate_export(tiny_dataset, benchmark_dir, tmp_path):
     md = (tmp_path / "ev" / "perception_metrics.md").read_text()
     assert "tiny, images zeroed" in md and "Per-class IoU" in md and "| wall |" in md and "Observed cells only" in md
     assert "some query localises" in md and "boxes a query starts in" in md
+    # every detection protocol in the same pass; the first is the headline; a threshold never raises AP
+    top, every, per_class = (m["det_protocols"][k] for k in ("top class, score >= 0.05", "top class, every query",
+                                                             "every class, every query"))
+    assert (m["map@0.25"], m["mar@0.5"]) == (top["map@0.25"], top["mar@0.5"]) and "Detection under each protocol" in md
+    assert every["kept_per_viewpoint"] == 8 and per_class["kept_per_viewpoint"] == 8 * 11    # tiny: 8 queries, 11 classes
+    assert every["map@0.25"] >= top["map@0.25"] and every["mar@0.25"] >= top["mar@0.25"]
     feats = tmp_path / "feats"
     r = _run("scripts/eval_perception.py", "--ckpt", str(run / "checkpoint.pt"), "--data", str(tiny_dataset), "--out", str(feats),
              "--export-features")

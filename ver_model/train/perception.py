@@ -150,14 +150,28 @@ def ranks_in_sync(model) -> bool:
     return all(torch.equal(gathered[0], g) for g in gathered[1:])
 
 
-def decode_detections(logits: torch.Tensor, boxes: torch.Tensor, score_threshold: float = 0.05):
-    """(Q, K) logits, (Q, 7) boxes -> boxes, classes (0..K-1), scores above the threshold (numpy)."""
+def decode_detections(logits: torch.Tensor, boxes: torch.Tensor, score_threshold: float = 0.05,
+                      per_class: bool = False):
+    """(Q, K) logits, (Q, 7) boxes -> boxes, classes (0..K-1), scores (numpy) of the queries whose top class
+    probability is at least the threshold. per_class: each kept query's box once for every class, scored by that
+    class's probability (VoteNet's and 3DETR's `per_class_proposal`); otherwise once, for its top class."""
     p = logits.float().sigmoid()
     s, c = p.max(-1)
     keep = s >= score_threshold
+    if per_class:
+        q, k = int(keep.sum()), p.shape[-1]
+        cls = torch.arange(k, device=p.device).repeat(q)
+        return (boxes[keep].float().repeat_interleave(k, 0).cpu().numpy(), cls.cpu().numpy(),
+                p[keep].reshape(-1).cpu().numpy())
     return boxes[keep].float().cpu().numpy(), c[keep].cpu().numpy(), s[keep].cpu().numpy()
 
 
+# How the query boxes become scored detections for mAP / mAR: the first is the headline protocol (the tables'
+# main columns); the others are measured in the same pass. 0.05 is VoteNet's and 3DETR's `conf_thresh`; AP can
+# only grow as lower-scored detections are added (the interpolated precision at the earlier recalls stays), so
+# "every query" bounds what the threshold costs; per class is the peers' `per_class_proposal`.
+DET_PROTOCOLS = {"top class, score >= 0.05": (0.05, False), "top class, every query": (0.0, False),
+                 "every class, every query": (0.0, True)}
 DET_THRESHOLDS = (0.25, 0.5)
 
 
@@ -184,8 +198,9 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
     occ_seen = [OccupancyMetric() for _ in range(n_levels)]     # observed cells only (the Occ3D convention)
     keys = ["x".join(str(v) for v in shape) for shape in model.shapes]
     seen_count = [0] * n_levels
-    det = {t: DetectionMetric(t) for t in DET_THRESHOLDS}
-    det_diag = {"kept": 0, "gt": 0, "localised": 0, "seeded": 0}
+    det = {(name, t): DetectionMetric(t) for name in DET_PROTOCOLS for t in DET_THRESHOLDS}
+    kept = dict.fromkeys(DET_PROTOCOLS, 0)
+    det_diag = {"gt": 0, "localised": 0, "seeded": 0}
     lo, hi = (torch.tensor(v, device=dev) for v in (model.cfg.model.lo, model.cfg.model.hi))
     lay = LayoutMetric()
     n = len(dataset) if limit is None else min(limit, len(dataset))
@@ -204,11 +219,12 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
         if "image_semantic" in out and "semantic" in b:
             c = pixel_confusion(out["image_semantic"], b["semantic"])
             confusion = c if confusion is None else confusion + c
-        pb, pc, ps = decode_detections(out["det_logits"][0], out["det_boxes"][0])
         tcls, tbox = (t.cpu().numpy() for t in b["targets"][0])
-        for m in det.values():
-            m.add(b["ids"][0], pb, pc, ps, tbox, tcls)
-        det_diag["kept"] += len(pb)
+        for name, (thr, per_class) in DET_PROTOCOLS.items():
+            pb, pc, ps = decode_detections(out["det_logits"][0], out["det_boxes"][0], thr, per_class)
+            for t in DET_THRESHOLDS:
+                det[name, t].add(b["ids"][0], pb, pc, ps, tbox, tcls)
+            kept[name] += len(pb)
         det_diag["gt"] += len(tbox)
         det_diag["localised"] += boxes_localised(out["det_boxes"][0].float().cpu().numpy(), tbox)
         if "det_refs" in out:                                   # the deformable head's starting points, in metres
@@ -219,14 +235,21 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
     for lvl, m in enumerate(occ):
         res["levels"][keys[lvl]] = m.compute()
     res["levels_observed"] = {keys[lvl]: occ_seen[lvl].compute() for lvl in range(n_levels) if seen_count[lvl] == n}
-    for t, m in det.items():
-        r = m.compute()
-        res[f"map@{t}"], res[f"mar@{t}"], res[f"det_per_class@{t}"] = r["map"], r["mar"], r["per_class"]
+    res["det_protocols"] = {}
+    for name in DET_PROTOCOLS:
+        proto = res["det_protocols"][name] = {"kept_per_viewpoint": kept[name] / max(n, 1)}
+        for t in DET_THRESHOLDS:
+            r = det[name, t].compute()
+            proto[f"map@{t}"], proto[f"mar@{t}"], proto[f"det_per_class@{t}"] = r["map"], r["mar"], r["per_class"]
+    headline = res["det_protocols"][next(iter(DET_PROTOCOLS))]
+    for t in DET_THRESHOLDS:
+        for key in ("map", "mar", "det_per_class"):
+            res[f"{key}@{t}"] = headline[f"{key}@{t}"]
     res["map"], res["mar"] = res["map@0.5"], res["mar@0.5"]
     # detection diagnostics: detections kept (score >= 0.05) and ground-truth boxes per viewpoint, and the share of
     # ground-truth boxes that some query's box overlaps at IoU > 0.25 whatever its score and class; with the
     # deformable head, the share of boxes that hold one of the reference points the queries start from
-    res["det_kept_per_viewpoint"] = det_diag["kept"] / max(n, 1)
+    res["det_kept_per_viewpoint"] = headline["kept_per_viewpoint"]
     res["det_gt_per_viewpoint"] = det_diag["gt"] / max(n, 1)
     res["det_localised@0.25"] = 100 * det_diag["localised"] / max(det_diag["gt"], 1)
     deformable = model.cfg.model.box_head == "deformable"
