@@ -6,6 +6,7 @@ downloaded here). `ViTBackbone` builds a ViT-B/16 and loads a local file the use
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -18,9 +19,12 @@ def _block(cin, cout, stride):
 
 
 class CNNBackbone(nn.Module):
-    """Images (B*V, 3, H, W) uint8 or float in [0, 255] -> features (B*V, dim, H/stride, W/stride)."""
+    """Images (B*V, 3, H, W) uint8 or float in [0, 255] -> features (B*V, dim, H/stride, W/stride).
+    colour_skip: the normalised colour of every pixel of a cell (space-to-depth, stride^2 x 3 values) joins the
+    body's features before the last 1x1 projection, so each cell's feature can read its pixels' colours directly
+    (a departure, model.colour_skip)."""
 
-    def __init__(self, dim: int, stride: int = 8, depth_input: bool = False):
+    def __init__(self, dim: int, stride: int = 8, depth_input: bool = False, colour_skip: bool = False):
         super().__init__()
         n = {4: 2, 8: 3, 16: 4}[stride]
         chans = [max(16, dim // 2 ** (n - 1 - i)) for i in range(n)]
@@ -29,7 +33,8 @@ class CNNBackbone(nn.Module):
             layers.append(_block(cin, c, 2))
             cin = c
         self.body = nn.Sequential(*layers)
-        self.proj = nn.Conv2d(cin, dim, 1)
+        self.colour_skip = colour_skip
+        self.proj = nn.Conv2d(cin + (3 * stride ** 2 if colour_skip else 0), dim, 1)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1) * 255, persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1) * 255, persistent=False)
         self.stride = stride
@@ -38,9 +43,14 @@ class CNNBackbone(nn.Module):
         """img (B*V, 3 or 4, H, W): RGB in [0, 255] (and depth in metres as a 4th channel, scaled by 1/3)."""
         x = img.float()
         rgb = (x[:, :3] - self.mean) / self.std
-        if x.shape[1] > 3:
-            rgb = torch.cat([rgb, x[:, 3:] / 3.0], 1)
-        return self.proj(self.body(rgb))
+        inp = torch.cat([rgb, x[:, 3:] / 3.0], 1) if x.shape[1] > 3 else rgb
+        f = self.body(inp)
+        if self.colour_skip:
+            if x.shape[-2] % self.stride or x.shape[-1] % self.stride:
+                raise ValueError(f"model.colour_skip: the views' size {tuple(x.shape[-2:])} must be a multiple of "
+                                 f"model.backbone_stride {self.stride} (render at another size or turn colour_skip off)")
+            f = torch.cat([f, F.pixel_unshuffle(rgb, self.stride)], 1)
+        return self.proj(f)
 
 
 class ViTBackbone(nn.Module):
@@ -101,7 +111,10 @@ _TIMM = {
 
 def build_backbone(cfg) -> nn.Module:
     if cfg.backbone == "cnn":
-        return CNNBackbone(cfg.dim, cfg.backbone_stride, depth_input=cfg.depth_input)
+        return CNNBackbone(cfg.dim, cfg.backbone_stride, depth_input=cfg.depth_input,
+                           colour_skip=getattr(cfg, "colour_skip", False))
+    if getattr(cfg, "colour_skip", False):
+        raise ValueError("model.colour_skip needs backbone=cnn (the ViT-B/16 has its own patch embedding)")
     if cfg.depth_input:
         raise ValueError("model.depth_input needs backbone=cnn (the ViT-B/16 takes RGB)")
     if cfg.backbone == "vit":

@@ -46,6 +46,8 @@ class ModelConfig:
                                                  # query at every level (a departure: ver_model.cva.depth_cue)
     surface_lift: bool = False                   # each cell's image feature where the views' depth puts a surface in
                                                  # it, added at every level (a departure: ver_model.cva.surface_lift)
+    colour_skip: bool = False                    # every pixel's colour joins its cell's backbone feature (space-to-
+                                                 # depth before the last 1x1 projection; a departure: backbone)
     image_semantic: bool = False                 # a 2D semantic head on the backbone's maps, trained on the rendered
                                                  # per-pixel classes (a departure: the paper supervises in 3D alone;
                                                  # MonoOcc's auxiliary semantic loss; heads.image_semantic)
@@ -232,7 +234,8 @@ def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
 
 
 # model keys added after checkpoints were written, with the value those checkpoints were made with
-LEGACY_MODEL = {"box_head": "dense", "depth_cue": False, "surface_lift": False, "image_semantic": False}
+LEGACY_MODEL = {"box_head": "dense", "depth_cue": False, "surface_lift": False, "image_semantic": False,
+                "colour_skip": False}
 
 
 def config_from_dict(d: dict) -> Config:
