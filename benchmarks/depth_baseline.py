@@ -1,6 +1,7 @@
 """The geometric baseline of the perception table: the occupancy a depth sensor at the viewpoint gives.
 
     python benchmarks/depth_baseline.py --data out/pdata40/val_unseen [--limit N] [--out baseline.json]
+    python benchmarks/depth_baseline.py --data out/pdata40p/hold4 --colour-fit out/pdata40p/train36 [--bins 32]
 
 For every viewpoint of a rendered dataset (scripts/render_dataset.py), the ground-truth depth of its views
 is back-projected with their rendered classes and voxelised into each label grid with a majority vote
@@ -9,6 +10,11 @@ the dataset's amodal labels with the perception metric (ver_model.perception_met
 its IoU and mIoU stand beside the learned VER's in RESULTS: what perfect depth and classes, without any
 inference of the unseen, would score; on every cell (amodal) and on the cells the views observe
 (ver_sim.fusion.visibility, computed from the views, so older datasets serve too).
+
+--colour-fit: the classes come from the pixels' colours instead (benchmarks/diag_colour.py's rule, the majority class
+of each RGB bin, fitted on another folder's views): an RGB-D pipeline with no 3D learning, which sees what the
+learned VER's RGB-D input holds. Every hit pixel gets a class, the surfaces the scene leaves unlabelled too, so
+nothing of the labels is read at the viewpoints scored.
 """
 from __future__ import annotations
 
@@ -30,6 +36,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--data", required=True, help="a folder of <scan>.h5 files")
     ap.add_argument("--limit", type=int, help="the first N viewpoints of each file")
     ap.add_argument("--out", help="write the figures as JSON here")
+    ap.add_argument("--colour-fit", type=Path, help="class each pixel by its colour, with the rule of diag_colour.py "
+                    "fitted on this folder's views (default: the rendered classes)")
+    ap.add_argument("--bins", type=int, default=32, help="with --colour-fit: bins per RGB channel")
+    ap.add_argument("--every", type=int, default=4, help="with --colour-fit: fit on every n-th viewpoint")
     args = ap.parse_args(argv)
     from ver_model.perception_metrics import OccupancyMetric
     from ver_sim.categories import CLASS_NAMES
@@ -40,6 +50,11 @@ def main(argv=None) -> dict:
     files = sorted(Path(args.data).glob("*.h5"))
     if not files:
         raise DatasetError(f"{args.data}: no .h5 dataset files (render them with scripts/render_dataset.py)")
+    rule = None
+    if args.colour_fit is not None:
+        import diag_colour
+
+        rule = diag_colour.fit(diag_colour.views(args.colour_fit, args.every), args.bins)
     metrics = {k: OccupancyMetric() for k in LEVELS}
     seen = {k: OccupancyMetric() for k in LEVELS}          # observed cells only (computed from the views)
     n, t0 = 0, time.perf_counter()
@@ -48,6 +63,8 @@ def main(argv=None) -> dict:
             for vid in list(f.keys())[:args.limit]:
                 g = f[vid]
                 views = {k: g[k][()] for k in ("depth", "semantic", "intrinsic_cv", "extrinsic_cv")}
+                if rule is not None:
+                    views["semantic"] = rule[diag_colour.bin_index(g["rgb"][()], args.bins)].astype(np.uint8)
                 pts, cls = view_points(views)
                 centre = np.asarray(g.attrs["position"], np.float64)
                 for key, m in metrics.items():
@@ -57,14 +74,15 @@ def main(argv=None) -> dict:
                     m.add(pred, gt)
                     seen[key].add(pred, np.where(visibility(views, centre, spec) == OBSERVED, gt, 255))
                 n += 1
-    res = {"viewpoints": n, "seconds_per_viewpoint": round((time.perf_counter() - t0) / max(n, 1), 3)}
+    res = {"viewpoints": n, "seconds_per_viewpoint": round((time.perf_counter() - t0) / max(n, 1), 3),
+           "classes": "rendered" if rule is None else f"colour rule, {args.bins}^3 bins, fitted on {args.colour_fit}"}
     for key, m in metrics.items():
         r, o = m.compute(), seen[key].compute()
         res[key] = {"iou": round(r["iou"], 2), "miou": round(r["miou"], 2),
                     "observed_iou": round(o["iou"], 2), "observed_miou": round(o["miou"], 2),
                     "per_class_iou": {CLASS_NAMES[i + 1]: None if x is None else round(x, 1)
                                       for i, x in enumerate(r["per_class_iou"])}}
-    print(f"depth-sensor occupancy of {n} viewpoints of {args.data}:")
+    print(f"depth-sensor occupancy of {n} viewpoints of {args.data}, classes: {res['classes']}:")
     print("| level | IoU | mIoU | IoU, observed cells | mIoU, observed cells |\n|---|---|---|---|---|")
     for key, name in LEVELS.items():
         r = res[key]

@@ -118,6 +118,15 @@ def test_depth_baseline_scores_a_rendered_dataset(benchmark_dir, tmp_path):
     assert res["viewpoints"] == 2
     for key in ("4x15x15", "8x30x30", "16x60x60"):
         assert 5 < res[key]["iou"] < 100 and res[key]["miou"] > 0, res[key]
+    # the classes from the pixels' colours (a rule fitted on these views): the same surfaces, so nearly the same
+    # occupancy, but classes no better than the rendered ones
+    r = subprocess.run([sys.executable, "benchmarks/depth_baseline.py", "--data", str(out), "--out", str(tmp_path / "c.json"),
+                        "--colour-fit", str(out), "--bins", "8", "--every", "1"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    col = json.loads((tmp_path / "c.json").read_text())
+    assert col["classes"].startswith("colour rule, 8^3 bins") and res["classes"] == "rendered"
+    for key in ("4x15x15", "8x30x30", "16x60x60"):
+        assert abs(col[key]["iou"] - res[key]["iou"]) < 10 and 0 < col[key]["miou"] < res[key]["miou"], (col[key], res[key])
 
 
 def test_visibility_marks_what_the_views_reach(scan, rendered, label_maker):
