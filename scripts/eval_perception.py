@@ -74,6 +74,17 @@ def table(results: dict[str, dict]) -> str:
                 m = res["image_semantic"]
                 cells = ["-" if v is None else f"{v:.1f}" for v in m["per_class_iou"]]
                 lines.append(f"| {name} | {m['pixel_acc']:.1f} | {m['miou']:.2f} | " + " | ".join(cells) + " |")
+    if any("lifted_2d" in res for res in results.values()):
+        lines += ["", "The 2D head's classes voxelised by the views' depth (no 3D inference; a diagnostic), and the "
+                  "volume's occupancy with those classes where a lifted surface falls in an occupied cell:", "",
+                  "| model | level | lifted 2D: IoU | mIoU | volume + lifted classes: IoU | mIoU | " + " | ".join(names)
+                  + " |", "|---|---|---|---|---|---|" + "---|" * len(names)]
+        for name, res in results.items():
+            for key, m in res.get("lifted_2d", {}).items():
+                f = res["lifted_2d_fused"][key]
+                cells = ["-" if v is None else f"{v:.1f}" for v in f["per_class_iou"]]
+                lines.append(f"| {name} | {key} | {m['iou']:.2f} | {m['miou']:.2f} | {f['iou']:.2f} | {f['miou']:.2f} | "
+                             + " | ".join(cells) + " |")
     lines.append(f"\n{first['samples']} viewpoints.")
     return "\n".join(lines) + "\n"
 

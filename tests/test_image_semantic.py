@@ -107,3 +107,29 @@ def test_checkpoints_from_before_the_head_load_without_it(tmp_path):
     assert load_perception(tmp_path / "old.pt").image_semantic is None
     with pytest.raises(checkpoint.CheckpointError, match="image_semantic: checkpoint False vs config True"):
         checkpoint.load(tmp_path / "old.pt", "perception", load_config("tiny", ["model.image_semantic=true"]).to_dict()["model"])
+
+
+def test_the_lifted_2d_classes_fill_the_cells_the_depth_reaches():
+    """One camera at the viewpoint looking along +x at a wall 2 m away (every pixel at depth 2): the 2D head's class
+    lands in the cells at x = 2 m within the view's 90 degree cone, and nowhere else; class 0 is never lifted."""
+    from ver_model.heads.image_semantic import lift_image_classes
+    from ver_sim.geometry import GridSpec
+
+    h = w = 16
+    logits = torch.zeros(1, NUM_CLASSES, 4, 4)
+    logits[:, 0], logits[:, 7] = 9.0, 5.0                      # "empty" scores highest, but is never a pixel's class
+    k = torch.tensor([[w / 2, 0, w / 2], [0, h / 2, h / 2], [0, 0, 1]], dtype=torch.float32)
+    r = torch.tensor([[0, -1, 0], [0, 0, -1], [1, 0, 0]], dtype=torch.float32)    # OpenCV camera looking along +x
+    centre = torch.tensor([1.0, 2.0, 0.5])
+    ext = torch.eye(4)
+    ext[:3, :3], ext[:3, 3] = r, -r @ centre
+    batch = {"depth": torch.full((1, 1, h, w), 2.0), "intrinsic_cv": k[None, None], "extrinsic_cv": ext[None, None],
+             "position": centre[None]}
+    spec = GridSpec((-6.0, -6.0, -1.5), (6.0, 6.0, 2.0), (4, 15, 15))
+    (grid,) = lift_image_classes(logits, batch, [spec])
+    occupied = np.argwhere(grid)
+    assert set(np.unique(grid)) == {0, 7}
+    assert (occupied[:, 2] == 10).all()                      # x = 2 m: floor((2 + 6) / 0.8)
+    ys, zs = spec.axis_centres()[1], spec.axis_centres()[2]
+    assert np.abs(ys[occupied[:, 1]]).max() <= 2 + 0.4 and np.abs(zs[occupied[:, 0]]).max() <= 2 + 0.45
+    assert len(occupied) >= 4 * 4                              # |y| < 2 m spans 5-6 cells, all 4 z cells reach

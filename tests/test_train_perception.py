@@ -67,7 +67,7 @@ def test_train_resume_evaluate_export(tiny_dataset, benchmark_dir, tmp_path):
 def test_the_2d_semantic_head_trains_and_is_evaluated_per_pixel(tiny_dataset, tmp_path):
     run = tmp_path / "run"
     r = _run("scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(run),
-             "train.steps=2", "model.image_semantic=true")
+             "train.steps=2", "model.image_semantic=true", "model.depth_input=true")
     assert r.returncode == 0, r.stderr
     log = [json.loads(l) for l in (run / "log.jsonl").read_text().splitlines()]
     assert log[-1]["image_semantic"] > 0
@@ -78,7 +78,13 @@ def test_the_2d_semantic_head_trains_and_is_evaluated_per_pixel(tiny_dataset, tm
     for res in both.values():
         m = res["image_semantic"]
         assert len(m["per_class_iou"]) == 16 and 0 <= m["miou"] <= 100 and 0 <= m["pixel_acc"] <= 100
-    assert "The 2D semantic head" in (tmp_path / "ev" / "perception_metrics.md").read_text()
+    normal, zeroed = both.values()
+    # the 2D head's classes lifted by depth: every level, surfaces only (the depth is right, so some cells are
+    # occupied); not with the images (and depth) zeroed
+    assert set(normal["lifted_2d"]) == set(normal["levels"]) == set(normal["lifted_2d_fused"]) and "lifted_2d" not in zeroed
+    assert all(0 < m["iou"] <= 100 for m in normal["lifted_2d"].values())
+    md = (tmp_path / "ev" / "perception_metrics.md").read_text()
+    assert "The 2D semantic head" in md and "voxelised by the views' depth" in md
 
 
 def test_a_dataset_without_the_needed_grid_is_named(tiny_dataset, tmp_path):

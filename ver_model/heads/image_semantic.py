@@ -58,3 +58,25 @@ def pixel_confusion(logits: torch.Tensor, semantic: torch.Tensor) -> torch.Tenso
     valid = target != IGNORE
     idx = target[valid] * NUM_CLASSES + pred[valid]
     return torch.bincount(idx, minlength=NUM_CLASSES ** 2).view(NUM_CLASSES, NUM_CLASSES)
+
+
+@torch.no_grad()
+def lift_image_classes(logits: torch.Tensor, batch: dict, specs) -> list:
+    """The 2D head's classes of viewpoint 0 of a batch, voxelised by the views' depth: [Z,Y,X] uint8 per GridSpec
+    (centred on the viewpoint), each cell holding depth points the majority of their predicted classes, the rest
+    EMPTY (ver_sim.fusion.surface_occupancy, as benchmarks/depth_baseline.py with the rendered classes). No 3D
+    inference: what the 2D head names of the visible surfaces, for evaluation only (numpy, on the CPU).
+
+    logits (B*V, 17, h, w); batch: depth (B, V, H, W), intrinsic_cv / extrinsic_cv (B, V, ...), position (B, 3)."""
+    from ver_sim.fusion import surface_occupancy, view_points
+
+    depth = batch["depth"][0]
+    v = depth.shape[0]
+    up = F.interpolate(logits[:v].float(), size=depth.shape[-2:], mode="bilinear", align_corners=False)
+    pred = (up[:, 1:].argmax(1) + 1).to(torch.uint8)          # class 0 (empty) is never a pixel's label
+    views = {"depth": depth.float().cpu().numpy(), "semantic": pred.cpu().numpy(),
+             "intrinsic_cv": batch["intrinsic_cv"][0].double().cpu().numpy(),
+             "extrinsic_cv": batch["extrinsic_cv"][0].double().cpu().numpy()}
+    pts, cls = view_points(views)
+    centre = batch["position"][0].double().cpu().numpy()
+    return [surface_occupancy(pts, cls, centre, spec) for spec in specs]

@@ -16,11 +16,12 @@ import torch
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
-from ver_sim.categories import CLASS_NAMES, IGNORE
+from ver_sim.categories import CLASS_NAMES, EMPTY, IGNORE
 from ver_sim.fusion import OBSERVED
+from ver_sim.geometry import GridSpec
 
 from ..data import PerceptionDataset, collate, label_counts, to_device
-from ..heads.image_semantic import pixel_confusion
+from ..heads.image_semantic import lift_image_classes, pixel_confusion
 from ..losses import class_enet_weights, class_frequency_weights
 from ..perception import VERPerception
 from ..perception_metrics import DetectionMetric, LayoutMetric, OccupancyMetric, boxes_localised, boxes_seeded
@@ -205,13 +206,19 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
     lay = LayoutMetric()
     n = len(dataset) if limit is None else min(limit, len(dataset))
     confusion = None                                            # 2D (label, prediction) counts (model.image_semantic)
+    lift_occ = [OccupancyMetric() for _ in range(n_levels)]     # the 2D head's classes voxelised by depth
+    lift_fused = [OccupancyMetric() for _ in range(n_levels)]
+    lifted_count = 0
+    specs = [GridSpec(tuple(model.cfg.model.lo), tuple(model.cfg.model.hi), tuple(shape)) for shape in model.shapes]
     for i in tqdm(range(n), desc="evaluate (images zeroed)" if zero_images else "evaluate", unit="vp"):
         b = to_device(collate([dataset[i]]), dev, zero_images)
         with autocast(dev, amp):
             out = model(b)
+        preds = []
         for lvl in range(n_levels):
             pred, gt = out["occupancy"][lvl][0].argmax(0).cpu().numpy(), b["occupancy"][lvl][0].cpu().numpy()
             occ[lvl].add(pred, gt)
+            preds.append(pred)
             vis = dataset.visibility(i, keys[lvl])
             if vis is not None:
                 occ_seen[lvl].add(pred, np.where(vis == OBSERVED, gt, IGNORE))
@@ -219,6 +226,13 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
         if "image_semantic" in out and "semantic" in b:
             c = pixel_confusion(out["image_semantic"], b["semantic"])
             confusion = c if confusion is None else confusion + c
+        if "image_semantic" in out and "depth" in b and not zero_images:
+            lifted = lift_image_classes(out["image_semantic"], b, specs)
+            lifted_count += 1
+            for lvl, grid in enumerate(lifted):
+                pred, gt = preds[lvl], b["occupancy"][lvl][0].cpu().numpy()
+                lift_occ[lvl].add(grid, gt)
+                lift_fused[lvl].add(np.where((pred != EMPTY) & (grid != EMPTY), grid, pred), gt)
         tcls, tbox = (t.cpu().numpy() for t in b["targets"][0])
         for name, (thr, per_class) in DET_PROTOCOLS.items():
             pb, pc, ps = decode_detections(out["det_logits"][0], out["det_boxes"][0], thr, per_class)
@@ -234,6 +248,11 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
     res = {"levels": {}}
     for lvl, m in enumerate(occ):
         res["levels"][keys[lvl]] = m.compute()
+    if lifted_count:
+        # the 2D head's classes voxelised by the views' depth (no 3D inference), and the volume's occupancy with
+        # those classes where a lifted surface falls in an occupied cell: a diagnostic of what the 3D heads drop
+        res["lifted_2d"] = {keys[lvl]: m.compute() for lvl, m in enumerate(lift_occ)}
+        res["lifted_2d_fused"] = {keys[lvl]: m.compute() for lvl, m in enumerate(lift_fused)}
     res["levels_observed"] = {keys[lvl]: occ_seen[lvl].compute() for lvl in range(n_levels) if seen_count[lvl] == n}
     res["det_protocols"] = {}
     for name in DET_PROTOCOLS:
