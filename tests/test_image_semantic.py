@@ -133,3 +133,34 @@ def test_the_lifted_2d_classes_fill_the_cells_the_depth_reaches():
     ys, zs = spec.axis_centres()[1], spec.axis_centres()[2]
     assert np.abs(ys[occupied[:, 1]]).max() <= 2 + 0.4 and np.abs(zs[occupied[:, 0]]).max() <= 2 + 0.45
     assert len(occupied) >= 4 * 4                              # |y| < 2 m spans 5-6 cells, all 4 z cells reach
+
+
+def test_the_semantic_lift_puts_the_2d_classes_in_the_volume_and_leaves_the_2d_head_to_its_labels():
+    """model.semantic_lift: the 2D head's class probabilities lifted into the cells; the 3D losses do not reach the
+    2D head (its probabilities are detached), the 2D loss does; the lift reads depth; it needs the 2D head."""
+    with pytest.raises(ValueError, match="needs model.image_semantic=true"):
+        VERPerception(load_config("tiny", ["model.semantic_lift=true"]))
+    cfg = load_config("tiny", ["model.image_semantic=true", "model.semantic_lift=true", "loss.image_semantic=0"])
+    torch.manual_seed(0)
+    model = VERPerception(cfg)
+    batch = _batch(cfg)
+    batch["semantic"] = _labels(1, 4, 24, 32)
+    batch["depth"] = torch.rand(1, 4, 24, 32) * 4 + 0.5
+    with pytest.raises(ValueError, match="semantic_lift"):
+        model({k: v for k, v in batch.items() if k != "depth"})
+    with torch.device("meta"):                      # nothing of the lift is made off the model's device
+        out = model(batch)
+    assert all(v.device.type == "cpu" for v in out["occupancy"])
+    loss, parts = model.loss(out, batch)
+    assert "image_semantic" not in parts
+    loss.backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.encoder.sem_lift.parameters())
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in model.image_semantic.parameters())
+    # what the 2D head names reaches the volume: another class favoured everywhere changes every level
+    model.eval()
+    with torch.no_grad():
+        before = model(batch)["volumes"]
+        model.image_semantic.net[-1].bias[7] += 10.0
+        after = model(batch)["volumes"]
+    assert all((a - b).abs().amax() > 1e-4 for a, b in zip(before, after))
+    assert VERPerception(load_config("tiny", ["model.image_semantic=true"])).encoder.sem_lift is None

@@ -51,6 +51,9 @@ class ModelConfig:
     image_semantic: bool = False                 # a 2D semantic head on the backbone's maps, trained on the rendered
                                                  # per-pixel classes (a departure: the paper supervises in 3D alone;
                                                  # MonoOcc's auxiliary semantic loss; heads.image_semantic)
+    semantic_lift: bool = False                  # the 2D head's class probabilities where the views' depth puts a
+                                                 # surface in a cell, projected and added at every level (needs
+                                                 # image_semantic; a departure: ver_model.encoder)
     heading_stride: int = 1                      # read every k-th heading of the rendered rig (2: 6 of 12 headings,
                                                  # 18 of 36 views; live mode renders CameraRig(headings=12 // k))
     det_all_levels: bool = True                  # paper: detection and layout supervised at every level,
@@ -235,7 +238,7 @@ def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
 
 # model keys added after checkpoints were written, with the value those checkpoints were made with
 LEGACY_MODEL = {"box_head": "dense", "depth_cue": False, "surface_lift": False, "image_semantic": False,
-                "colour_skip": False}
+                "colour_skip": False, "semantic_lift": False}
 
 
 def config_from_dict(d: dict) -> Config:

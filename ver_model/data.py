@@ -24,7 +24,7 @@ class PerceptionDataset(Dataset):
 
     def __init__(self, path: str | Path | list, model_cfg, limit: int | None = None):
         self.depth = bool(getattr(model_cfg, "depth_input", False) or getattr(model_cfg, "depth_cue", False)
-                          or getattr(model_cfg, "surface_lift", False))
+                          or getattr(model_cfg, "surface_lift", False) or getattr(model_cfg, "semantic_lift", False))
         self.semantic = bool(getattr(model_cfg, "image_semantic", False))
         files = sorted(Path(path).glob("*.h5")) if not isinstance(path, list) else [Path(p) for p in path]
         if not files:

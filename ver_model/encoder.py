@@ -12,6 +12,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ver_sim.categories import NUM_CLASSES
+
 from .cva import CrossViewAttention, depth_cue, project, surface_lift, surface_offsets
 
 
@@ -85,6 +87,8 @@ class VEREncoder(nn.Module):
                     if cfg.depth_cue else None)
         # model.surface_lift: the image feature where the views' depth puts a surface in the cell, projected and added
         self.lift = nn.Linear(cfg.dim, cfg.dim) if cfg.surface_lift else None
+        # model.semantic_lift: the same lift of the 2D head's class probabilities (what the views name each surface)
+        self.sem_lift = nn.Linear(NUM_CLASSES, cfg.dim) if getattr(cfg, "semantic_lift", False) else None
         self.ups = nn.ModuleList()
         self.refine = nn.ModuleList()
         if cfg.upsample != "none":
@@ -101,16 +105,18 @@ class VEREncoder(nn.Module):
         b, n, c = x.shape
         return x.transpose(1, 2).reshape(b, c, *shape)
 
-    def _project(self, m, intrinsic, extrinsic_vol, image_hw, depth, feats):
+    def _project(self, m, intrinsic, extrinsic_vol, image_hw, depth, feats, sem=None):
         """Level m's reference points in every view: uv, mask, and what the depth maps add to its cells (B, N, C): the
-        embedded depth cue (model.depth_cue) plus the projected surface lift (model.surface_lift), or 0 without
-        either."""
+        embedded depth cue (model.depth_cue), the projected surface lift of the features (model.surface_lift) and
+        of the 2D head's class probabilities `sem` (B, V, 17, h, w) (model.semantic_lift), or 0 without any."""
         ref = getattr(self, f"ref{m}")
-        if self.cue is None and self.lift is None:
+        if self.cue is None and self.lift is None and self.sem_lift is None:
             return (*project(ref, intrinsic, extrinsic_vol, image_hw), 0)
         if depth is None:
-            name = "depth_cue" if self.cue is not None else "surface_lift"
+            name = "depth_cue" if self.cue is not None else "surface_lift" if self.lift is not None else "semantic_lift"
             raise ValueError(f"model.{name}: this model reads the depth of every view (batch['depth'])")
+        if self.sem_lift is not None and sem is None:
+            raise ValueError("model.semantic_lift: the encoder needs the 2D head's class probabilities (sem)")
         uv, mask, z = project(ref, intrinsic, extrinsic_vol, image_hw, with_depth=True)
         cell = (self.cfg.hi[0] - self.cfg.lo[0]) / self.shapes[m][2]
         seen, s = surface_offsets(z, uv, mask, depth, cell)                          # read once for both
@@ -119,16 +125,19 @@ class VEREncoder(nn.Module):
             add = self.cue(depth_cue(seen, s).to(self.query.dtype))
         if self.lift is not None:
             add = add + self.lift(surface_lift(feats, uv, seen, s))
+        if self.sem_lift is not None:
+            add = add + self.sem_lift(surface_lift(sem, uv, seen, s))
         return uv, mask, add
 
-    def forward(self, feats, intrinsic, extrinsic_vol, image_hw, max_level: int | None = None, depth=None):
+    def forward(self, feats, intrinsic, extrinsic_vol, image_hw, max_level: int | None = None, depth=None, sem=None):
         """max_level: stop after that level (e.g. 0 for the query grid alone, as the feature export does);
-        depth (B, V, H, W): the views' depth maps, read with model.depth_cue and model.surface_lift."""
+        depth (B, V, H, W): the views' depth maps, read with model.depth_cue, surface_lift and semantic_lift;
+        sem (B, V, 17, h, w): the 2D head's class probabilities, read with model.semantic_lift."""
         b = feats.shape[0]
         cfg = self.cfg
         m0 = len(self.shapes) - 1 if cfg.upsample == "none" else 0
         ref = getattr(self, f"ref{m0}")
-        uv, mask, cue = self._project(m0, intrinsic, extrinsic_vol, image_hw, depth, feats)
+        uv, mask, cue = self._project(m0, intrinsic, extrinsic_vol, image_hw, depth, feats, sem)
         pos = self.pos(ref)
         x = self.query[None].expand(b, -1, -1) + cue
         for layer in self.layers:
@@ -146,7 +155,7 @@ class VEREncoder(nn.Module):
             vol = up(vol)                                                            # Eq. (2)
             if isinstance(refine, CVALayer):
                 ref = getattr(self, f"ref{m}")
-                uv, mask, cue = self._project(m, intrinsic, extrinsic_vol, image_hw, depth, feats)
+                uv, mask, cue = self._project(m, intrinsic, extrinsic_vol, image_hw, depth, feats, sem)
                 t = vol.flatten(2).transpose(1, 2) + cue
                 vol = self._tokens_to_volume(refine(t, self.pos(ref), feats, uv, mask), self.shapes[m])
             outs.append(vol)

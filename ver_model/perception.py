@@ -50,6 +50,8 @@ class VERPerception(nn.Module):
         else:
             raise ValueError(f"model.box_head must be deformable or dense, got {m.box_head!r}")
         self.image_semantic = ImageSemanticHead(m.dim) if m.image_semantic else None
+        if m.semantic_lift and not m.image_semantic:
+            raise ValueError("model.semantic_lift lifts the 2D head's classes: it needs model.image_semantic=true")
         # det_seeds=heatmap: CenterPoint's centre heatmap, shared by the levels like the box head
         self.centre = CentreHeatmapHead(m.dim, N_DET_CLASSES) if m.det_seeds == "heatmap" else None
         self.register_buffer("class_weights", torch.ones(NUM_CLASSES))   # set from the training labels (LossConfig.class_weights)
@@ -70,7 +72,7 @@ class VERPerception(nn.Module):
         """rgb (B, V, H, W, 3) uint8, intrinsic (B, V, 3, 3), extrinsic (B, V, 3, 4) world -> camera,
         position (B, 3), depth (B, V, H, W) metres (with model.depth_input or depth_cue) -> [F3d(0..M)] each
         (B, C, Z, Y, X) in the volume frame of the viewpoint; with return_maps also the backbone's maps
-        (B*V, C, H/s, W/s)."""
+        (B*V, C, H/s, W/s) and the 2D head's logits where model.semantic_lift computed them (else None)."""
         b, v, h, w, _ = rgb.shape
         img = rgb.reshape(b * v, h, w, 3).permute(0, 3, 1, 2)
         if self.cfg.model.depth_input:
@@ -78,17 +80,21 @@ class VERPerception(nn.Module):
                 raise ValueError("model.depth_input: this model reads the depth of every view too (batch['depth'])")
             img = torch.cat([img.float(), depth.reshape(b * v, 1, h, w).float()], 1)
         maps = self.backbone(img)
+        logits = sem = None
+        if self.cfg.model.semantic_lift:              # the 2D head's classes, lifted to the cells (detached: the
+            logits = self.image_semantic(maps)         # 2D head learns from the 2D labels alone)
+            sem = logits.detach().float().softmax(1).view(b, v, *logits.shape[1:])
         vols = self.encoder(maps.view(b, v, *maps.shape[1:]), intrinsic, volume_frame_extrinsics(extrinsic, position),
-                            (h, w), max_level, depth=depth)
-        return (vols, maps) if return_maps else vols
+                            (h, w), max_level, depth=depth, sem=sem)
+        return (vols, maps, logits) if return_maps else vols
 
     def forward(self, batch: dict) -> dict:
-        vols, maps = self.encode(batch["rgb"], batch["intrinsic_cv"], batch["extrinsic_cv"], batch["position"],
-                                 depth=batch.get("depth"), return_maps=True)
+        vols, maps, logits = self.encode(batch["rgb"], batch["intrinsic_cv"], batch["extrinsic_cv"], batch["position"],
+                                         depth=batch.get("depth"), return_maps=True)
         out = {"volumes": vols, "occupancy": self.occ(vols), "det_layers": [], "layout_layers": [],
                "centre_heatmaps": []}
         if self.image_semantic is not None:
-            out["image_semantic"] = self.image_semantic(maps)       # (B*V, 17, H/s, W/s)
+            out["image_semantic"] = self.image_semantic(maps) if logits is None else logits  # (B*V, 17, H/s, W/s)
         for lvl in self.box_levels:                   # per level, the outputs of every decoder layer, last = prediction
             if self.cfg.model.box_head == "deformable":
                 seeds = seed_cls = None
