@@ -128,3 +128,10 @@ def test_surface_lift_equals_a_dense_grid_sample_of_every_view_and_cell():
     assert torch.allclose(g1, g2, atol=1e-12)
     # the default band drops only pairs more than 3 cells from the surface, which weigh under exp(-4.5)
     assert (surface_lift(feats, uv, *offsets) - dense).abs().amax() < 0.05 * dense.abs().amax()
+    # one gather plan serves maps of the same size with other channels (the semantic lift shares the features')
+    from ver_model.cva import lift_weights
+
+    plan = lift_weights(uv, *offsets, (fh, fw))
+    other = torch.randn(b, v, 3, fh, fw, dtype=torch.float64, generator=g)
+    assert torch.equal(surface_lift(feats, uv, *offsets, weights=plan), surface_lift(feats, uv, *offsets))
+    assert torch.equal(surface_lift(other, uv, *offsets, weights=plan), surface_lift(other, uv, *offsets))

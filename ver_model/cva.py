@@ -85,7 +85,7 @@ def depth_cue(seen: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
 
 
 def surface_lift(feats: torch.Tensor, uv: torch.Tensor, seen: torch.Tensor, s: torch.Tensor,
-                 band: float = 3.0) -> torch.Tensor:
+                 band: float = 3.0, weights: tuple | None = None) -> torch.Tensor:
     """Each cell's image feature where the views' depth puts a surface in it: (B, N, C), a departure from the paper
     (`model.surface_lift`; its encoder reads RGB alone and the CVA samples every cell along a ray alike).
 
@@ -98,9 +98,23 @@ def surface_lift(feats: torch.Tensor, uv: torch.Tensor, seen: torch.Tensor, s: t
     cell's MLP would otherwise have to learn (benchmarks/RESULTS.md, "The surface lift"). BEVDepth and Lift-Splat
     lift features the same way with a predicted depth; here the depth is rendered. Only (view, anchor, cell) triples
     with |s| < band are gathered: the rest weigh under exp(-band^2 / 2).
+    weights: `lift_weights(...)` of the same points and map size, to lift several maps with one gather plan.
     """
     b, v, c, fh, fw = feats.shape
-    n = seen.shape[2]
+    idx, coef, dst = lift_weights(uv, seen, s, (fh, fw), band) if weights is None else weights
+    table = feats.permute(0, 1, 3, 4, 2).reshape(b * v * fh * fw, c)
+    acc = torch.promote_types(feats.dtype, torch.float32)                          # bf16 under autocast: sum in fp32
+    vals = table.index_select(0, idx).to(acc) * coef[:, None].to(acc)
+    out = torch.zeros(b * seen.shape[2], c, dtype=acc, device=feats.device).index_add(0, dst, vals)
+    return out.view(b, seen.shape[2], c).to(feats.dtype)
+
+
+def lift_weights(uv: torch.Tensor, seen: torch.Tensor, s: torch.Tensor, map_hw: tuple[int, int], band: float = 3.0):
+    """The gather plan of `surface_lift` for feature maps of size map_hw: (idx, coef, dst), the flat (b, v, y, x)
+    index of every bilinear corner of every (view, anchor, cell) triple with |s| < band, its weight (exp(-s^2 / 2)
+    over the cell's seeing count, times the bilinear weight, 0 outside the map) and the flat (b, cell) it adds to."""
+    b, v, n, _ = seen.shape
+    fh, fw = map_hw
     with torch.no_grad():
         count = seen.sum((1, 3)).clamp(min=1)                                       # (B, N), as depth_cue
         bi, vi, ni, ai = (s.abs() < band).nonzero(as_tuple=True)                    # nan (not seen) compares False
@@ -116,12 +130,7 @@ def surface_lift(feats: torch.Tensor, uv: torch.Tensor, seen: torch.Tensor, s: t
             wy = frac[:, 1] if dy else 1 - frac[:, 1]
             idx.append(((bi * v + vi) * fh + y.clamp(0, fh - 1)) * fw + x.clamp(0, fw - 1))
             coef.append(weight * wx * wy * inside)
-        idx, coef, dst = torch.cat(idx), torch.cat(coef), (bi * n + ni).repeat(4)
-    table = feats.permute(0, 1, 3, 4, 2).reshape(b * v * fh * fw, c)
-    acc = torch.promote_types(feats.dtype, torch.float32)                          # bf16 under autocast: sum in fp32
-    vals = table.index_select(0, idx).to(acc) * coef[:, None].to(acc)
-    out = torch.zeros(b * n, c, dtype=acc, device=feats.device).index_add(0, dst, vals)
-    return out.view(b, n, c).to(feats.dtype)
+        return torch.cat(idx), torch.cat(coef), (bi * n + ni).repeat(4)
 
 
 def init_projections(attention_weights: nn.Linear, value: nn.Linear, output: nn.Linear) -> None:

@@ -14,7 +14,7 @@ from torch import nn
 
 from ver_sim.categories import NUM_CLASSES
 
-from .cva import CrossViewAttention, depth_cue, project, surface_lift, surface_offsets
+from .cva import CrossViewAttention, depth_cue, lift_weights, project, surface_lift, surface_offsets
 
 
 def level_shapes(cfg) -> list[tuple[int, int, int]]:
@@ -123,10 +123,12 @@ class VEREncoder(nn.Module):
         add = 0
         if self.cue is not None:
             add = self.cue(depth_cue(seen, s).to(self.query.dtype))
-        if self.lift is not None:
-            add = add + self.lift(surface_lift(feats, uv, seen, s))
-        if self.sem_lift is not None:
-            add = add + self.sem_lift(surface_lift(sem, uv, seen, s))
+        if self.lift is not None or self.sem_lift is not None:
+            plan = lift_weights(uv, seen, s, feats.shape[-2:])                      # one gather plan for both lifts
+            if self.lift is not None:
+                add = add + self.lift(surface_lift(feats, uv, seen, s, weights=plan))
+            if self.sem_lift is not None:
+                add = add + self.sem_lift(surface_lift(sem, uv, seen, s, weights=plan))
         return uv, mask, add
 
     def forward(self, feats, intrinsic, extrinsic_vol, image_hw, max_level: int | None = None, depth=None, sem=None):
