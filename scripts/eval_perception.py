@@ -30,7 +30,7 @@ from ver_sim.io import atomic_path, atomic_write_json, atomic_write_text
 def table(results: dict[str, dict]) -> str:
     """One markdown document: IoU / mIoU per level, per-class IoU per level, detection and layout;
     a row per evaluated variant (the model, the model with its images zeroed)."""
-    from ver_sim.categories import CLASS_NAMES
+    from ver_sim.categories import CLASS_NAMES, EMPTY, WALL_ID
 
     first = next(iter(results.values()))
     lines = ["| model | level | IoU | mIoU |", "|---|---|---|---|"]
@@ -50,6 +50,25 @@ def table(results: dict[str, dict]) -> str:
         for key, m in res["levels"].items():
             cells = ["-" if v is None else f"{v:.1f}" for v in m["per_class_iou"]]
             lines.append(f"| {name} | {key} | " + " | ".join(cells) + " |")
+    if any("confusion" in m for res in results.values() for m in res["levels"].values()):
+        lines += ["", "Where each class's labelled cells go (% of its cells; the volume's argmax):", "",
+                  "| model | level | class | cells | named right | empty | wall | the most common other class |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for name, res in results.items():
+            for key, m in res["levels"].items():
+                if "confusion" not in m:
+                    continue
+                conf = np.asarray(m["confusion"], dtype=np.float64)
+                for k in range(1, conf.shape[0]):
+                    row = conf[k]
+                    if row.sum() == 0:
+                        continue
+                    share = 100 * row / row.sum()
+                    rest = share.copy()
+                    rest[[EMPTY, WALL_ID, k]] = -1
+                    o = int(rest.argmax())
+                    lines.append(f"| {name} | {key} | {CLASS_NAMES[k]} | {int(row.sum())} | {share[k]:.1f} | {share[EMPTY]:.1f} | "
+                                 f"{share[WALL_ID]:.1f} | {CLASS_NAMES[o]} {share[o]:.1f} |")
     lines += ["", "| model | mAP@0.25 | mAR@0.25 | mAP@0.5 | mAR@0.5 | layout 3D IoU | detections kept / boxes per "
               "viewpoint | boxes some query localises (IoU > 0.25) | boxes a query starts in |",
               "|---|---|---|---|---|---|---|---|---|"]

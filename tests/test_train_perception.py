@@ -4,9 +4,11 @@ import subprocess
 import sys
 
 import gymnasium
+import numpy as np
 import pytest
 
 import ver_sim  # noqa: F401
+from ver_sim.categories import NUM_CLASSES
 
 
 @pytest.fixture(scope="module")
@@ -85,6 +87,12 @@ def test_the_2d_semantic_head_trains_and_is_evaluated_per_pixel(tiny_dataset, tm
     assert all(0 < m["iou"] <= 100 for m in normal["lifted_2d"].values())
     md = (tmp_path / "ev" / "perception_metrics.md").read_text()
     assert "The 2D semantic head" in md and "voxelised by the views' depth" in md
+    # each level's confusion: [label][prediction] counts of the labelled cells, read into "where the cells go"
+    for m in normal["levels"].values():
+        conf = np.asarray(m["confusion"])
+        assert conf.shape == (NUM_CLASSES, NUM_CLASSES) and conf.sum() > 0
+        assert m["iou"] == pytest.approx(100 * conf[1:, 1:].sum() / (conf.sum() - conf[0, 0]))
+    assert "Where each class's labelled cells go" in md
 
 
 def test_a_dataset_without_the_needed_grid_is_named(tiny_dataset, tmp_path):

@@ -247,7 +247,7 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
             lay.add(out["layout"][0].float().cpu().numpy(), b["layout"][0].cpu().numpy())
     res = {"levels": {}}
     for lvl, m in enumerate(occ):
-        res["levels"][keys[lvl]] = m.compute()
+        res["levels"][keys[lvl]] = {**m.compute(), "confusion": m.hist.tolist()}    # [label][prediction] cells
     if lifted_count:
         # the 2D head's classes voxelised by the views' depth (no 3D inference), and the volume's occupancy with
         # those classes where a lifted surface falls in an occupied cell: a diagnostic of what the 3D heads drop
