@@ -27,6 +27,11 @@ from ver_sim.dataset import DatasetError
 from ver_sim.io import atomic_path, atomic_write_json, atomic_write_text
 
 
+def _per_class(ious) -> str:
+    """Per-class IoUs as table cells, '-' where a class is neither labelled nor predicted."""
+    return " | ".join("-" if v is None else f"{v:.1f}" for v in ious)
+
+
 def table(results: dict[str, dict]) -> str:
     """One markdown document: IoU / mIoU per level, per-class IoU per level, detection and layout;
     a row per evaluated variant (the model, the model with its images zeroed)."""
@@ -48,8 +53,7 @@ def table(results: dict[str, dict]) -> str:
               "|---|---|" + "---|" * len(names)]
     for name, res in results.items():
         for key, m in res["levels"].items():
-            cells = ["-" if v is None else f"{v:.1f}" for v in m["per_class_iou"]]
-            lines.append(f"| {name} | {key} | " + " | ".join(cells) + " |")
+            lines.append(f"| {name} | {key} | {_per_class(m['per_class_iou'])} |")
     if any("confusion" in m for res in results.values() for m in res["levels"].values()):
         lines += ["", "Where each class's labelled cells go (% of its cells; the volume's argmax):", "",
                   "| model | level | class | cells | named right | empty | wall | the most common other class |",
@@ -91,8 +95,7 @@ def table(results: dict[str, dict]) -> str:
         for name, res in results.items():
             if "image_semantic" in res:
                 m = res["image_semantic"]
-                cells = ["-" if v is None else f"{v:.1f}" for v in m["per_class_iou"]]
-                lines.append(f"| {name} | {m['pixel_acc']:.1f} | {m['miou']:.2f} | " + " | ".join(cells) + " |")
+                lines.append(f"| {name} | {m['pixel_acc']:.1f} | {m['miou']:.2f} | {_per_class(m['per_class_iou'])} |")
     if any("lifted_2d" in res for res in results.values()):
         lines += ["", "The 2D head's classes voxelised by the views' depth (no 3D inference; a diagnostic), and the "
                   "volume's occupancy with those classes where a lifted surface falls in an occupied cell:", "",
@@ -101,9 +104,8 @@ def table(results: dict[str, dict]) -> str:
         for name, res in results.items():
             for key, m in res.get("lifted_2d", {}).items():
                 f = res["lifted_2d_fused"][key]
-                cells = ["-" if v is None else f"{v:.1f}" for v in f["per_class_iou"]]
                 lines.append(f"| {name} | {key} | {m['iou']:.2f} | {m['miou']:.2f} | {f['iou']:.2f} | {f['miou']:.2f} | "
-                             + " | ".join(cells) + " |")
+                             f"{_per_class(f['per_class_iou'])} |")
     lines.append(f"\n{first['samples']} viewpoints.")
     return "\n".join(lines) + "\n"
 

@@ -112,8 +112,8 @@ _TIMM = {
 def build_backbone(cfg) -> nn.Module:
     if cfg.backbone == "cnn":
         return CNNBackbone(cfg.dim, cfg.backbone_stride, depth_input=cfg.depth_input,
-                           colour_skip=getattr(cfg, "colour_skip", False))
-    if getattr(cfg, "colour_skip", False):
+                           colour_skip=cfg.colour_skip)
+    if cfg.colour_skip:
         raise ValueError("model.colour_skip needs backbone=cnn (the ViT-B/16 has its own patch embedding)")
     if cfg.depth_input:
         raise ValueError("model.depth_input needs backbone=cnn (the ViT-B/16 takes RGB)")

@@ -88,7 +88,7 @@ class VEREncoder(nn.Module):
         # model.surface_lift: the image feature where the views' depth puts a surface in the cell, projected and added
         self.lift = nn.Linear(cfg.dim, cfg.dim) if cfg.surface_lift else None
         # model.semantic_lift: the same lift of the 2D head's class probabilities (what the views name each surface)
-        self.sem_lift = nn.Linear(NUM_CLASSES, cfg.dim) if getattr(cfg, "semantic_lift", False) else None
+        self.sem_lift = nn.Linear(NUM_CLASSES, cfg.dim) if cfg.semantic_lift else None
         self.ups = nn.ModuleList()
         self.refine = nn.ModuleList()
         if cfg.upsample != "none":

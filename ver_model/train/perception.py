@@ -214,11 +214,11 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
         b = to_device(collate([dataset[i]]), dev, zero_images)
         with autocast(dev, amp):
             out = model(b)
-        preds = []
+        grids = []                                              # (prediction, label) of each level, numpy
         for lvl in range(n_levels):
             pred, gt = out["occupancy"][lvl][0].argmax(0).cpu().numpy(), b["occupancy"][lvl][0].cpu().numpy()
             occ[lvl].add(pred, gt)
-            preds.append(pred)
+            grids.append((pred, gt))
             vis = dataset.visibility(i, keys[lvl])
             if vis is not None:
                 occ_seen[lvl].add(pred, np.where(vis == OBSERVED, gt, IGNORE))
@@ -229,8 +229,7 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
         if "image_semantic" in out and "depth" in b and not zero_images:
             lifted = lift_image_classes(out["image_semantic"], b, specs)
             lifted_count += 1
-            for lvl, grid in enumerate(lifted):
-                pred, gt = preds[lvl], b["occupancy"][lvl][0].cpu().numpy()
+            for lvl, (grid, (pred, gt)) in enumerate(zip(lifted, grids)):
                 lift_occ[lvl].add(grid, gt)
                 lift_fused[lvl].add(np.where((pred != EMPTY) & (grid != EMPTY), grid, pred), gt)
         tcls, tbox = (t.cpu().numpy() for t in b["targets"][0])
