@@ -43,3 +43,54 @@ def test_class_enet_c_sets_the_strength():
     assert raw.max() < 1 / np.log(1.1)
     with pytest.raises(ValueError, match="enet_c"):
         class_enet_weights(counts, 1.0)
+
+
+def _focal(p, gamma=2.0):
+    return -((1 - p) ** gamma) * np.log(p)
+
+
+def test_the_split_loss_is_occupancy_then_class_among_the_occupied():
+    """model.occupancy_split: a binary focal term over every labelled cell (p_occ = 1 - p_empty), unweighted, plus
+    the class term among the occupied classes over the occupied cells, weighted; computed here by hand."""
+    from ver_model.losses import split_occupancy_focal
+    from ver_sim.categories import IGNORE
+
+    torch.manual_seed(0)
+    logits = torch.randn(1, 4, 3, 3)
+    target = torch.tensor([[[0, 0, 1], [2, 3, 3], [IGNORE, 0, 1]]])
+    weights = torch.tensor([0.0, 1.0, 2.0, 5.0])
+    p = torch.softmax(logits, 1)[0].numpy()
+    q = torch.softmax(logits[:, 1:], 1)[0].numpy()
+    t = target[0].numpy()
+    valid, occ = t != IGNORE, (t > 0) & (t != IGNORE)
+    geometry = np.mean([_focal(p[0][i, j] if t[i, j] == 0 else 1 - p[0][i, j]) for i, j in zip(*np.nonzero(valid))])
+    cells = list(zip(*np.nonzero(occ)))
+    w = np.array([weights[t[i, j]] for i, j in cells])
+    cls = (w * np.array([_focal(q[t[i, j] - 1][i, j]) for i, j in cells])).sum() / w.sum()
+    got = split_occupancy_focal(logits, target, 2.0, weights)
+    np.testing.assert_allclose(float(got), geometry + cls, rtol=1e-5)
+    # the weights reach the class term only: an empty cell's gradient is the same under any weights
+    def empty_cell_grad(loss_fn, wts):
+        lg = logits.clone().requires_grad_(True)
+        loss_fn(lg, target, 2.0, wts).backward()
+        return lg.grad[0, :, 0, 0]
+
+    other = torch.tensor([1.0, 9.0, 1.0, 1.0])
+    torch.testing.assert_close(empty_cell_grad(split_occupancy_focal, weights),
+                               empty_cell_grad(split_occupancy_focal, other))
+    # with the joint loss, the class weights do change what an empty cell weighs
+    from ver_model.losses import softmax_focal
+    joint = torch.tensor([1.0, 1.0, 2.0, 5.0])
+    assert (empty_cell_grad(softmax_focal, joint) - empty_cell_grad(softmax_focal, other)).abs().max() > 1e-4
+
+def test_a_split_model_calls_a_cell_occupied_where_p_occ_is_above_a_half():
+    """The decision of a split model: empty where p_empty >= 0.5, else the class most likely among the occupied;
+    the joint argmax calls a cell empty whenever no single class beats p_empty."""
+    from ver_model.losses import occupancy_classes
+
+    probs = torch.tensor([[0.25, 0.05, 0.05, 0.45, 0.2],    # occupied, class 3 (both rules)
+                          [0.4, 0.15, 0.15, 0.2, 0.1],      # occupied (p_occ 0.6): joint says empty, split class 3
+                          [0.6, 0.1, 0.1, 0.1, 0.1]])       # empty under both
+    logits = probs.log().T[None, :, :, None]                # (1, 5, 3, 1)
+    assert occupancy_classes(logits)[0, :, 0].tolist() == [3, 0, 0]
+    assert occupancy_classes(logits, split=True)[0, :, 0].tolist() == [3, 3, 0]

@@ -99,3 +99,33 @@ def test_a_dataset_without_the_needed_grid_is_named(tiny_dataset, tmp_path):
     r = _run("scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(tmp_path / "r"),
              "model.queries=[5,15,15]")
     assert r.returncode == 2 and "no occupancy grid 5x15x15" in r.stderr
+
+
+def test_the_split_occupancy_loss_trains_and_is_read_as_trained(tiny_dataset, tmp_path):
+    """model.occupancy_split: the class weights are computed among the occupied cells (empty unweighted), the run
+    trains, and evaluation reads its volume with the split decision (a model whose every cell has p_occ 0.76 but no
+    class above p_empty is all empty under the joint argmax and all occupied under the split one)."""
+    import torch
+
+    from ver_model.config import load_config
+    from ver_model.data import PerceptionDataset
+    from ver_model.perception import VERPerception
+    from ver_model.train.perception import evaluate
+
+    run = tmp_path / "run"
+    r = _run("scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(run),
+             "train.steps=2", "model.occupancy_split=true", "loss.class_weights=enet")
+    assert r.returncode == 0, r.stderr
+    line = next(l for l in r.stdout.splitlines() if "class weights (enet)" in l)
+    assert "empty 1.00" in line                                   # unused by the class term; counted as unseen
+    ious = {}
+    for split in (False, True):
+        cfg = load_config("tiny", [f"model.occupancy_split={str(split).lower()}"])
+        model = VERPerception(cfg)
+        with torch.no_grad():
+            for mlp in model.occ.mlps:
+                mlp[-1].weight.zero_()
+                mlp[-1].bias.copy_(torch.tensor([0.0] + [float(np.log(0.2))] * (NUM_CLASSES - 1)))
+        res = evaluate(model, PerceptionDataset(tiny_dataset, cfg.model), limit=1, device="cpu")
+        ious[split] = res["levels"]["4x15x15"]["iou"]
+    assert ious[False] == 0 and ious[True] > 0

@@ -54,6 +54,10 @@ class ModelConfig:
     semantic_lift: bool = False                  # the 2D head's class probabilities where the views' depth puts a
                                                  # surface in a cell, projected and added at every level (needs
                                                  # image_semantic; a departure: ver_model.encoder)
+    occupancy_split: bool = False                # the occupancy head's K logits supervised as occupied-or-empty
+                                                 # (unweighted) plus the class among occupied cells (class-weighted),
+                                                 # and read as such: empty where p_occ <= 0.5 (a departure: the paper
+                                                 # has one focal loss over K classes; losses.split_occupancy_focal)
     heading_stride: int = 1                      # read every k-th heading of the rendered rig (2: 6 of 12 headings,
                                                  # 18 of 36 views; live mode renders CameraRig(headings=12 // k))
     det_all_levels: bool = True                  # paper: detection and layout supervised at every level,
@@ -238,7 +242,7 @@ def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
 
 # model keys added after checkpoints were written, with the value those checkpoints were made with
 LEGACY_MODEL = {"box_head": "dense", "depth_cue": False, "surface_lift": False, "image_semantic": False,
-                "colour_skip": False, "semantic_lift": False}
+                "colour_skip": False, "semantic_lift": False, "occupancy_split": False}
 
 
 def config_from_dict(d: dict) -> Config:

@@ -7,6 +7,8 @@ code's weights are asked for).
 """
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 
@@ -66,15 +68,51 @@ def sigmoid_focal(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.2
     return (a_t * loss).sum()
 
 
+def split_occupancy_focal(logits: torch.Tensor, target: torch.Tensor, gamma: float = 2.0,
+                          class_weights: torch.Tensor | None = None) -> torch.Tensor:
+    """The same K logits read as occupancy times class (p_k = p_occ q_k: a softmax is already this product,
+    p_occ = 1 - p_0), supervised in two terms: a binary focal loss of occupied against empty over every
+    valid cell, unweighted, and a focal loss of the class among the occupied ones (q = softmax of logits 1..K-1)
+    over the occupied cells alone, weighted by `class_weights` (K,; entry 0 unused). The class balance then
+    cannot trade geometry: an empty cell is never down-weighted. A departure (model.occupancy_split)."""
+    valid = target != IGNORE
+    if not valid.any():
+        return logits.sum() * 0
+    logp = F.log_softmax(logits.float(), 1)
+    occupied = valid & (target > 0)
+    lp = torch.where(occupied, torch.logsumexp(logp[:, 1:], 1), logp[:, 0])     # log p of the binary label
+    geometry = (-((1 - lp.exp()) ** gamma) * lp)[valid].mean()
+    if not occupied.any():
+        return geometry
+    logq = F.log_softmax(logits[:, 1:].float(), 1)
+    t = torch.where(occupied, target - 1, torch.zeros_like(target))
+    lq = logq.gather(1, t[:, None])[:, 0]
+    term = -((1 - lq.exp()) ** gamma) * lq
+    w = (class_weights[t + 1] if class_weights is not None else torch.ones_like(term)) * occupied
+    return geometry + (term * w).sum() / w.sum().clamp(min=1e-6)
+
+
+def occupancy_classes(logits: torch.Tensor, split: bool = False) -> torch.Tensor:
+    """(B, K, ...) logits -> (B, ...) classes: the argmax of the softmax, or, for a model trained with the split
+    loss, empty where p_occ <= 0.5 and the most likely class among the occupied ones elsewhere (the decision
+    its two terms are trained for)."""
+    if not split:
+        return logits.argmax(1)
+    logp = F.log_softmax(logits.float(), 1)
+    occupied = logp[:, 0] < math.log(0.5)
+    return torch.where(occupied, logits[:, 1:].argmax(1) + 1, torch.zeros_like(occupied, dtype=torch.long))
+
+
 def occupancy_loss(logits_per_level, targets_per_level, gamma: float, level_weights: str = "equal",
-                   class_weights: torch.Tensor | None = None, scal: bool = False):
-    """The focal loss (and, with `scal`, MonoScene's affinity terms) at each level, averaged with
-    `level_weights` (equal, or SurroundOcc's 0.5^(M-i) from coarse to fine)."""
+                   class_weights: torch.Tensor | None = None, scal: bool = False, split: bool = False):
+    """The focal loss (or, with `split`, split_occupancy_focal; with `scal`, plus MonoScene's affinity terms)
+    at each level, averaged with `level_weights` (equal, or SurroundOcc's 0.5^(M-i) from coarse to fine)."""
     n = len(logits_per_level)
     w = [1.0] * n if level_weights == "equal" else [0.5 ** (n - 1 - i) for i in range(n)]
+    focal = split_occupancy_focal if split else softmax_focal
     total = 0
     for wi, l, t in zip(w, logits_per_level, targets_per_level):
-        term = softmax_focal(l, t, gamma, class_weights)
+        term = focal(l, t, gamma, class_weights)
         if scal:
             term = term + scal_losses(l, t)
         total = total + wi * term

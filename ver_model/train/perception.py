@@ -22,7 +22,7 @@ from ver_sim.geometry import GridSpec
 
 from ..data import PerceptionDataset, collate, label_counts, to_device
 from ..heads.image_semantic import lift_image_classes, pixel_confusion
-from ..losses import class_enet_weights, class_frequency_weights
+from ..losses import class_enet_weights, class_frequency_weights, occupancy_classes
 from ..perception import VERPerception
 from ..perception_metrics import DetectionMetric, LayoutMetric, OccupancyMetric, boxes_localised, boxes_seeded
 from . import checkpoint
@@ -43,6 +43,8 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, device: s
     model = VERPerception(cfg)
     if cfg.loss.class_weights in ("frequency", "enet"):
         counts = label_counts(dataset)
+        if cfg.model.occupancy_split:                           # the class term weighs occupied cells alone
+            counts = np.concatenate([[0], np.asarray(counts)[1:]])
         model.class_weights.copy_(class_frequency_weights(counts) if cfg.loss.class_weights == "frequency"
                                   else class_enet_weights(counts, cfg.loss.enet_c))
         if rank == 0:
@@ -195,6 +197,7 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
     model.eval()
     dev = next(model.parameters()).device if device is None else torch.device(device)
     n_levels = len(model.shapes)
+    split = model.cfg.model.occupancy_split                     # how the occupancy logits are read
     occ = [OccupancyMetric() for _ in range(n_levels)]
     occ_seen = [OccupancyMetric() for _ in range(n_levels)]     # observed cells only (the Occ3D convention)
     keys = ["x".join(str(v) for v in shape) for shape in model.shapes]
@@ -216,7 +219,7 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
             out = model(b)
         grids = []                                              # (prediction, label) of each level, numpy
         for lvl in range(n_levels):
-            pred, gt = out["occupancy"][lvl][0].argmax(0).cpu().numpy(), b["occupancy"][lvl][0].cpu().numpy()
+            pred, gt = occupancy_classes(out["occupancy"][lvl], split)[0].cpu().numpy(), b["occupancy"][lvl][0].cpu().numpy()
             occ[lvl].add(pred, gt)
             grids.append((pred, gt))
             vis = dataset.visibility(i, keys[lvl])
