@@ -150,7 +150,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--zero-images", action="store_true", help="also evaluate with every view's images zeroed")
     ap.add_argument("--device", default="auto", help="auto, cpu or cuda[:i]")
     ap.add_argument("--amp", action="store_true", help="bf16 mixed precision on CUDA")
+    ap.add_argument("--occupied-above", type=float, default=None, metavar="P",
+                    help="read the volume in two stages: occupied where p_occ = 1 - p_empty > P, then the most likely "
+                         "occupied class (default: the model's own decision; benchmarks/diag_threshold.py sweeps P)")
     args = ap.parse_args(argv)
+    if args.occupied_above is not None and not 0 < args.occupied_above < 1:
+        ap.error(f"--occupied-above must lie strictly between 0 and 1, got {args.occupied_above}")
     from ver_model.train.device import resolve_device
 
     try:
@@ -168,9 +173,12 @@ def main(argv=None) -> dict:
               f"{100 * res['viewpoint_variance_share']:.1f}% of their variance differs between viewpoints")
         return res
     name = args.name or model.cfg.name
-    results = {name: evaluate(model, dataset, device=dev, amp=args.amp)}
+    kw = dict(device=dev, amp=args.amp, occupied_above=args.occupied_above)
+    results = {name: evaluate(model, dataset, **kw)}
     if args.zero_images:
-        results[f"{name}, images zeroed"] = evaluate(model, dataset, device=dev, zero_images=True, amp=args.amp)
+        results[f"{name}, images zeroed"] = evaluate(model, dataset, zero_images=True, **kw)
+    for res in results.values():
+        res["occupied_above"] = args.occupied_above
     atomic_write_json(out / "perception_metrics.json", results if args.zero_images else results[name], indent=1)
     atomic_write_text(out / "perception_metrics.md", table(results))
     print(table(results))

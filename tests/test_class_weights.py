@@ -94,3 +94,9 @@ def test_a_split_model_calls_a_cell_occupied_where_p_occ_is_above_a_half():
     logits = probs.log().T[None, :, :, None]                # (1, 5, 3, 1)
     assert occupancy_classes(logits)[0, :, 0].tolist() == [3, 0, 0]
     assert occupancy_classes(logits, split=True)[0, :, 0].tolist() == [3, 3, 0]
+    # any model read in two stages at a threshold the user names; the threshold must be a probability
+    assert occupancy_classes(logits, occupied_above=0.3)[0, :, 0].tolist() == [3, 3, 1]     # a tie: the first
+    assert occupancy_classes(logits, split=True, occupied_above=0.7)[0, :, 0].tolist() == [3, 0, 0]
+    import pytest
+    with pytest.raises(ValueError, match="occupied_above"):
+        occupancy_classes(logits, occupied_above=1.0)

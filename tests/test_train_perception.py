@@ -112,6 +112,10 @@ def test_the_split_occupancy_loss_trains_and_is_read_as_trained(tiny_dataset, tm
     from ver_model.perception import VERPerception
     from ver_model.train.perception import evaluate
 
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from diag_threshold import sweep
+
     run = tmp_path / "run"
     r = _run("scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(run),
              "train.steps=2", "model.occupancy_split=true", "loss.class_weights=enet")
@@ -126,6 +130,19 @@ def test_the_split_occupancy_loss_trains_and_is_read_as_trained(tiny_dataset, tm
             for mlp in model.occ.mlps:
                 mlp[-1].weight.zero_()
                 mlp[-1].bias.copy_(torch.tensor([0.0] + [float(np.log(0.2))] * (NUM_CLASSES - 1)))
-        res = evaluate(model, PerceptionDataset(tiny_dataset, cfg.model), limit=1, device="cpu")
+        dataset = PerceptionDataset(tiny_dataset, cfg.model)
+        res = evaluate(model, dataset, limit=1, device="cpu")
         ious[split] = res["levels"]["4x15x15"]["iou"]
+        # the threshold sweep reads the same volume: its own decision is evaluate's; P = 0.8 calls every cell empty
+        sw = sweep(model, dataset, [0.5, 0.8], limit=1)
+        assert sw["own"]["4x15x15"]["iou"] == ious[split] and sw["0.8"]["4x15x15"]["iou"] == 0
+        assert sw["0.5"]["4x15x15"]["iou"] > 0
     assert ious[False] == 0 and ious[True] > 0
+    # eval_perception reads any model at a threshold the user names, records it, and refuses one outside (0, 1)
+    r = _run("scripts/eval_perception.py", "--ckpt", str(run / "checkpoint.pt"), "--data", str(tiny_dataset),
+             "--out", str(tmp_path / "ev"), "--occupied-above", "0.3", "--limit", "1", "--device", "cpu")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "ev" / "perception_metrics.json").read_text())["occupied_above"] == 0.3
+    r = _run("scripts/eval_perception.py", "--ckpt", str(run / "checkpoint.pt"), "--data", str(tiny_dataset),
+             "--out", str(tmp_path / "ev2"), "--occupied-above", "1.5")
+    assert r.returncode == 2 and "--occupied-above" in r.stderr and not (tmp_path / "ev2").exists()

@@ -92,14 +92,18 @@ def split_occupancy_focal(logits: torch.Tensor, target: torch.Tensor, gamma: flo
     return geometry + (term * w).sum() / w.sum().clamp(min=1e-6)
 
 
-def occupancy_classes(logits: torch.Tensor, split: bool = False) -> torch.Tensor:
-    """(B, K, ...) logits -> (B, ...) classes: the argmax of the softmax, or, for a model trained with the split
-    loss, empty where p_occ <= 0.5 and the most likely class among the occupied ones elsewhere (the decision
-    its two terms are trained for)."""
-    if not split:
-        return logits.argmax(1)
-    logp = F.log_softmax(logits.float(), 1)
-    occupied = logp[:, 0] < math.log(0.5)
+def occupancy_classes(logits: torch.Tensor, split: bool = False, occupied_above: float | None = None) -> torch.Tensor:
+    """(B, K, ...) logits -> (B, ...) classes. By default the model's own decision: the argmax of the softmax, or,
+    for a model trained with the split loss, empty where p_occ <= 0.5 and the most likely class among the occupied
+    ones elsewhere (the decision its two terms are trained for). `occupied_above` reads any model in two stages at
+    that threshold of p_occ = 1 - p_empty (an evaluation choice: IoU rewards calling an uncertain cell occupied)."""
+    if occupied_above is None:
+        if not split:
+            return logits.argmax(1)
+        occupied_above = 0.5
+    if not 0 < occupied_above < 1:
+        raise ValueError(f"occupied_above must lie in (0, 1), got {occupied_above}")
+    occupied = F.softmax(logits.float(), 1)[:, 0] < 1 - occupied_above
     return torch.where(occupied, logits[:, 1:].argmax(1) + 1, torch.zeros_like(occupied, dtype=torch.long))
 
 

@@ -191,9 +191,10 @@ def pixel_iou(confusion: np.ndarray) -> dict:
 
 @torch.no_grad()
 def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None = None, device=None,
-             zero_images: bool = False, amp: bool = False) -> dict:
+             zero_images: bool = False, amp: bool = False, occupied_above: float | None = None) -> dict:
     """IoU / mIoU (and per class) at every level, mAP and mAR at IoU 0.25 and 0.5, layout 3D IoU.
-    zero_images: every view's RGB (and depth) set to zero (does the model read its images?)."""
+    zero_images: every view's RGB (and depth) set to zero (does the model read its images?); occupied_above: read
+    the volume in two stages at that p_occ (losses.occupancy_classes; default the model's own decision)."""
     model.eval()
     dev = next(model.parameters()).device if device is None else torch.device(device)
     n_levels = len(model.shapes)
@@ -219,7 +220,7 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
             out = model(b)
         grids = []                                              # (prediction, label) of each level, numpy
         for lvl in range(n_levels):
-            pred, gt = occupancy_classes(out["occupancy"][lvl], split)[0].cpu().numpy(), b["occupancy"][lvl][0].cpu().numpy()
+            pred, gt = occupancy_classes(out["occupancy"][lvl], split, occupied_above)[0].cpu().numpy(), b["occupancy"][lvl][0].cpu().numpy()
             occ[lvl].add(pred, gt)
             grids.append((pred, gt))
             vis = dataset.visibility(i, keys[lvl])
