@@ -55,7 +55,7 @@ def table(results: dict[str, dict]) -> str:
         for key, m in res["levels"].items():
             lines.append(f"| {name} | {key} | {_per_class(m['per_class_iou'])} |")
     if any("confusion" in m for res in results.values() for m in res["levels"].values()):
-        lines += ["", "Where each class's labelled cells go (% of its cells; the volume's argmax):", "",
+        lines += ["", "Where each class's labelled cells go (% of its cells; the volume's classes as evaluated above):", "",
                   "| model | level | class | cells | named right | empty | wall | the most common other class |",
                   "|---|---|---|---|---|---|---|---|"]
         for name, res in results.items():

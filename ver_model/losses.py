@@ -7,8 +7,6 @@ code's weights are asked for).
 """
 from __future__ import annotations
 
-import math
-
 import torch
 import torch.nn.functional as F
 
@@ -80,11 +78,10 @@ def split_occupancy_focal(logits: torch.Tensor, target: torch.Tensor, gamma: flo
         return logits.sum() * 0
     logp = F.log_softmax(logits.float(), 1)
     occupied = valid & (target > 0)
-    lp = torch.where(occupied, torch.logsumexp(logp[:, 1:], 1), logp[:, 0])     # log p of the binary label
+    lp_occ = torch.logsumexp(logp[:, 1:], 1)
+    lp = torch.where(occupied, lp_occ, logp[:, 0])                              # log p of the binary label
     geometry = (-((1 - lp.exp()) ** gamma) * lp)[valid].mean()
-    if not occupied.any():
-        return geometry
-    logq = F.log_softmax(logits[:, 1:].float(), 1)
+    logq = logp[:, 1:] - lp_occ[:, None]                                        # log q = log p_k - log p_occ
     t = torch.where(occupied, target - 1, torch.zeros_like(target))
     lq = logq.gather(1, t[:, None])[:, 0]
     term = -((1 - lq.exp()) ** gamma) * lq

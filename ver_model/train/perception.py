@@ -44,7 +44,7 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, device: s
     if cfg.loss.class_weights in ("frequency", "enet"):
         counts = label_counts(dataset)
         if cfg.model.occupancy_split:                           # the class term weighs occupied cells alone
-            counts = np.concatenate([[0], np.asarray(counts)[1:]])
+            counts[0] = 0
         model.class_weights.copy_(class_frequency_weights(counts) if cfg.loss.class_weights == "frequency"
                                   else class_enet_weights(counts, cfg.loss.enet_c))
         if rank == 0:
@@ -220,7 +220,8 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
             out = model(b)
         grids = []                                              # (prediction, label) of each level, numpy
         for lvl in range(n_levels):
-            pred, gt = occupancy_classes(out["occupancy"][lvl], split, occupied_above)[0].cpu().numpy(), b["occupancy"][lvl][0].cpu().numpy()
+            pred = occupancy_classes(out["occupancy"][lvl], split, occupied_above)[0].cpu().numpy()
+            gt = b["occupancy"][lvl][0].cpu().numpy()
             occ[lvl].add(pred, gt)
             grids.append((pred, gt))
             vis = dataset.visibility(i, keys[lvl])
