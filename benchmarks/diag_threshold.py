@@ -6,7 +6,11 @@ viewpoint serves every P. A diagnostic for choosing `eval_perception.py --occupi
 p_occ under-confident, so 0.5 need not be the best reading.
 
     python benchmarks/diag_threshold.py --ckpt out/runsF422/perception/checkpoint.pt --data out/pdata40p/hold4 \\
-        [--thresholds 0.2,0.3,0.4,0.5] [--limit N] [--out F.json]
+        [--thresholds 0.2,0.3,0.4,0.5] [--limit N] [--out F.json] [--save-best F.pt [--level 1]]
+
+--save-best (a model trained with model.occupancy_split) writes a copy of the checkpoint that carries the P with the
+best mIoU at --level (0 = coarsest; default the middle level, 0.4 m), with the data it was chosen on; evaluate,
+eval_perception.py and the viewer then read that model at it (an explicit --occupied-above still wins).
 """
 from __future__ import annotations
 
@@ -23,6 +27,7 @@ from ver_model.data import PerceptionDataset, collate, to_device  # noqa: E402
 from ver_model.losses import occupancy_classes  # noqa: E402
 from ver_model.perception import load_perception  # noqa: E402
 from ver_model.perception_metrics import OccupancyMetric  # noqa: E402
+from ver_model.train import checkpoint  # noqa: E402
 from ver_sim.io import atomic_write_json  # noqa: E402
 
 
@@ -42,7 +47,8 @@ def sweep(model, dataset, thresholds, limit=None, device="cpu") -> dict:
             for lvl in range(len(keys)):
                 logits, gt = out["occupancy"][lvl], b["occupancy"][lvl][0].cpu().numpy()
                 for r, t in readings.items():
-                    metrics[r][lvl].add(occupancy_classes(logits, split, t)[0].cpu().numpy(), gt)
+                    pred = model.classes(logits) if t is None else occupancy_classes(logits, split, t)
+                    metrics[r][lvl].add(pred[0].cpu().numpy(), gt)
     return {r: {k: m.compute() for k, m in zip(keys, ms)} for r, ms in metrics.items()}
 
 
@@ -53,6 +59,8 @@ def main(argv=None):
     ap.add_argument("--thresholds", default="0.2,0.3,0.4,0.5")
     ap.add_argument("--limit", type=int)
     ap.add_argument("--out", help="write the sweep as JSON")
+    ap.add_argument("--save-best", metavar="CKPT", help="write a copy of the checkpoint that carries the best P")
+    ap.add_argument("--level", type=int, default=None, help="the level --save-best chooses at (default: the middle)")
     args = ap.parse_args(argv)
     try:
         thresholds = [float(t) for t in args.thresholds.split(",")]
@@ -60,7 +68,19 @@ def main(argv=None):
         ap.error(f"--thresholds: expected numbers separated by commas, got {args.thresholds!r}")
     if not all(0 < t < 1 for t in thresholds):
         ap.error(f"--thresholds must lie strictly between 0 and 1, got {args.thresholds}")
-    model = load_perception(args.ckpt)
+    if args.save_best and Path(args.save_best).resolve() == Path(args.ckpt).resolve():
+        ap.error("--save-best must name a new file, not the checkpoint read (training resumes from that one)")
+    try:
+        model = load_perception(args.ckpt)
+    except checkpoint.CheckpointError as e:
+        ap.error(str(e))
+    if args.save_best and not model.cfg.model.occupancy_split:
+        ap.error(f"--save-best: {args.ckpt} was not trained with model.occupancy_split; such a model is read at "
+                 "its argmax (pass --occupied-above to eval_perception.py to read it otherwise)")
+    n_levels = len(model.shapes)
+    level = n_levels // 2 if args.level is None else args.level
+    if not 0 <= level < n_levels:
+        ap.error(f"--level must lie in 0 ... {n_levels - 1} for this model, got {level}")
     res = sweep(model, PerceptionDataset(args.data, model.cfg.model, args.limit), thresholds)
     keys = list(next(iter(res.values())))
     print("| reading | " + " | ".join(f"IoU / mIoU {k}" for k in keys) + " |")
@@ -70,7 +90,21 @@ def main(argv=None):
         print(f"| {name} | " + " | ".join(f"{m['iou']:.2f} / {m['miou']:.2f}" for m in levels.values()) + " |")
     if args.out:
         atomic_write_json(args.out, {"ckpt": args.ckpt, "data": args.data, "sweep": res})
+    if args.save_best:
+        key = keys[level]
+        best = max(thresholds, key=lambda t: res[f"{t:g}"][key]["miou"])      # the first of any tie
+        save_readout(args.ckpt, args.save_best, {"occupied_above": float(best), "chosen_on": str(args.data),
+                                                 "level": key, "miou": res[f"{best:g}"][key]["miou"]})
+        print(f"wrote {args.save_best}: read at p_occ > {best:g} (mIoU {res[f'{best:g}'][key]['miou']:.2f} at "
+              f"{key} on {args.data})")
     return res
+
+
+def save_readout(src, dst, readout: dict) -> None:
+    """A copy of checkpoint `src` at `dst` (written atomically) carrying `readout`; `src` is not touched."""
+    ck = checkpoint.load(src, "perception")
+    ck.pop("format")
+    checkpoint.save(dst, **{**ck, "readout": readout})
 
 
 if __name__ == "__main__":

@@ -152,7 +152,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--amp", action="store_true", help="bf16 mixed precision on CUDA")
     ap.add_argument("--occupied-above", type=float, default=None, metavar="P",
                     help="read the volume in two stages: occupied where p_occ = 1 - p_empty > P, then the most likely "
-                         "occupied class (default: the model's own decision; benchmarks/diag_threshold.py sweeps P)")
+                         "occupied class (default: the model's own decision, for a split model the P its checkpoint "
+                         "carries, else 0.5; benchmarks/diag_threshold.py sweeps P and --save-best writes it)")
     args = ap.parse_args(argv)
     if args.occupied_above is not None and not 0 < args.occupied_above < 1:
         ap.error(f"--occupied-above must lie strictly between 0 and 1, got {args.occupied_above}")
@@ -177,8 +178,11 @@ def main(argv=None) -> dict:
     results = {name: evaluate(model, dataset, **kw)}
     if args.zero_images:
         results[f"{name}, images zeroed"] = evaluate(model, dataset, zero_images=True, **kw)
+    read_at = args.occupied_above                               # the threshold read at (None: the argmax)
+    if read_at is None and model.cfg.model.occupancy_split:
+        read_at = model.occupied_above
     for res in results.values():
-        res["occupied_above"] = args.occupied_above
+        res["occupied_above"] = read_at
     atomic_write_json(out / "perception_metrics.json", results if args.zero_images else results[name], indent=1)
     atomic_write_text(out / "perception_metrics.md", table(results))
     print(table(results))

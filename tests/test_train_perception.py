@@ -146,3 +146,30 @@ def test_the_split_occupancy_loss_trains_and_is_read_as_trained(tiny_dataset, tm
     r = _run("scripts/eval_perception.py", "--ckpt", str(run / "checkpoint.pt"), "--data", str(tiny_dataset),
              "--out", str(tmp_path / "ev2"), "--occupied-above", "1.5")
     assert r.returncode == 2 and "--occupied-above" in r.stderr and not (tmp_path / "ev2").exists()
+    # the threshold chosen on held-out houses travels with a copy of the checkpoint: evaluation, the sweep's own
+    # decision and the JSON read the model there; the checkpoint swept is not touched; a bad readout is named
+    from diag_threshold import main as diag_main, save_readout
+
+    from ver_model.perception import load_perception
+    from ver_model.train import checkpoint
+
+    ck, best = run / "checkpoint.pt", tmp_path / "best.pt"
+    res = diag_main(["--ckpt", str(ck), "--data", str(tiny_dataset), "--thresholds", "0.3,0.7", "--limit", "1",
+                     "--save-best", str(best), "--level", "0"])
+    want = max((0.3, 0.7), key=lambda t: res[f"{t:g}"]["4x15x15"]["miou"])
+    chosen = load_perception(best)
+    assert chosen.occupied_above == want and load_perception(ck).occupied_above == 0.5
+    assert checkpoint.load(best, "perception")["readout"]["chosen_on"] == str(tiny_dataset)
+    dataset = PerceptionDataset(tiny_dataset, chosen.cfg.model)
+    own = evaluate(chosen, dataset, limit=1, device="cpu")["levels"]
+    at = evaluate(load_perception(ck), dataset, limit=1, device="cpu", occupied_above=want)["levels"]
+    assert own == at and sweep(chosen, dataset, [want], limit=1)["own"] == res[f"{want:g}"]
+    r = _run("scripts/eval_perception.py", "--ckpt", str(best), "--data", str(tiny_dataset),
+             "--out", str(tmp_path / "ev3"), "--limit", "1", "--device", "cpu")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "ev3" / "perception_metrics.json").read_text())["occupied_above"] == want
+    save_readout(ck, tmp_path / "bad.pt", {"occupied_above": 1.5})
+    with pytest.raises(checkpoint.CheckpointError, match="readout.occupied_above"):
+        load_perception(tmp_path / "bad.pt")
+    with pytest.raises(SystemExit):                                # never over the checkpoint it reads
+        diag_main(["--ckpt", str(ck), "--data", str(tiny_dataset), "--limit", "1", "--save-best", str(ck)])

@@ -14,7 +14,7 @@ from .heads.image_semantic import ImageSemanticHead, image_semantic_loss
 from .heads.occupancy import OccupancyHead
 from .heads.query import (CentreHeatmapHead, DeformableQueryHead, QueryHead, centre_heatmap_targets, heatmap_seeds,
                           objectness_seeds, transfusion_scores)
-from .losses import detection_loss, layout_loss, occupancy_loss
+from .losses import detection_loss, layout_loss, occupancy_classes, occupancy_loss
 from .state import centernet_focal
 
 N_DET_CLASSES = len(OBJECT_CLASSES)      # detection classes 0..10 = our classes 6..16
@@ -29,6 +29,9 @@ class VERPerception(nn.Module):
         self.encoder = VEREncoder(m)
         self.shapes = level_shapes(m)
         self.occ = OccupancyHead(m.dim, len(self.shapes))
+        # where a split model calls a cell occupied (p_occ > this): 0.5, the decision it is trained for, unless its
+        # checkpoint carries a threshold chosen on held-out houses (benchmarks/diag_threshold.py --save-best)
+        self.occupied_above = 0.5
         # one detection head and one layout head, shared by the levels they are supervised at
         if m.det_seeds not in ("learned", "occupancy", "oracle", "heatmap"):
             raise ValueError(f"model.det_seeds must be learned, occupancy, oracle or heatmap, got {m.det_seeds!r}")
@@ -87,6 +90,14 @@ class VERPerception(nn.Module):
         vols = self.encoder(maps.view(b, v, *maps.shape[1:]), intrinsic, volume_frame_extrinsics(extrinsic, position),
                             (h, w), max_level, depth=depth, sem=sem)
         return (vols, maps, logits) if return_maps else vols
+
+    def classes(self, logits: torch.Tensor, occupied_above: float | None = None) -> torch.Tensor:
+        """One level's (B, K, ...) occupancy logits -> (B, ...) classes: at `occupied_above` where given, else
+        the model's own decision (the argmax, or for a split model p_occ > self.occupied_above)."""
+        split = self.cfg.model.occupancy_split
+        if occupied_above is None and split:
+            occupied_above = self.occupied_above
+        return occupancy_classes(logits, split, occupied_above)
 
     def forward(self, batch: dict) -> dict:
         vols, maps, logits = self.encode(batch["rgb"], batch["intrinsic_cv"], batch["extrinsic_cv"], batch["position"],
@@ -191,4 +202,12 @@ def load_perception(path) -> VERPerception:
         model.load_state_dict(ck["model"])
     except RuntimeError as e:
         raise checkpoint.CheckpointError(f"{path}: weights do not fit the model its config builds ({str(e)[:200]})") from None
+    readout = ck.get("readout")
+    if readout is not None:
+        p = readout.get("occupied_above") if isinstance(readout, dict) else None
+        if not isinstance(p, float) or not 0 < p < 1 or not model.cfg.model.occupancy_split:
+            raise checkpoint.CheckpointError(
+                f"{path}: field 'readout.occupied_above' must be a number in (0, 1) on a model trained with "
+                f"model.occupancy_split, got {readout!r}; write it with benchmarks/diag_threshold.py --save-best")
+        model.occupied_above = p
     return model.eval()

@@ -252,7 +252,6 @@ class SceneViewer:
         import torch
 
         from ver_model.encoder import level_shapes
-        from ver_model.losses import occupancy_classes
         from ver_model.train.perception import decode_detections
 
         shapes = level_shapes(self.model.cfg.model)
@@ -266,7 +265,7 @@ class SceneViewer:
         with torch.no_grad():
             out = self.model(batch)
         level = [tuple(s) for s in shapes].index(tuple(spec.shape))
-        occ = occupancy_classes(out["occupancy"][level], self.model.cfg.model.occupancy_split)[0].numpy().astype(np.uint8)
+        occ = self.model.classes(out["occupancy"][level])[0].numpy().astype(np.uint8)
         boxes, cls, _ = decode_detections(out["det_logits"][0], out["det_boxes"][0], 0.3)
         from .categories import OBJECT_CLASSES
 

@@ -22,7 +22,7 @@ from ver_sim.geometry import GridSpec
 
 from ..data import PerceptionDataset, collate, label_counts, to_device
 from ..heads.image_semantic import lift_image_classes, pixel_confusion
-from ..losses import class_enet_weights, class_frequency_weights, occupancy_classes
+from ..losses import class_enet_weights, class_frequency_weights
 from ..perception import VERPerception
 from ..perception_metrics import DetectionMetric, LayoutMetric, OccupancyMetric, boxes_localised, boxes_seeded
 from . import checkpoint
@@ -194,11 +194,11 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
              zero_images: bool = False, amp: bool = False, occupied_above: float | None = None) -> dict:
     """IoU / mIoU (and per class) at every level, mAP and mAR at IoU 0.25 and 0.5, layout 3D IoU.
     zero_images: every view's RGB (and depth) set to zero (does the model read its images?); occupied_above: read
-    the volume in two stages at that p_occ (losses.occupancy_classes; default the model's own decision)."""
+    the volume in two stages at that p_occ (losses.occupancy_classes; default the model's own decision,
+    VERPerception.classes)."""
     model.eval()
     dev = next(model.parameters()).device if device is None else torch.device(device)
     n_levels = len(model.shapes)
-    split = model.cfg.model.occupancy_split                     # how the occupancy logits are read
     occ = [OccupancyMetric() for _ in range(n_levels)]
     occ_seen = [OccupancyMetric() for _ in range(n_levels)]     # observed cells only (the Occ3D convention)
     keys = ["x".join(str(v) for v in shape) for shape in model.shapes]
@@ -220,7 +220,7 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
             out = model(b)
         grids = []                                              # (prediction, label) of each level, numpy
         for lvl in range(n_levels):
-            pred = occupancy_classes(out["occupancy"][lvl], split, occupied_above)[0].cpu().numpy()
+            pred = model.classes(out["occupancy"][lvl], occupied_above)[0].cpu().numpy()
             gt = b["occupancy"][lvl][0].cpu().numpy()
             occ[lvl].add(pred, gt)
             grids.append((pred, gt))
