@@ -1,8 +1,8 @@
 """Where to call a cell occupied: the volume's IoU and mIoU at every level when it is read in two stages, occupied
 where p_occ = 1 - p_empty > P and then the most likely occupied class, for a list of P, beside the model's own
-decision (the argmax of the softmax, or P = 0.5 for a model trained with model.occupancy_split). One forward pass per
-viewpoint serves every P. A diagnostic for choosing `eval_perception.py --occupied-above` on held-out training houses
-(never on val_unseen): IoU over the occupied cells rewards calling an uncertain cell occupied, and a focal loss leaves
+decision (the argmax of the softmax, or, for a model trained with model.occupancy_split, p_occ > 0.5 or the P its
+checkpoint carries). One forward pass per viewpoint serves every P. A diagnostic for choosing
+`eval_perception.py --occupied-above` on held-out training houses (never on val_unseen): IoU over the occupied cells rewards calling an uncertain cell occupied, and a focal loss leaves
 p_occ under-confident, so 0.5 need not be the best reading.
 
     python benchmarks/diag_threshold.py --ckpt out/runsF422/perception/checkpoint.pt --data out/pdata40p/hold4 \\
@@ -24,7 +24,6 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ver_model.data import PerceptionDataset, collate, to_device  # noqa: E402
-from ver_model.losses import occupancy_classes  # noqa: E402
 from ver_model.perception import load_perception  # noqa: E402
 from ver_model.perception_metrics import OccupancyMetric  # noqa: E402
 from ver_model.train import checkpoint  # noqa: E402
@@ -38,7 +37,6 @@ def sweep(model, dataset, thresholds, limit=None, device="cpu") -> dict:
     keys = ["x".join(str(v) for v in shape) for shape in model.shapes]
     readings = {"own": None, **{f"{t:g}": t for t in thresholds}}
     metrics = {r: [OccupancyMetric() for _ in keys] for r in readings}
-    split = model.cfg.model.occupancy_split
     n = len(dataset) if limit is None else min(limit, len(dataset))
     with torch.no_grad():
         for i in tqdm(range(n), desc="threshold sweep", unit="vp"):
@@ -46,9 +44,8 @@ def sweep(model, dataset, thresholds, limit=None, device="cpu") -> dict:
             out = model(b)
             for lvl in range(len(keys)):
                 logits, gt = out["occupancy"][lvl], b["occupancy"][lvl][0].cpu().numpy()
-                for r, t in readings.items():
-                    pred = model.classes(logits) if t is None else occupancy_classes(logits, split, t)
-                    metrics[r][lvl].add(pred[0].cpu().numpy(), gt)
+                for r, t in readings.items():                  # t None: the model's own decision
+                    metrics[r][lvl].add(model.classes(logits, t)[0].cpu().numpy(), gt)
     return {r: {k: m.compute() for k, m in zip(keys, ms)} for r, ms in metrics.items()}
 
 
@@ -93,10 +90,10 @@ def main(argv=None):
     if args.save_best:
         key = keys[level]
         best = max(thresholds, key=lambda t: res[f"{t:g}"][key]["miou"])      # the first of any tie
+        miou = res[f"{best:g}"][key]["miou"]
         save_readout(args.ckpt, args.save_best, {"occupied_above": float(best), "chosen_on": str(args.data),
-                                                 "level": key, "miou": res[f"{best:g}"][key]["miou"]})
-        print(f"wrote {args.save_best}: read at p_occ > {best:g} (mIoU {res[f'{best:g}'][key]['miou']:.2f} at "
-              f"{key} on {args.data})")
+                                                 "level": key, "miou": miou})
+        print(f"wrote {args.save_best}: read at p_occ > {best:g} (mIoU {miou:.2f} at {key} on {args.data})")
     return res
 
 

@@ -178,11 +178,8 @@ def main(argv=None) -> dict:
     results = {name: evaluate(model, dataset, **kw)}
     if args.zero_images:
         results[f"{name}, images zeroed"] = evaluate(model, dataset, zero_images=True, **kw)
-    read_at = args.occupied_above                               # the threshold read at (None: the argmax)
-    if read_at is None and model.cfg.model.occupancy_split:
-        read_at = model.occupied_above
     for res in results.values():
-        res["occupied_above"] = read_at
+        res["occupied_above"] = model.read_at(args.occupied_above)      # None: the argmax
     atomic_write_json(out / "perception_metrics.json", results if args.zero_images else results[name], indent=1)
     atomic_write_text(out / "perception_metrics.md", table(results))
     print(table(results))

@@ -91,13 +91,16 @@ class VERPerception(nn.Module):
                             (h, w), max_level, depth=depth, sem=sem)
         return (vols, maps, logits) if return_maps else vols
 
+    def read_at(self, occupied_above: float | None = None) -> float | None:
+        """The p_occ threshold `classes` reads at: `occupied_above` where given, else the model's own (a split
+        model's self.occupied_above; None, the argmax, for any other)."""
+        if occupied_above is None and self.cfg.model.occupancy_split:
+            return self.occupied_above
+        return occupied_above
+
     def classes(self, logits: torch.Tensor, occupied_above: float | None = None) -> torch.Tensor:
-        """One level's (B, K, ...) occupancy logits -> (B, ...) classes: at `occupied_above` where given, else
-        the model's own decision (the argmax, or for a split model p_occ > self.occupied_above)."""
-        split = self.cfg.model.occupancy_split
-        if occupied_above is None and split:
-            occupied_above = self.occupied_above
-        return occupancy_classes(logits, split, occupied_above)
+        """One level's (B, K, ...) occupancy logits -> (B, ...) classes, read at `read_at(occupied_above)`."""
+        return occupancy_classes(logits, self.cfg.model.occupancy_split, self.read_at(occupied_above))
 
     def forward(self, batch: dict) -> dict:
         vols, maps, logits = self.encode(batch["rgb"], batch["intrinsic_cv"], batch["extrinsic_cv"], batch["position"],
