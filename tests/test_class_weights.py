@@ -100,3 +100,50 @@ def test_a_split_model_calls_a_cell_occupied_where_p_occ_is_above_a_half():
     import pytest
     with pytest.raises(ValueError, match="occupied_above"):
         occupancy_classes(logits, occupied_above=1.0)
+
+
+def _mean_iou_present(pred: np.ndarray, t: np.ndarray, k: int) -> float:
+    from ver_sim.categories import IGNORE
+    valid = t != IGNORE
+    ious = [((pred == c) & (t == c) & valid).sum() / (((pred == c) | (t == c)) & valid).sum()
+            for c in range(k) if ((t == c) & valid).any()]
+    return float(np.mean(ious))
+
+
+def test_the_lovasz_term_is_one_minus_the_iou_at_one_hot_predictions_and_descends_towards_it():
+    """loss.lovasz: the Lovasz extension of 1 - IoU (Berman et al. 2018) is exact where the prediction is one-hot,
+    so at confident logits it equals 1 - the mean IoU over the classes present (IGNORE cells left out, a class only
+    predicted not counted); gradient steps on it from random logits raise the mean IoU of the argmax."""
+    from ver_model.losses import lovasz_softmax, occupancy_loss
+    from ver_sim.categories import IGNORE
+
+    rng = np.random.default_rng(0)
+    k = 5
+    t = rng.choice([0, 0, 0, 1, 2, 3], size=(2, 6, 7))                         # class 4 absent from the labels
+    t[0, 0, :3] = IGNORE
+    pred = np.where(rng.random(t.shape) < 0.6, np.where(t == IGNORE, 0, t), rng.integers(0, k, t.shape))
+    logits = 50.0 * torch.nn.functional.one_hot(torch.as_tensor(pred), k).movedim(-1, 1).float()
+    target = torch.as_tensor(t)
+    got = float(lovasz_softmax(logits, target))
+    np.testing.assert_allclose(got, 1 - _mean_iou_present(pred, t, k), rtol=1e-5)
+    assert 0.05 < got < 0.95                                                    # a case with errors, not a trivial one
+    right = 50.0 * torch.nn.functional.one_hot(torch.as_tensor(np.where(t == IGNORE, 0, t)), k).movedim(-1, 1).float()
+    assert float(lovasz_softmax(right, target)) < 1e-6
+
+    torch.manual_seed(0)
+    x = torch.randn(2, k, 6, 7, requires_grad=True)
+    before = _mean_iou_present(x.argmax(1).numpy(), t, k)
+    opt = torch.optim.SGD([x], lr=20.0)
+    for _ in range(200):
+        opt.zero_grad()
+        lovasz_softmax(x, target).backward()
+        opt.step()
+    assert _mean_iou_present(x.detach().argmax(1).numpy(), t, k) > max(before + 0.4, 0.9)
+
+    # in the occupancy loss it is added at its weight, and a negative weight is refused by name
+    base = occupancy_loss([x.detach()], [target], 2.0, split=True)
+    both = occupancy_loss([x.detach()], [target], 2.0, split=True, lovasz=0.5)
+    torch.testing.assert_close(both - base, 0.5 * lovasz_softmax(x.detach(), target))
+    import pytest
+    with pytest.raises(ValueError, match="loss.lovasz"):
+        occupancy_loss([x.detach()], [target], 2.0, lovasz=-1.0)

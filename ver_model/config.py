@@ -102,6 +102,8 @@ class LossConfig:
     enet_c: float = 1.02                         # ENet's c (its paper's 1.02: weights bounded by 1 / ln c = 50.5);
                                                  # a larger c is milder (1.10: bound 10.5)
     scal: bool = False                           # MonoScene's geo_scal + sem_scal terms (scene-class affinity)
+    lovasz: float = 0.0                          # weight of the Lovasz-softmax term (an IoU surrogate over the K joint
+                                                 # probabilities, every level; TPVFormer adds it at weight 1); 0: off
     image_semantic: float = 1.0                  # weight of the 2D semantic loss, where model.image_semantic builds its head
     centre_heatmap: float = 1.0                  # weight of CenterNet's focal loss on the centre heatmaps, where
                                                  # model.det_seeds=heatmap builds them (TransFusion's heatmap weight)

@@ -1,5 +1,6 @@
 """Losses: softmax focal for occupancy (optionally class-weighted, optionally with MonoScene's
-scene-class affinity terms), sigmoid focal + L1 + GIoU for detection, L1 + GIoU for layout.
+scene-class affinity terms or the Lovasz-softmax surrogate of the IoU), sigmoid focal + L1 + GIoU for
+detection, L1 + GIoU for layout.
 
 The task weights [2.0, 0.25, 0.25] (occupancy, detection, layout) are the paper's (§3.1); they are
 applied once, in VERPerception.loss (the detection terms inside are weighted 1 unless the released
@@ -56,6 +57,33 @@ def scal_losses(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return geo + sem
 
 
+def lovasz_softmax(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """The Lovasz-softmax loss (Berman, Rannen Triki and Blaschko, CVPR 2018, Eq. 8-12): for each class c present
+    among the valid cells, the Lovasz extension of the Jaccard loss 1 - IoU_c evaluated at the errors
+    m_i = |1[y_i = c] - p_i(c)|: the errors sorted in decreasing order, dotted with the increments of the Jaccard
+    loss of the prefixes of that order (Eq. 9-10: the loss of calling the first i cells wrong). It equals 1 - IoU_c
+    at one-hot predictions and is a convex, piecewise-linear surrogate between them; the mean over the classes
+    present. All valid cells of the batch count as one set (the dataset's IoU, not an image's). logits (B, K, ...),
+    target (B, ...) long with IGNORE. TPVFormer and OccFormer add it to their occupancy cross-entropy."""
+    valid = target != IGNORE
+    if not valid.any():
+        return logits.sum() * 0
+    k = logits.shape[1]
+    p = F.softmax(logits.float(), 1).movedim(1, -1)[valid]                     # (N, K)
+    t = target[valid]
+    present = torch.zeros(k, dtype=torch.bool, device=t.device)
+    present[t] = True
+    gt = F.one_hot(t, k).to(p.dtype)[:, present]                               # (N, classes present)
+    errors, order = (gt - p[:, present]).abs().sort(0, descending=True)
+    gt_sorted = gt.gather(0, order)
+    n_gt = gt_sorted.sum(0)
+    intersection = n_gt - gt_sorted.cumsum(0)                                  # cells of c not yet called wrong
+    union = n_gt + (1 - gt_sorted).cumsum(0)
+    jaccard = 1 - intersection / union                                         # the loss of the first i cells wrong
+    grad = torch.cat([jaccard[:1], jaccard[1:] - jaccard[:-1]], 0)
+    return (errors * grad).sum(0).mean()
+
+
 def sigmoid_focal(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0) -> torch.Tensor:
     """torchvision's sigmoid_focal_loss (sum): logits and one-hot targets of the same shape."""
     p = torch.sigmoid(logits)
@@ -105,9 +133,13 @@ def occupancy_classes(logits: torch.Tensor, split: bool = False, occupied_above:
 
 
 def occupancy_loss(logits_per_level, targets_per_level, gamma: float, level_weights: str = "equal",
-                   class_weights: torch.Tensor | None = None, scal: bool = False, split: bool = False):
-    """The focal loss (or, with `split`, split_occupancy_focal; with `scal`, plus MonoScene's affinity terms)
-    at each level, averaged with `level_weights` (equal, or SurroundOcc's 0.5^(M-i) from coarse to fine)."""
+                   class_weights: torch.Tensor | None = None, scal: bool = False, split: bool = False,
+                   lovasz: float = 0.0):
+    """The focal loss (or, with `split`, split_occupancy_focal; with `scal`, plus MonoScene's affinity terms; with
+    `lovasz` > 0, plus that weight times the Lovasz-softmax of the K joint probabilities) at each level, averaged
+    with `level_weights` (equal, or SurroundOcc's 0.5^(M-i) from coarse to fine)."""
+    if lovasz < 0:
+        raise ValueError(f"loss.lovasz is the Lovasz term's weight: it must be >= 0 (0 turns it off), got {lovasz}")
     n = len(logits_per_level)
     w = [1.0] * n if level_weights == "equal" else [0.5 ** (n - 1 - i) for i in range(n)]
     focal = split_occupancy_focal if split else softmax_focal
@@ -116,6 +148,8 @@ def occupancy_loss(logits_per_level, targets_per_level, gamma: float, level_weig
         term = focal(l, t, gamma, class_weights)
         if scal:
             term = term + scal_losses(l, t)
+        if lovasz:
+            term = term + lovasz * lovasz_softmax(l, t)
         total = total + wi * term
     return total / sum(w)
 

@@ -158,7 +158,8 @@ class VERPerception(nn.Module):
         if "occupancy" in lc.tasks:
             levels = range(len(self.shapes)) if self.cfg.model.supervise_all_levels else [len(self.shapes) - 1]
             l_occ = occupancy_loss([out["occupancy"][i] for i in levels], [batch["occupancy"][i] for i in levels],
-                                   lc.focal_gamma, lc.level_weights, cw, lc.scal, self.cfg.model.occupancy_split)
+                                   lc.focal_gamma, lc.level_weights, cw, lc.scal, self.cfg.model.occupancy_split,
+                                   lc.lovasz)
             total = total + w_occ * l_occ
             parts["occupancy"] = float(l_occ.detach())
         if "detection" in lc.tasks:
