@@ -58,13 +58,13 @@ def scal_losses(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 
 def lovasz_softmax(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """The Lovasz-softmax loss (Berman, Rannen Triki and Blaschko, CVPR 2018, Eq. 8-12): for each class c present
+    """The Lovasz-softmax loss (Berman, Rannen Triki and Blaschko, CVPR 2018): for each class c present
     among the valid cells, the Lovasz extension of the Jaccard loss 1 - IoU_c evaluated at the errors
     m_i = |1[y_i = c] - p_i(c)|: the errors sorted in decreasing order, dotted with the increments of the Jaccard
-    loss of the prefixes of that order (Eq. 9-10: the loss of calling the first i cells wrong). It equals 1 - IoU_c
+    loss of the prefixes of that order (the loss of calling the first i cells wrong). It equals 1 - IoU_c
     at one-hot predictions and is a convex, piecewise-linear surrogate between them; the mean over the classes
     present. All valid cells of the batch count as one set (the dataset's IoU, not an image's). logits (B, K, ...),
-    target (B, ...) long with IGNORE. TPVFormer and OccFormer add it to their occupancy cross-entropy."""
+    target (B, ...) long with IGNORE. TPVFormer adds it to its occupancy cross-entropy."""
     valid = target != IGNORE
     if not valid.any():
         return logits.sum() * 0
