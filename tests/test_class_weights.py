@@ -147,3 +147,43 @@ def test_the_lovasz_term_is_one_minus_the_iou_at_one_hot_predictions_and_descend
     import pytest
     with pytest.raises(ValueError, match="loss.lovasz"):
         occupancy_loss([x.detach()], [target], 2.0, lovasz=-1.0)
+
+
+def test_the_class_lovasz_term_is_the_iou_of_the_occupied_classes_among_the_occupied_cells():
+    """loss.lovasz_class: the Lovasz extension over q (the class among the occupied ones) on the cells labelled
+    occupied alone: at one-hot predictions it is 1 - the mean IoU of the occupied classes present, counted over the
+    occupied cells only (an empty cell called a class is not its error; the empty logit plays no part)."""
+    from ver_model.losses import lovasz_softmax_occupied, occupancy_loss
+    from ver_sim.categories import IGNORE
+
+    rng = np.random.default_rng(1)
+    k = 5
+    t = rng.choice([0, 0, 1, 2, 3, 4], size=(2, 6, 7))
+    t[1, 0, :3] = IGNORE
+    pred = np.where(rng.random(t.shape) < 0.6, np.where(t == IGNORE, 1, t), rng.integers(1, k, t.shape))
+    pred = np.maximum(pred, 1)                                                  # the class part names a class
+    logits = 50.0 * torch.nn.functional.one_hot(torch.as_tensor(pred), k).movedim(-1, 1).float()
+    logits[:, 0] = 200.0 * torch.as_tensor(t == 0)                              # empty cells: out of the term
+    target = torch.as_tensor(t)
+    occ = (t != IGNORE) & (t > 0)
+    want = 1 - _mean_iou_present(np.where(occ, pred, 0)[occ], t[occ], k)
+    got = float(lovasz_softmax_occupied(logits, target))
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+    assert 0.05 < got < 0.95
+    # the empty logit is not read: moving it changes nothing
+    moved = logits.clone()
+    moved[:, 0] = -30.0
+    torch.testing.assert_close(lovasz_softmax_occupied(moved, target), lovasz_softmax_occupied(logits, target))
+    # no occupied cell: zero, with a gradient
+    x = torch.randn(1, k, 3, 3, requires_grad=True)
+    zero = lovasz_softmax_occupied(x, torch.zeros(1, 3, 3, dtype=torch.long))
+    zero.backward()
+    assert float(zero.detach()) == 0.0 and x.grad is not None
+    # inside the occupancy loss at its weight; a negative weight refused by name
+    y = torch.randn(2, k, 6, 7)
+    base = occupancy_loss([y], [target], 2.0, split=True)
+    both = occupancy_loss([y], [target], 2.0, split=True, lovasz_class=0.5)
+    torch.testing.assert_close(both - base, 0.5 * lovasz_softmax_occupied(y, target))
+    import pytest
+    with pytest.raises(ValueError, match="loss.lovasz_class"):
+        occupancy_loss([y], [target], 2.0, lovasz_class=-1.0)

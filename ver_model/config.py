@@ -104,6 +104,9 @@ class LossConfig:
     scal: bool = False                           # MonoScene's geo_scal + sem_scal terms (scene-class affinity)
     lovasz: float = 0.0                          # weight of the Lovasz-softmax term (an IoU surrogate over the K joint
                                                  # probabilities, every level; TPVFormer adds it at weight 1); 0: off
+    lovasz_class: float = 0.0                    # weight of a Lovasz-softmax over the class among the occupied cells
+                                                 # alone (q = softmax of logits 1..K-1 on cells labelled occupied: the
+                                                 # split's class term in IoU form), every level; 0: off
     image_semantic: float = 1.0                  # weight of the 2D semantic loss, where model.image_semantic builds its head
     centre_heatmap: float = 1.0                  # weight of CenterNet's focal loss on the centre heatmaps, where
                                                  # model.det_seeds=heatmap builds them (TransFusion's heatmap weight)

@@ -84,6 +84,15 @@ def lovasz_softmax(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (errors * grad).sum(0).mean()
 
 
+def lovasz_softmax_occupied(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """lovasz_softmax of the class among the occupied ones, q = softmax of logits 1..K-1, over the cells labelled
+    occupied alone (empty and IGNORE cells left out): the IoU of each occupied class among the occupied cells, the
+    quantity split_occupancy_focal's class term is a cross-entropy of. 0 (with a gradient) where no cell is
+    occupied."""
+    occupied = (target != IGNORE) & (target > 0)
+    return lovasz_softmax(logits[:, 1:], torch.where(occupied, target - 1, torch.full_like(target, IGNORE)))
+
+
 def sigmoid_focal(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0) -> torch.Tensor:
     """torchvision's sigmoid_focal_loss (sum): logits and one-hot targets of the same shape."""
     p = torch.sigmoid(logits)
@@ -117,29 +126,43 @@ def split_occupancy_focal(logits: torch.Tensor, target: torch.Tensor, gamma: flo
     return geometry + (term * w).sum() / w.sum().clamp(min=1e-6)
 
 
-def occupancy_classes(logits: torch.Tensor, split: bool = False, occupied_above: float | None = None) -> torch.Tensor:
+def occupancy_classes(logits: torch.Tensor, split: bool = False, occupied_above=None) -> torch.Tensor:
     """(B, K, ...) logits -> (B, ...) classes. By default the model's own decision: the argmax of the softmax, or,
     for a model trained with the split loss, empty where p_occ <= 0.5 and the most likely class among the occupied
     ones elsewhere (the decision its two terms are trained for). `occupied_above` reads any model in two stages at
-    that threshold of p_occ = 1 - p_empty (an evaluation choice: IoU rewards calling an uncertain cell occupied)."""
+    that threshold of p_occ = 1 - p_empty (an evaluation choice: IoU rewards calling an uncertain cell occupied):
+    one number for every cell, or K numbers (entry 0 unused), the threshold of the cell's most likely occupied
+    class (per-class thresholds, benchmarks/diag_threshold.py --per-class)."""
     if occupied_above is None:
         if not split:
             return logits.argmax(1)
         occupied_above = 0.5
-    if not 0 < occupied_above < 1:
-        raise ValueError(f"occupied_above must lie in (0, 1), got {occupied_above}")
-    occupied = F.softmax(logits.float(), 1)[:, 0] < 1 - occupied_above
-    return torch.where(occupied, logits[:, 1:].argmax(1) + 1, torch.zeros_like(occupied, dtype=torch.long))
+    cls = logits[:, 1:].argmax(1) + 1
+    if isinstance(occupied_above, (int, float)):
+        if not 0 < occupied_above < 1:
+            raise ValueError(f"occupied_above must lie in (0, 1), got {occupied_above}")
+        threshold = torch.tensor(occupied_above, dtype=torch.float32, device=logits.device)
+    else:
+        t = torch.as_tensor(occupied_above, dtype=torch.float32, device=logits.device)
+        if t.shape != (logits.shape[1],) or not bool(((t[1:] > 0) & (t[1:] < 1)).all()):
+            raise ValueError(f"occupied_above per class must be {logits.shape[1]} numbers with entries 1... in (0, 1), "
+                             f"got {occupied_above}")
+        threshold = t[cls]
+    occupied = F.softmax(logits.float(), 1)[:, 0] < 1 - threshold
+    return torch.where(occupied, cls, torch.zeros_like(cls))
 
 
 def occupancy_loss(logits_per_level, targets_per_level, gamma: float, level_weights: str = "equal",
                    class_weights: torch.Tensor | None = None, scal: bool = False, split: bool = False,
-                   lovasz: float = 0.0):
+                   lovasz: float = 0.0, lovasz_class: float = 0.0):
     """The focal loss (or, with `split`, split_occupancy_focal; with `scal`, plus MonoScene's affinity terms; with
-    `lovasz` > 0, plus that weight times the Lovasz-softmax of the K joint probabilities) at each level, averaged
-    with `level_weights` (equal, or SurroundOcc's 0.5^(M-i) from coarse to fine)."""
-    if lovasz < 0:
-        raise ValueError(f"loss.lovasz is the Lovasz term's weight: it must be >= 0 (0 turns it off), got {lovasz}")
+    `lovasz` > 0, plus that weight times the Lovasz-softmax of the K joint probabilities; with `lovasz_class` > 0,
+    plus that weight times the Lovasz-softmax of the class among the cells labelled occupied,
+    lovasz_softmax_occupied) at each level, averaged with `level_weights` (equal, or SurroundOcc's 0.5^(M-i) from
+    coarse to fine)."""
+    for name, value in (("lovasz", lovasz), ("lovasz_class", lovasz_class)):
+        if value < 0:
+            raise ValueError(f"loss.{name} is a Lovasz term's weight: it must be >= 0 (0 turns it off), got {value}")
     n = len(logits_per_level)
     w = [1.0] * n if level_weights == "equal" else [0.5 ** (n - 1 - i) for i in range(n)]
     focal = split_occupancy_focal if split else softmax_focal
@@ -150,6 +173,8 @@ def occupancy_loss(logits_per_level, targets_per_level, gamma: float, level_weig
             term = term + scal_losses(l, t)
         if lovasz:
             term = term + lovasz * lovasz_softmax(l, t)
+        if lovasz_class:
+            term = term + lovasz_class * lovasz_softmax_occupied(l, t)
         total = total + wi * term
     return total / sum(w)
 

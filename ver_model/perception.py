@@ -91,14 +91,15 @@ class VERPerception(nn.Module):
                             (h, w), max_level, depth=depth, sem=sem)
         return (vols, maps, logits) if return_maps else vols
 
-    def read_at(self, occupied_above: float | None = None) -> float | None:
+    def read_at(self, occupied_above=None):
         """The p_occ threshold `classes` reads at: `occupied_above` where given, else the model's own (a split
-        model's self.occupied_above; None, the argmax, for any other)."""
+        model's self.occupied_above: one number, or a list of NUM_CLASSES, one per class, entry 0 unused; None,
+        the argmax, for any other)."""
         if occupied_above is None and self.cfg.model.occupancy_split:
             return self.occupied_above
         return occupied_above
 
-    def classes(self, logits: torch.Tensor, occupied_above: float | None = None) -> torch.Tensor:
+    def classes(self, logits: torch.Tensor, occupied_above=None) -> torch.Tensor:
         """One level's (B, K, ...) occupancy logits -> (B, ...) classes, read at `read_at(occupied_above)`."""
         return occupancy_classes(logits, self.cfg.model.occupancy_split, self.read_at(occupied_above))
 
@@ -159,7 +160,7 @@ class VERPerception(nn.Module):
             levels = range(len(self.shapes)) if self.cfg.model.supervise_all_levels else [len(self.shapes) - 1]
             l_occ = occupancy_loss([out["occupancy"][i] for i in levels], [batch["occupancy"][i] for i in levels],
                                    lc.focal_gamma, lc.level_weights, cw, lc.scal, self.cfg.model.occupancy_split,
-                                   lc.lovasz)
+                                   lc.lovasz, lc.lovasz_class)
             total = total + w_occ * l_occ
             parts["occupancy"] = float(l_occ.detach())
         if "detection" in lc.tasks:
@@ -209,9 +210,14 @@ def load_perception(path) -> VERPerception:
     readout = ck.get("readout")
     if readout is not None:
         p = readout.get("occupied_above") if isinstance(readout, dict) else None
-        if not isinstance(p, float) or not 0 < p < 1 or not model.cfg.model.occupancy_split:
+        if isinstance(p, list) and len(p) == NUM_CLASSES and all(isinstance(x, float) for x in p):
+            ok = all(0 < x < 1 for x in p[1:])                  # per-class thresholds, entry 0 (empty) unused
+        else:
+            ok = isinstance(p, float) and 0 < p < 1
+        if not ok or not model.cfg.model.occupancy_split:
             raise checkpoint.CheckpointError(
-                f"{path}: field 'readout.occupied_above' must be a number in (0, 1) on a model trained with "
-                f"model.occupancy_split, got {readout!r}; write it with benchmarks/diag_threshold.py --save-best")
+                f"{path}: field 'readout.occupied_above' must be a number in (0, 1), or a list of {NUM_CLASSES} "
+                f"such numbers (one per class), on a model trained with model.occupancy_split, got {readout!r}; "
+                "write it with benchmarks/diag_threshold.py --save-best")
         model.occupied_above = p
     return model.eval()
