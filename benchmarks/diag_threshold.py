@@ -6,11 +6,22 @@ checkpoint carries). One forward pass per viewpoint serves every P. A diagnostic
 p_occ under-confident, so 0.5 need not be the best reading.
 
     python benchmarks/diag_threshold.py --ckpt out/runsF422/perception/checkpoint.pt --data out/pdata40p/hold4 \\
-        [--thresholds 0.2,0.3,0.4,0.5] [--limit N] [--out F.json] [--save-best F.pt [--level 1]]
+        [--thresholds 0.2,0.3,0.4,0.5] [--limit N] [--out F.json] [--save-best F.pt [--level 1]] [--per-class]
+        [--class-adjust 0.25,0.5 --prior-data out/pdata40p/train36]
 
 --save-best (a model trained with model.occupancy_split) writes a copy of the checkpoint that carries the P with the
 best mIoU at --level (0 = coarsest; default the middle level, 0.4 m), with the data it was chosen on; evaluate,
 eval_perception.py and the viewer then read that model at it (an explicit --occupied-above still wins).
+
+--per-class fits one threshold per class (the threshold of a cell's most likely occupied class) at --level by
+coordinate ascent over the --thresholds grid on the mIoU, from the best single P; it reports the fit on the whole
+folder (in-sample) and cross-fitted (fitted on half the folder's houses, scored on the other half, both ways, the
+confusions pooled), the figure to trust; with --save-best the copy carries the per-class thresholds.
+
+--class-adjust adds, at each P, readings whose class among the occupied is the argmax of logit_k - tau log pi_k
+(post-hoc logit adjustment, Menon et al., ICLR 2021; pi the occupied classes' shares in --prior-data's labels at
+each level, counts + 1): a diagnostic of whether the class stage is biased towards the frequent classes (tau > 0
+helps) or, after a class-weighted loss, towards the rare ones (tau < 0 helps). The occupancy decision is unchanged.
 """
 from __future__ import annotations
 
@@ -18,26 +29,51 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
 import torch
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ver_model.data import PerceptionDataset, collate, to_device  # noqa: E402
+from ver_model.data import PerceptionDataset, collate, label_counts, to_device  # noqa: E402
 from ver_model.perception import load_perception  # noqa: E402
 from ver_model.perception_metrics import OccupancyMetric  # noqa: E402
 from ver_model.train import checkpoint  # noqa: E402
+from ver_sim.categories import CLASS_NAMES, IGNORE, NUM_CLASSES  # noqa: E402
 from ver_sim.io import atomic_write_json  # noqa: E402
 
 
-def sweep(model, dataset, thresholds, limit=None, device="cpu") -> dict:
-    """{reading: {level key: OccupancyMetric.compute()}} for "own" and each threshold."""
+def adjusted_classes(logits: torch.Tensor, occupied_above: float, bias: torch.Tensor) -> torch.Tensor:
+    """The two-stage reading at p_occ > occupied_above with `bias` (K - 1,) added to the occupied classes' logits
+    before their argmax; p_occ is the unbiased model's."""
+    cls = (logits[:, 1:] + bias.view(1, -1, *[1] * (logits.dim() - 2))).argmax(1) + 1
+    occupied = logits.float().softmax(1)[:, 0] < 1 - torch.tensor(occupied_above, dtype=torch.float32)
+    return torch.where(occupied, cls, torch.zeros_like(cls))
+
+
+def class_priors(dataset, n_levels: int) -> list[torch.Tensor]:
+    """Per level, the occupied classes' shares (K - 1,) of the labels (data.label_counts, counts + 1)."""
+    out = []
+    for lvl in range(n_levels):
+        c = torch.as_tensor(label_counts(dataset, lvl)[1:], dtype=torch.float64) + 1
+        out.append((c / c.sum()).float())
+    return out
+
+
+def sweep(model, dataset, thresholds, limit=None, device="cpu", keep_level=None, adjust=(), priors=None) -> dict:
+    """{reading: {level key: OccupancyMetric.compute()}} for "own" and each threshold; with `adjust` (taus) and
+    `priors` (class_priors), also "P, tau=T" for each threshold and tau (adjusted_classes with bias -tau log pi).
+    keep_level: also return, under
+    "kept", that level's p_empty, most likely occupied class and label of every cell of every viewpoint (N, cells)
+    and each viewpoint's file (N,), for fit_per_class."""
     model.eval()
     dev = torch.device(device)
     keys = ["x".join(str(v) for v in shape) for shape in model.shapes]
     readings = {"own": None, **{f"{t:g}": t for t in thresholds}}
-    metrics = {r: [OccupancyMetric() for _ in keys] for r in readings}
+    adjusted = {f"{t:g}, tau={a:g}": (t, a) for t in thresholds for a in adjust}
+    metrics = {r: [OccupancyMetric() for _ in keys] for r in [*readings, *adjusted]}
     n = len(dataset) if limit is None else min(limit, len(dataset))
+    kept = {"p_empty": [], "cls": [], "gt": [], "file": [str(dataset.items[i][0]) for i in range(n)]}
     with torch.no_grad():
         for i in tqdm(range(n), desc="threshold sweep", unit="vp"):
             b = to_device(collate([dataset[i]]), dev)
@@ -46,11 +82,76 @@ def sweep(model, dataset, thresholds, limit=None, device="cpu") -> dict:
                 logits, gt = out["occupancy"][lvl], b["occupancy"][lvl][0].cpu().numpy()
                 for r, t in readings.items():                  # t None: the model's own decision
                     metrics[r][lvl].add(model.classes(logits, t)[0].cpu().numpy(), gt)
-    return {r: {k: m.compute() for k, m in zip(keys, ms)} for r, ms in metrics.items()}
+                for r, (t, a) in adjusted.items():
+                    bias = (-a * priors[lvl].log()).to(logits.device)
+                    metrics[r][lvl].add(adjusted_classes(logits, t, bias)[0].cpu().numpy(), gt)
+                if lvl == keep_level:
+                    kept["p_empty"].append(logits.float().softmax(1)[0, 0].flatten().cpu().numpy())
+                    kept["cls"].append((logits[0, 1:].argmax(0) + 1).flatten().cpu().numpy().astype(np.uint8))
+                    kept["gt"].append(gt.flatten())
+    res = {r: {k: m.compute() for k, m in zip(keys, ms)} for r, ms in metrics.items()}
+    if keep_level is not None:
+        res["kept"] = {k: (np.stack(v) if k != "file" else np.asarray(v)) for k, v in kept.items()}
+    return res
+
+
+def _confusion(kept: dict, idx: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+    """(K, K) [label][prediction] counts of viewpoints idx read at per-class thresholds (K,): the rule of
+    losses.occupancy_classes, in the same float32 arithmetic (p_empty < 1 - P), so a model read at them scores this."""
+    cls, gt = kept["cls"][idx].astype(np.int64), kept["gt"][idx].astype(np.int64)
+    pred = np.where(kept["p_empty"][idx] < (np.float32(1) - np.asarray(thresholds, np.float32))[cls], cls, 0)
+    m = gt != IGNORE
+    return np.bincount(gt[m] * NUM_CLASSES + pred[m], minlength=NUM_CLASSES ** 2).reshape(NUM_CLASSES, NUM_CLASSES)
+
+
+def _miou(h: np.ndarray) -> float:
+    """OccupancyMetric's mIoU of a confusion: the classes 1... labelled or predicted."""
+    d = np.diag(h)[1:].astype(np.float64)
+    union = h.sum(0)[1:] + h.sum(1)[1:] - d
+    return 100 * float(np.mean(d[union > 0] / union[union > 0])) if (union > 0).any() else 0.0
+
+
+def fit_per_class(kept: dict, idx: np.ndarray, grid, start: float, rounds: int = 3) -> np.ndarray:
+    """Per-class thresholds (K,; entry 0 unused, left at start) maximising the mIoU of viewpoints idx: coordinate
+    ascent over the classes, each tried at every value of grid, from `start` for all; a change is kept only where it
+    raises the mIoU (so the result is never below the single threshold on idx)."""
+    p = np.full(NUM_CLASSES, float(start))
+    best = _miou(_confusion(kept, idx, p))
+    for _ in range(rounds):
+        changed = False
+        for c in range(1, NUM_CLASSES):
+            for v in grid:
+                q = p.copy()
+                q[c] = v
+                score = _miou(_confusion(kept, idx, q))
+                if score > best + 1e-9:
+                    best, p, changed = score, q, True
+        if not changed:
+            break
+    return p
+
+
+def per_class_report(kept: dict, grid, start: float) -> dict:
+    """fit_per_class on every viewpoint (in-sample), and cross-fitted: the folder's files (houses) in two halves,
+    fitted on each and read on the other, the two confusions pooled, beside the single threshold on the same cells."""
+    every = np.arange(len(kept["file"]))
+    p = fit_per_class(kept, every, grid, start)
+    files = sorted(set(kept["file"].tolist()))
+    out = {"thresholds": p.tolist(), "single": start,
+           "miou_single": _miou(_confusion(kept, every, np.full(NUM_CLASSES, start))),
+           "miou_in_sample": _miou(_confusion(kept, every, p))}
+    if len(files) >= 2:
+        halves = (files[:len(files) // 2], files[len(files) // 2:])
+        pooled = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
+        for fit_on, read_on in (halves, halves[::-1]):
+            a, b = (np.where(np.isin(kept["file"], h))[0] for h in (fit_on, read_on))
+            pooled += _confusion(kept, b, fit_per_class(kept, a, grid, start))
+        out["miou_cross_fitted"] = _miou(pooled)
+    return out
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ckpt", required=True)
     ap.add_argument("--data", required=True)
     ap.add_argument("--thresholds", default="0.2,0.3,0.4,0.5")
@@ -58,6 +159,9 @@ def main(argv=None):
     ap.add_argument("--out", help="write the sweep as JSON")
     ap.add_argument("--save-best", metavar="CKPT", help="write a copy of the checkpoint that carries the best P")
     ap.add_argument("--level", type=int, default=None, help="the level --save-best chooses at (default: the middle)")
+    ap.add_argument("--per-class", action="store_true", help="fit one threshold per class at --level (see above)")
+    ap.add_argument("--class-adjust", help="taus of the logit-adjusted readings, separated by commas (see above)")
+    ap.add_argument("--prior-data", help="the training folder whose labels give --class-adjust its class shares")
     args = ap.parse_args(argv)
     try:
         thresholds = [float(t) for t in args.thresholds.split(",")]
@@ -78,22 +182,49 @@ def main(argv=None):
     level = n_levels // 2 if args.level is None else args.level
     if not 0 <= level < n_levels:
         ap.error(f"--level must lie in 0 ... {n_levels - 1} for this model, got {level}")
-    res = sweep(model, PerceptionDataset(args.data, model.cfg.model, args.limit), thresholds)
+    if args.per_class and not model.cfg.model.occupancy_split:
+        ap.error(f"--per-class: {args.ckpt} was not trained with model.occupancy_split (it is read at its argmax)")
+    taus, priors = (), None
+    if args.class_adjust:
+        try:
+            taus = [float(a) for a in args.class_adjust.split(",")]
+        except ValueError:
+            ap.error(f"--class-adjust: expected numbers separated by commas, got {args.class_adjust!r}")
+        if not args.prior_data:
+            ap.error("--class-adjust needs --prior-data: the training folder whose labels give the class shares")
+        priors = class_priors(PerceptionDataset(args.prior_data, model.cfg.model), n_levels)
+    res = sweep(model, PerceptionDataset(args.data, model.cfg.model, args.limit), thresholds,
+                keep_level=level if args.per_class else None, adjust=taus, priors=priors)
+    kept = res.pop("kept", None)
     keys = list(next(iter(res.values())))
     print("| reading | " + " | ".join(f"IoU / mIoU {k}" for k in keys) + " |")
     print("|---|" + "---|" * len(keys))
     for r, levels in res.items():
-        name = "own decision" if r == "own" else f"p_occ > {r}"
+        name = "own decision" if r == "own" else f"p_occ > {r}" if "tau" not in r else \
+            f"p_occ > {r.split(',')[0]}, class logit - {r.split('=')[1]} log pi"
         print(f"| {name} | " + " | ".join(f"{m['iou']:.2f} / {m['miou']:.2f}" for m in levels.values()) + " |")
+    key = keys[level]
+    best = max(thresholds, key=lambda t: res[f"{t:g}"][key]["miou"])          # the first of any tie
+    miou = res[f"{best:g}"][key]["miou"]
+    per_class = None
+    if kept is not None:
+        per_class = per_class_report(kept, sorted(thresholds), best)
+        res["per_class"] = per_class
+        moved = {CLASS_NAMES[c]: v for c, v in enumerate(per_class["thresholds"]) if c and v != best}
+        print(f"per-class thresholds at {key} (from p_occ > {best:g}): {moved or 'none moved'}")
+        print(f"mIoU at {key}: single {per_class['miou_single']:.2f}, per-class in-sample "
+              f"{per_class['miou_in_sample']:.2f}" + (f", cross-fitted over the houses {per_class['miou_cross_fitted']:.2f}"
+                                                       if "miou_cross_fitted" in per_class else ""))
     if args.out:
         atomic_write_json(args.out, {"ckpt": args.ckpt, "data": args.data, "sweep": res})
     if args.save_best:
-        key = keys[level]
-        best = max(thresholds, key=lambda t: res[f"{t:g}"][key]["miou"])      # the first of any tie
-        miou = res[f"{best:g}"][key]["miou"]
-        save_readout(args.ckpt, args.save_best, {"occupied_above": float(best), "chosen_on": str(args.data),
-                                                 "level": key, "miou": miou})
-        print(f"wrote {args.save_best}: read at p_occ > {best:g} (mIoU {miou:.2f} at {key} on {args.data})")
+        readout = {"occupied_above": float(best), "chosen_on": str(args.data), "level": key, "miou": miou}
+        if per_class is not None:
+            readout.update(occupied_above=[float(v) for v in per_class["thresholds"]],
+                           miou=per_class["miou_in_sample"], miou_cross_fitted=per_class.get("miou_cross_fitted"))
+        save_readout(args.ckpt, args.save_best, readout)
+        print(f"wrote {args.save_best}: read at p_occ > {'the per-class thresholds' if per_class else f'{best:g}'} "
+              f"(mIoU {readout['miou']:.2f} at {key} on {args.data}, in-sample)")
     return res
 
 

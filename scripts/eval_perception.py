@@ -43,11 +43,19 @@ def table(results: dict[str, dict]) -> str:
         for key, m in res["levels"].items():
             lines.append(f"| {name} | {key} | {m['iou']:.2f} | {m['miou']:.2f} |")
     if any(res.get("levels_observed") for res in results.values()):
-        lines += ["", "Observed cells only (the views reach them: the Occ3D convention; the table above is amodal, "
-                  "every cell):", "", "| model | level | IoU | mIoU |", "|---|---|---|---|"]
+        lines += ["", "Observed cells only (the views reach them: the Occ3D convention) and the cells no view reaches "
+                  "(what the model completes); the table above is amodal, every cell:", "",
+                  "| model | level | cells | IoU | mIoU | wall IoU | labelled cells called empty |", "|---|---|---|---|---|---|---|"]
         for name, res in results.items():
-            for key, m in res.get("levels_observed", {}).items():
-                lines.append(f"| {name} | {key} | {m['iou']:.2f} | {m['miou']:.2f} |")
+            for part in ("levels_observed", "levels_unobserved"):
+                for key, m in res.get(part, {}).items():
+                    empty = ""
+                    if "confusion" in m:
+                        conf = np.asarray(m["confusion"], dtype=np.float64)
+                        empty = f"{100 * conf[1:, EMPTY].sum() / max(conf[1:].sum(), 1):.1f}%"
+                    wall = m["per_class_iou"][WALL_ID - 1]
+                    lines.append(f"| {name} | {key} | {'observed' if part == 'levels_observed' else 'not observed'} | "
+                                 f"{m['iou']:.2f} | {m['miou']:.2f} | {'-' if wall is None else f'{wall:.1f}'} | {empty} |")
     names = CLASS_NAMES[1:]
     lines += ["", "Per-class IoU (%):", "", "| model | level | " + " | ".join(names) + " |",
               "|---|---|" + "---|" * len(names)]

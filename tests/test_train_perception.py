@@ -48,8 +48,12 @@ def test_train_resume_evaluate_export(tiny_dataset, benchmark_dir, tmp_path):
     assert 0 <= m["det_localised@0.25"] <= 100 and 0 <= m["det_seeded"] <= 100 and m["det_gt_per_viewpoint"] >= 0 and m["det_kept_per_viewpoint"] >= 0
     assert z["zero_images"] and not m["zero_images"] and len(m["levels"]["4x15x15"]["per_class_iou"]) == 16
     assert set(m["levels_observed"]) == {"4x15x15", "8x30x30"}             # the observed-cell metrics too
+    for key, amodal in m["levels"].items():                                 # and the cells no view reaches: the two
+        seen, unseen = (np.asarray(m[part][key]["confusion"]) for part in ("levels_observed", "levels_unobserved"))
+        np.testing.assert_array_equal(seen + unseen, np.asarray(amodal["confusion"]))    # split every labelled cell
+        assert seen.sum() > 0 and unseen.sum() > 0
     md = (tmp_path / "ev" / "perception_metrics.md").read_text()
-    assert "tiny, images zeroed" in md and "Per-class IoU" in md and "| wall |" in md and "Observed cells only" in md
+    assert "tiny, images zeroed" in md and "Per-class IoU" in md and "| wall |" in md and "Observed cells only" in md and "| not observed |" in md
     assert "some query localises" in md and "boxes a query starts in" in md
     # every detection protocol in the same pass; the first is the headline; a threshold never raises AP
     top, every, per_class = (m["det_protocols"][k] for k in ("top class, score >= 0.05", "top class, every query",
@@ -171,5 +175,68 @@ def test_the_split_occupancy_loss_trains_and_is_read_as_trained(tiny_dataset, tm
     save_readout(ck, tmp_path / "bad.pt", {"occupied_above": 1.5})
     with pytest.raises(checkpoint.CheckpointError, match="readout.occupied_above"):
         load_perception(tmp_path / "bad.pt")
+    # per-class thresholds: the copy carries them, evaluate reads the model at them and scores the fit's own figure
+    # (the same rule in the same arithmetic); a list of equal entries reads as that single P; a short list is named
+    pc = tmp_path / "per_class.pt"
+    res = diag_main(["--ckpt", str(ck), "--data", str(tiny_dataset), "--thresholds", "0.1,0.3,0.5,0.7,0.9",
+                     "--limit", "2", "--save-best", str(pc), "--level", "0", "--per-class"])
+    rep = res["per_class"]
+    assert rep["miou_in_sample"] >= rep["miou_single"] and len(rep["thresholds"]) == NUM_CLASSES
+    chosen = load_perception(pc)
+    assert chosen.occupied_above == rep["thresholds"]
+    got = evaluate(chosen, dataset, limit=2, device="cpu")["levels"]["4x15x15"]["miou"]
+    assert got == pytest.approx(rep["miou_in_sample"], abs=1e-9)
+    plain = load_perception(ck)
+    assert (evaluate(plain, dataset, limit=2, device="cpu", occupied_above=[0.3] * NUM_CLASSES)["levels"]
+            == evaluate(plain, dataset, limit=2, device="cpu", occupied_above=0.3)["levels"])
+    # logit-adjusted readings: at tau 0 they are the plain reading; they need the training labels' shares
+    res = diag_main(["--ckpt", str(ck), "--data", str(tiny_dataset), "--thresholds", "0.3", "--limit", "1",
+                     "--class-adjust", "0,2", "--prior-data", str(tiny_dataset)])
+    assert res["0.3, tau=0"] == res["0.3"] and "0.3, tau=2" in res
+    with pytest.raises(SystemExit):
+        diag_main(["--ckpt", str(ck), "--data", str(tiny_dataset), "--limit", "1", "--class-adjust", "0.5"])
+    save_readout(ck, tmp_path / "short.pt", {"occupied_above": [0.5, 0.5, 0.5]})
+    with pytest.raises(checkpoint.CheckpointError, match="one per class"):
+        load_perception(tmp_path / "short.pt")
     with pytest.raises(SystemExit):                                # never over the checkpoint it reads
         diag_main(["--ckpt", str(ck), "--data", str(tiny_dataset), "--limit", "1", "--save-best", str(ck)])
+
+
+def test_per_class_thresholds_call_each_class_where_its_cells_are():
+    """diag_threshold.fit_per_class on made-up cells: class 1's labelled cells sit at p_occ 0.4 and class 2's
+    predicted cells at p_occ 0.4 are empty, so the best reading calls class 1 below 0.4 and class 2 above it; the
+    cross-fit reads each half of the houses at the other half's fit."""
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from diag_threshold import _confusion, _miou, fit_per_class, per_class_report
+
+    n = 40
+    cls = np.tile(np.r_[np.ones(n // 2), np.full(n // 2, 2)].astype(np.uint8), (4, 1))
+    gt = np.tile(np.r_[np.ones(n // 2), np.zeros(n // 2)].astype(np.uint8), (4, 1))
+    gt[:, :5] = 2                                            # a few cells of class 2 at higher confidence
+    p_empty = np.full(cls.shape, 0.6, np.float32)
+    p_empty[:, :5] = 0.1
+    cls[:, :5] = 2
+    kept = {"p_empty": p_empty, "cls": cls, "gt": gt, "file": np.array(["a", "a", "b", "b"])}
+    grid = [0.2, 0.3, 0.5, 0.7, 0.8]
+    p = fit_per_class(kept, np.arange(4), grid, 0.5)
+    assert p[1] < 0.4 and p[2] >= 0.4
+    assert _miou(_confusion(kept, np.arange(4), p)) == 100.0
+    assert _miou(_confusion(kept, np.arange(4), np.full(NUM_CLASSES, 0.5))) < 100.0
+    rep = per_class_report(kept, grid, 0.5)
+    assert rep["miou_cross_fitted"] == 100.0 and rep["miou_in_sample"] == 100.0 and rep["miou_single"] < 100.0
+
+
+def test_logit_adjustment_moves_the_class_not_the_occupancy():
+    """diag_threshold.adjusted_classes: a bias of -tau log pi turns a near tie towards the rarer class; which
+    cells are occupied is the unbiased model's."""
+    import torch
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from diag_threshold import adjusted_classes
+
+    logits = torch.tensor([[0.0, 1.1, 1.0], [3.0, 1.1, 1.0]]).T[None, :, :, None]     # (1, K=3, 2 cells, 1)
+    prior = torch.tensor([0.9, 0.1])                                                  # class 1 common, 2 rare
+    plain = adjusted_classes(logits, 0.5, torch.zeros(2))
+    moved = adjusted_classes(logits, 0.5, -1.0 * prior.log())
+    assert plain[0, :, 0].tolist() == [1, 0] and moved[0, :, 0].tolist() == [2, 0]

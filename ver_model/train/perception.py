@@ -201,6 +201,7 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
     n_levels = len(model.shapes)
     occ = [OccupancyMetric() for _ in range(n_levels)]
     occ_seen = [OccupancyMetric() for _ in range(n_levels)]     # observed cells only (the Occ3D convention)
+    occ_unseen = [OccupancyMetric() for _ in range(n_levels)]   # the rest: cells no view reaches (completion)
     keys = ["x".join(str(v) for v in shape) for shape in model.shapes]
     seen_count = [0] * n_levels
     det = {(name, t): DetectionMetric(t) for name in DET_PROTOCOLS for t in DET_THRESHOLDS}
@@ -227,6 +228,7 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
             vis = dataset.visibility(i, keys[lvl])
             if vis is not None:
                 occ_seen[lvl].add(pred, np.where(vis == OBSERVED, gt, IGNORE))
+                occ_unseen[lvl].add(pred, np.where(vis == OBSERVED, IGNORE, gt))
                 seen_count[lvl] += 1
         if "image_semantic" in out and "semantic" in b:
             c = pixel_confusion(out["image_semantic"], b["semantic"])
@@ -257,7 +259,11 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
         # those classes where a lifted surface falls in an occupied cell: a diagnostic of what the 3D heads drop
         res["lifted_2d"] = {keys[lvl]: m.compute() for lvl, m in enumerate(lift_occ)}
         res["lifted_2d_fused"] = {keys[lvl]: m.compute() for lvl, m in enumerate(lift_fused)}
-    res["levels_observed"] = {keys[lvl]: occ_seen[lvl].compute() for lvl in range(n_levels) if seen_count[lvl] == n}
+    res["levels_observed"] = {keys[lvl]: {**occ_seen[lvl].compute(), "confusion": occ_seen[lvl].hist.tolist()}
+                              for lvl in range(n_levels) if seen_count[lvl] == n}
+    # the amodal table splits into these two: its confusion is their sum (what the views reach and what they do not)
+    res["levels_unobserved"] = {keys[lvl]: {**occ_unseen[lvl].compute(), "confusion": occ_unseen[lvl].hist.tolist()}
+                                for lvl in range(n_levels) if seen_count[lvl] == n}
     res["det_protocols"] = {}
     for name in DET_PROTOCOLS:
         proto = res["det_protocols"][name] = {"kept_per_viewpoint": kept[name] / max(n, 1)}
