@@ -37,9 +37,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ver_model.data import PerceptionDataset, collate, label_counts, to_device  # noqa: E402
 from ver_model.perception import load_perception  # noqa: E402
+from ver_model.losses import occupancy_classes  # noqa: E402
 from ver_model.perception_metrics import OccupancyMetric  # noqa: E402
 from ver_model.train import checkpoint  # noqa: E402
-from ver_sim.categories import CLASS_NAMES, IGNORE, NUM_CLASSES  # noqa: E402
+from ver_sim.categories import CLASS_NAMES, NUM_CLASSES  # noqa: E402
 from ver_sim.io import atomic_write_json  # noqa: E402
 
 
@@ -47,7 +48,7 @@ def adjusted_classes(logits: torch.Tensor, occupied_above: float, bias: torch.Te
     """The two-stage reading at p_occ > occupied_above with `bias` (K - 1,) added to the occupied classes' logits
     before their argmax; p_occ is the unbiased model's."""
     cls = (logits[:, 1:] + bias.view(1, -1, *[1] * (logits.dim() - 2))).argmax(1) + 1
-    occupied = logits.float().softmax(1)[:, 0] < 1 - torch.tensor(occupied_above, dtype=torch.float32)
+    occupied = occupancy_classes(logits, True, occupied_above) > 0             # the unadjusted model's occupancy
     return torch.where(occupied, cls, torch.zeros_like(cls))
 
 
@@ -95,20 +96,18 @@ def sweep(model, dataset, thresholds, limit=None, device="cpu", keep_level=None,
     return res
 
 
-def _confusion(kept: dict, idx: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
-    """(K, K) [label][prediction] counts of viewpoints idx read at per-class thresholds (K,): the rule of
+def _metric(kept: dict, idx: np.ndarray, thresholds: np.ndarray) -> OccupancyMetric:
+    """The OccupancyMetric of viewpoints idx read at per-class thresholds (K,): the rule of
     losses.occupancy_classes, in the same float32 arithmetic (p_empty < 1 - P), so a model read at them scores this."""
-    cls, gt = kept["cls"][idx].astype(np.int64), kept["gt"][idx].astype(np.int64)
-    pred = np.where(kept["p_empty"][idx] < (np.float32(1) - np.asarray(thresholds, np.float32))[cls], cls, 0)
-    m = gt != IGNORE
-    return np.bincount(gt[m] * NUM_CLASSES + pred[m], minlength=NUM_CLASSES ** 2).reshape(NUM_CLASSES, NUM_CLASSES)
+    cls = kept["cls"][idx].astype(np.int64)
+    m = OccupancyMetric()
+    m.add(np.where(kept["p_empty"][idx] < (np.float32(1) - np.asarray(thresholds, np.float32))[cls], cls, 0),
+          kept["gt"][idx])
+    return m
 
 
-def _miou(h: np.ndarray) -> float:
-    """OccupancyMetric's mIoU of a confusion: the classes 1... labelled or predicted."""
-    d = np.diag(h)[1:].astype(np.float64)
-    union = h.sum(0)[1:] + h.sum(1)[1:] - d
-    return 100 * float(np.mean(d[union > 0] / union[union > 0])) if (union > 0).any() else 0.0
+def _miou(kept: dict, idx: np.ndarray, thresholds: np.ndarray) -> float:
+    return _metric(kept, idx, thresholds).compute()["miou"]
 
 
 def fit_per_class(kept: dict, idx: np.ndarray, grid, start: float, rounds: int = 3) -> np.ndarray:
@@ -116,14 +115,14 @@ def fit_per_class(kept: dict, idx: np.ndarray, grid, start: float, rounds: int =
     ascent over the classes, each tried at every value of grid, from `start` for all; a change is kept only where it
     raises the mIoU (so the result is never below the single threshold on idx)."""
     p = np.full(NUM_CLASSES, float(start))
-    best = _miou(_confusion(kept, idx, p))
+    best = _miou(kept, idx, p)
     for _ in range(rounds):
         changed = False
         for c in range(1, NUM_CLASSES):
             for v in grid:
                 q = p.copy()
                 q[c] = v
-                score = _miou(_confusion(kept, idx, q))
+                score = _miou(kept, idx, q)
                 if score > best + 1e-9:
                     best, p, changed = score, q, True
         if not changed:
@@ -138,15 +137,15 @@ def per_class_report(kept: dict, grid, start: float) -> dict:
     p = fit_per_class(kept, every, grid, start)
     files = sorted(set(kept["file"].tolist()))
     out = {"thresholds": p.tolist(), "single": start,
-           "miou_single": _miou(_confusion(kept, every, np.full(NUM_CLASSES, start))),
-           "miou_in_sample": _miou(_confusion(kept, every, p))}
+           "miou_single": _miou(kept, every, np.full(NUM_CLASSES, start)),
+           "miou_in_sample": _miou(kept, every, p)}
     if len(files) >= 2:
         halves = (files[:len(files) // 2], files[len(files) // 2:])
-        pooled = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
+        pooled = OccupancyMetric()
         for fit_on, read_on in (halves, halves[::-1]):
             a, b = (np.where(np.isin(kept["file"], h))[0] for h in (fit_on, read_on))
-            pooled += _confusion(kept, b, fit_per_class(kept, a, grid, start))
-        out["miou_cross_fitted"] = _miou(pooled)
+            pooled.hist += _metric(kept, b, fit_per_class(kept, a, grid, start)).hist
+        out["miou_cross_fitted"] = pooled.compute()["miou"]
     return out
 
 

@@ -208,7 +208,7 @@ def test_per_class_thresholds_call_each_class_where_its_cells_are():
     cross-fit reads each half of the houses at the other half's fit."""
     from pathlib import Path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from diag_threshold import _confusion, _miou, fit_per_class, per_class_report
+    from diag_threshold import _miou, fit_per_class, per_class_report
 
     n = 40
     cls = np.tile(np.r_[np.ones(n // 2), np.full(n // 2, 2)].astype(np.uint8), (4, 1))
@@ -221,8 +221,8 @@ def test_per_class_thresholds_call_each_class_where_its_cells_are():
     grid = [0.2, 0.3, 0.5, 0.7, 0.8]
     p = fit_per_class(kept, np.arange(4), grid, 0.5)
     assert p[1] < 0.4 and p[2] >= 0.4
-    assert _miou(_confusion(kept, np.arange(4), p)) == 100.0
-    assert _miou(_confusion(kept, np.arange(4), np.full(NUM_CLASSES, 0.5))) < 100.0
+    assert _miou(kept, np.arange(4), p) == 100.0
+    assert _miou(kept, np.arange(4), np.full(NUM_CLASSES, 0.5)) < 100.0
     rep = per_class_report(kept, grid, 0.5)
     assert rep["miou_cross_fitted"] == 100.0 and rep["miou_in_sample"] == 100.0 and rep["miou_single"] < 100.0
 
