@@ -1,6 +1,7 @@
 """CVA against dense cross-attention, and the forward cost of the tiny, small and paper configs.
 
     python benchmarks/bench_cva.py [--views 36] [--feat 12] [--dim 64] [--shapes 4x15x15,8x30x30] [--repeats 2]
+        [--cva-offsets query|group]
 
 1. The same volume queries and the same 2D features of V views (B, V, C, h, w): our cross-view
    deformable attention (each query samples S points per head in the views it hits) against dense
@@ -43,7 +44,7 @@ def _child(kind: str, views: int, feat: int, dim: int, size: int, repeats: int =
     if kind.split(":")[0] in ("cva", "dense"):
         from live_memory import LivePeak, available
 
-        kind, shape = kind.split(":")
+        kind, shape, *mode = kind.split(":")
         ref = cell_centres(tuple(int(x) for x in shape.split("x")), (-6, -6, -1.5), (6, 6, 2.0))
         q = torch.randn(1, ref.shape[0], dim, requires_grad=True)
         # both layers start from the backbone's (B, V, C, h, w) maps: each lays them out as it needs inside the
@@ -51,7 +52,7 @@ def _child(kind: str, views: int, feat: int, dim: int, size: int, repeats: int =
         feats = torch.randn(1, len(heads), dim, feat, feat, requires_grad=True)
         if kind == "cva":
             uv, mask = project(ref, K, volume_frame_extrinsics(E, torch.zeros(1, 3)), (feat * 8, feat * 8))
-            layer = CrossViewAttention(dim, heads=8, points=6)
+            layer = CrossViewAttention(dim, heads=8, points=6, offsets=mode[0] if mode else "query")
 
             def call():
                 layer(q, None, feats, uv, mask).sum().backward()
@@ -119,10 +120,12 @@ def main(argv=None) -> None:
     ap.add_argument("--shapes", default="4x15x15,8x30x30,16x60x60", help="query grids to compare")
     ap.add_argument("--repeats", type=int, default=2, help="timed calls after the first (median)")
     ap.add_argument("--only", choices=["cva", "dense"], help="run one of the two layers (e.g. the CVA of another commit)")
+    ap.add_argument("--cva-offsets", default="query", choices=["query", "group"],
+                    help="the CVA's offsets and weights once per query or again in every group (model.cva_offsets)")
     args = ap.parse_args(argv)
     for shape in args.shapes.split(","):
         skip = {"error": "not run (--only)"}
-        cva = run("cva:" + shape, args.views, args.feat, args.dim, args.size, args.repeats) if args.only != "dense" else skip
+        cva = run(f"cva:{shape}:{args.cva_offsets}", args.views, args.feat, args.dim, args.size, args.repeats) if args.only != "dense" else skip
         dense = run("dense:" + shape, args.views, args.feat, args.dim, args.size, args.repeats) if args.only != "cva" else skip
         print(f"{shape} queries, {args.views} views of {args.feat}x{args.feat} features, dim {args.dim}, forward + backward:")
         print(f"  CVA   {cva}")

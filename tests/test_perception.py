@@ -105,11 +105,13 @@ def _plain_cva(attn, q, feats, uv, mask):
     return q + attn.output_proj(slots) * (count > 0)[..., None]
 
 
-def test_cva_backward_equals_autograd_of_the_plain_layer():
+@pytest.mark.parametrize("offsets", ["query", "group"])
+def test_cva_backward_equals_autograd_of_the_plain_layer(offsets):
     """DeformableSum computes its own gradients (samples recomputed per block, nothing kept): they equal autograd's
-    through the plain per-view layer, for the queries, the features, the reference points and every parameter."""
+    through the plain per-view layer, for the queries, the features, the reference points and every parameter,
+    with the offsets and weights computed once per query or again in every group."""
     torch.manual_seed(2)
-    attn = CrossViewAttention(16, heads=2, points=3, anchors=2, dropout=0.0, train_chunk=5)
+    attn = CrossViewAttention(16, heads=2, points=3, anchors=2, dropout=0.0, train_chunk=5, offsets=offsets)
     with torch.no_grad():                        # non-trivial offsets and weights (the initialisation zeroes them)
         attn.sampling_offsets.weight.normal_(0, 0.3)
         attn.attention_weights.weight.normal_(0, 0.3)
@@ -140,18 +142,34 @@ def test_rows_are_grouped_within_the_budget():
     assert _groups([0, 0], 8) == [] and _groups([20, 1], 8) == [(0, 1, 20), (1, 2, 1)]
 
 
-def test_deformable_sum_passes_gradcheck():
+@pytest.mark.parametrize("offsets", ["query", "group"])
+def test_deformable_sum_passes_gradcheck(offsets):
+    """Its own backward pass against finite differences in float64: for the values, the reference points and
+    either the per-query offsets and weights or the queries and the four linear maps that make them."""
     from ver_model.cva import DeformableSum
     torch.manual_seed(3)
-    b, v, n, hd, d, A, P = 1, 2, 6, 2, 3, 1, 2
+    b, v, n, hd, d, A, P, c = 1, 2, 6, 2, 3, 1, 2, 4
     value = torch.randn(b * v * hd, d, 4, 5, dtype=torch.double, requires_grad=True)
     uv = (torch.rand(b, v, n, A, 2, dtype=torch.double) * 0.8 + 0.1).requires_grad_()
-    off = (torch.randn(b, n, hd, A, P, 2, dtype=torch.double) * 0.05).requires_grad_()
-    att = torch.rand(b, n, hd, A * P, dtype=torch.double, requires_grad=True)
     hit = torch.rand(b, v, n) > 0.3
-    order = torch.argsort((~hit).to(torch.int8), dim=-1, stable=True)
-    fn = lambda *x: DeformableSum.apply(*x, order, hit.sum(-1), (hd, A, P), 2)   # noqa: E731
-    assert torch.autograd.gradcheck(fn, (value, uv, off, att), atol=1e-6)
+    order = torch.argsort((~hit).to(torch.int8), dim=-1, stable=True).to(torch.int32)
+    if offsets == "query":
+        off = (torch.randn(b, n, hd, A, P, 2, dtype=torch.double) * 0.05).requires_grad_()
+        att = torch.rand(b, n, hd, A * P, dtype=torch.double, requires_grad=True)
+        inputs = (value, uv, off, att)
+        fn = lambda *x: DeformableSum.apply(*x, None, None, None, None, None, order, hit.sum(-1), (hd, A, P), 2)  # noqa: E731
+    else:
+        q = torch.randn(b, n, c, dtype=torch.double, requires_grad=True)
+        lin = [(torch.randn(*s, dtype=torch.double) * 0.3).requires_grad_()
+               for s in ((hd * A * P * 2, c), (hd * A * P * 2,), (hd * A * P, c), (hd * A * P,))]
+        inputs = (value, uv, q, *lin)
+        fn = lambda x0, x1, *x: DeformableSum.apply(x0, x1, None, None, *x, order, hit.sum(-1), (hd, A, P), 2)  # noqa: E731
+    assert torch.autograd.gradcheck(fn, inputs, atol=1e-6)
+
+
+def test_cva_offsets_option_is_checked():
+    with pytest.raises(ValueError, match="offsets"):
+        CrossViewAttention(16, heads=2, offsets="pair")
 
 
 def test_memory_decoder_layer_is_the_stock_decoder_layer():

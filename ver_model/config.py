@@ -36,6 +36,8 @@ class ModelConfig:
     levels: int = 3                              # M cascaded up-sampling levels (paper: 3)
     upsample: str = "deconv"                     # deconv | trilinear | none (table_coarse2fine)
     cva_after_upsample: bool = True              # paper Eq. 2; the released code has none (`released_no_refine_cva`)
+    cva_offsets: str = "query"                   # query: offsets and weights once per query (faster) | group: again
+                                                 # per query-view pair in each group (less memory; same function)
     supervise_all_levels: bool = True            # paper; the released code supervises the final level only
     backbone: str = "cnn"                        # cnn (from scratch) | vit (ViT-B/16 from a local file)
     backbone_weights: str | None = None          # a local file the user names (vit); nothing is downloaded

@@ -150,8 +150,13 @@ class CrossViewAttention(nn.Module):
     A query that hits no view gets no attention update (only its residual)."""
 
     def __init__(self, dim: int, heads: int = 8, points: int = 6, anchors: int = 1, dropout: float = 0.1,
-                 chunk: int = 8192, train_chunk: int = 2048):
+                 chunk: int = 8192, train_chunk: int = 2048, offsets: str = "query"):
         super().__init__()
+        if offsets not in ("query", "group"):
+            raise ValueError(f"offsets must be 'query' or 'group', got {offsets!r}")
+        # query: the offsets and weights computed once per query, kept with their gradients (the faster);
+        # group: computed again per query-view pair inside each group, nothing per query kept (the smaller)
+        self.offsets = offsets
         if dim % heads:
             raise ValueError(f"dim {dim} must be divisible by heads {heads}")
         self.dim, self.heads, self.points, self.anchors = dim, heads, points, anchors
@@ -187,18 +192,26 @@ class CrossViewAttention(nn.Module):
         x = feats.reshape(b * v, c, fh * fw)
         value = torch.baddbmm(self.value_proj.bias[None, :, None], self.value_proj.weight.expand(b * v, c, c), x)
         value = value.view(b * v * hd, c // hd, fh, fw)
-        # offsets and weights depend on the query alone: computed once per query, not once per view it hits
-        norm = torch.tensor([fw, fh], dtype=q.dtype, device=q.device)
-        off = self.sampling_offsets(q).view(b, n, hd, self.anchors, self.points, 2) / norm
-        att = self.attention_weights(q).view(b, n, hd, self.anchors * self.points).softmax(-1)
         hit = mask.any(-1)                                                           # (B, V, N)
         count = hit.sum(1)                                                           # (B, N)
-        # queries are re-batched per view: only the hit ones are sampled (the views they do not hit cost nothing)
+        # queries are re-batched per view: only the hit ones are sampled (the views they do not hit cost nothing);
+        # int32, half the memory of argsort's int64 (B*V*N entries, 2 M at 16x60x60 and 36 views)
         lens = hit.sum(-1)                                                           # (B, V)
-        order = torch.argsort((~hit).to(torch.int8), dim=-1, stable=True)           # hit queries first
-        grad = torch.is_grad_enabled() and any(t.requires_grad for t in (value, uv, off, att))
+        order = torch.argsort((~hit).to(torch.int8), dim=-1, stable=True).to(torch.int32)   # hit queries first
+        if self.offsets == "query":
+            # offsets and weights depend on the query alone: computed once per query, not once per view it hits
+            norm = torch.tensor([fw, fh], dtype=q.dtype, device=q.device)
+            off = self.sampling_offsets(q).view(b, n, hd, self.anchors, self.points, 2) / norm
+            att = self.attention_weights(q).view(b, n, hd, self.anchors * self.points).softmax(-1)
+            inputs = (off, att, None, None, None, None, None)
+        else:
+            # computed inside, group by group, from the queries: no (B, N, heads, A, P, 2) tensor and its gradient
+            # stay alive (benchmarks/RESULTS.md, "The CVA's offsets and weights inside its groups")
+            inputs = (None, None, q, self.sampling_offsets.weight, self.sampling_offsets.bias,
+                      self.attention_weights.weight, self.attention_weights.bias)
+        grad = torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in (value, uv, *inputs))
         chunk = self.train_chunk if grad else self.chunk
-        slots = DeformableSum.apply(value, uv, off, att, order, lens, (hd, self.anchors, self.points), chunk)
+        slots = DeformableSum.apply(value, uv, *inputs, order, lens, (hd, self.anchors, self.points), chunk)
         slots = slots.to(q.dtype) / count.clamp(min=1)[..., None]
         upd = self.dropout(self.output_proj(slots)) * (count > 0)[..., None]
         return query + upd
@@ -218,52 +231,70 @@ def _groups(lens: list[int], budget: int) -> list[tuple[int, int, int]]:
     return groups
 
 
-def _rows(uv, off, att, order, lens, group, shape):
+def _rows(uv, off, att, q, lin, order, lens, group, shape, norm):
     """For the rows first..stop of a group: the sampling grid (rows*heads, L, A*P, 2), the weights (rows*heads, 1, L,
     A*P), the flat (batch, query) index (rows*L) of each sample and the flat (batch, view, query) index of its
-    reference point, and validity (rows, L)."""
+    reference point, validity (rows, L), and what the backward pass needs again: the queries (rows*L, C) (None when
+    the offsets are given) and the weights before their permutation (rows, L, heads, A*P).
+
+    The offsets and weights are gathered from `off` / `att` (computed once per query) or, where those are None,
+    computed here per query-view pair from the queries q with the two linear maps `lin` = (W_off, b_off, W_att, b_att):
+    a (rows*L, C) x (C, heads*A*P*3) product instead of (B, N, heads, A, P, 2) and (B, N, heads, A*P) tensors that
+    stay alive with their gradients until the backward pass ends."""
     hd, anchors, points = shape
     first, stop, L = group
     b, v, n = order.shape
     rows = stop - first
     ap = anchors * points
-    o_ = order.view(b * v, n)[first:stop, :L]                                        # (rows, L)
+    o_ = order.view(b * v, n)[first:stop, :L].long()                                 # (rows, L)
     valid = torch.arange(L, device=order.device)[None] < lens.view(-1)[first:stop, None]
     r = torch.arange(first, stop, device=order.device)[:, None]
     q_idx = ((r // v) * n + o_).reshape(-1)                                          # into (B*N)
     p_idx = (r * n + o_).reshape(-1)                                                 # into (B*V*N)
     ref = uv.reshape(b * v * n, anchors, 2).index_select(0, p_idx).view(rows, L, anchors, 2)
-    o = off.reshape(b * n, -1).index_select(0, q_idx).view(rows, L, hd, anchors, points, 2)
-    w = att.reshape(b * n, -1).index_select(0, q_idx).view(rows, L, hd, ap)
+    if off is not None:
+        q_rows = None
+        o = off.reshape(b * n, -1).index_select(0, q_idx).view(rows, L, hd, anchors, points, 2)
+        att = att.reshape(b * n, -1).index_select(0, q_idx).view(rows, L, hd, ap)
+    else:
+        q_rows = q.reshape(b * n, -1).index_select(0, q_idx)                         # (rows*L, C)
+        o = F.linear(q_rows, lin[0], lin[1]).view(rows, L, hd, anchors, points, 2) / norm
+        att = F.linear(q_rows, lin[2], lin[3]).view(rows, L, hd, ap).softmax(-1)
     loc = ref[:, :, None, :, None, :] + o                                            # (rows, L, heads, A, P, 2)
     grid = (2 * loc - 1).permute(0, 2, 1, 3, 4, 5).reshape(rows * hd, L, ap, 2)
-    w = w.permute(0, 2, 1, 3).reshape(rows * hd, 1, L, ap)
-    return grid, w, q_idx, p_idx, valid
+    w = att.permute(0, 2, 1, 3).reshape(rows * hd, 1, L, ap)
+    return grid, w, q_idx, p_idx, valid, q_rows, att
 
 
 class DeformableSum(torch.autograd.Function):
     """Per query, the sum over the views it hits of its attention-weighted deformable samples: (B, N, C).
 
-    value (B*V*heads, d, h, w); uv (B, V, N, A, 2) reference points in [0, 1]; off (B, N, heads, A, P, 2) offsets
-    in the same unit; att (B, N, heads, A*P) softmax weights; order (B, V, N) the queries of each view, the `lens`
-    (B, V) hit ones first. The (batch, view) rows are sampled in groups of at most `chunk` query-view pairs (each
-    row padded to the longest of its group, not of the batch) and summed in place; nothing of a group is kept for
-    the backward pass, which samples each group again and adds its value gradient into the group's slice. So the
-    layer's training memory is its inputs, their gradients and one group, the cost one more `grid_sample` per
-    group (benchmarks/RESULTS.md, CVA memory). The backward pass is checked against plain autograd and by
-    gradcheck in tests/test_perception.py.
+    value (B*V*heads, d, h, w); uv (B, V, N, A, 2) reference points in [0, 1]; either off (B, N, heads, A, P, 2)
+    offsets in the same unit and att (B, N, heads, A*P) softmax weights, computed once per query (and q, lin None),
+    or (off, att None) q (B, N, C) the queries and the linear maps of their offsets (W_off (heads*A*P*2, C), b_off;
+    offsets in feature-map pixels, as Deformable DETR) and of their attention logits (W_att (heads*A*P, C), b_att;
+    softmax over the A*P samples of a head), computed again in every group (less memory, more time); order
+    (B, V, N) the queries of each view, the `lens` (B, V) hit ones first. The (batch, view) rows are sampled in
+    groups of at most `chunk` query-view pairs (each row padded to the longest of its group, not of the batch) and
+    summed in place; nothing of a group is kept for the backward pass, which computes each group's offsets,
+    weights and samples again and adds its gradients in place (the value's into the group's slice, the queries'
+    and the four maps' by index). So the layer's training memory is its inputs, their gradients and one group, the
+    cost one more `grid_sample` and three small products per group (benchmarks/RESULTS.md, CVA memory). The
+    backward pass is checked against plain autograd and by gradcheck in tests/test_perception.py.
     """
 
     @staticmethod
     @torch.amp.custom_fwd(device_type="cuda", cast_inputs=torch.float32)
-    def forward(ctx, value, uv, off, att, order, lens, shape, chunk):
+    def forward(ctx, value, uv, off, att, q, w_off, b_off, w_att, b_att, order, lens, shape, chunk):
         b, v, n = order.shape
         hd = shape[0]
         c = value.shape[1] * hd
+        lin = (w_off, b_off, w_att, b_att)
+        norm = value.new_tensor([value.shape[-1], value.shape[-2]])                # offsets in map pixels: / (w, h)
         slots = value.new_zeros(b * n, c)
         groups = _groups(lens.view(-1).tolist(), chunk)
         for g in groups:
-            grid, w, q_idx, _, valid = _rows(uv, off, att, order, lens, g, shape)
+            grid, w, q_idx, _, valid, _, _ = _rows(uv, off, att, q, lin, order, lens, g, shape, norm)
             val = value[g[0] * hd:g[1] * hd]
             smp = F.grid_sample(val, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # (rows*h, d, L, AP)
             # a multiply and a sum over the points: einsum would run this as rows*heads*L products of (d, P) x (P, 1)
@@ -271,36 +302,48 @@ class DeformableSum(torch.autograd.Function):
             del smp
             out = out.view(g[1] - g[0], hd, -1, g[2]).permute(0, 3, 1, 2) * valid[..., None, None]   # (rows, L, heads, d)
             slots.index_add_(0, q_idx, out.reshape(-1, c))
-        ctx.save_for_backward(value, uv, off, att, order, lens)
+        ctx.save_for_backward(value, uv, off, att, q, w_off, b_off, w_att, b_att, order, lens)
         ctx.shape, ctx.groups = shape, groups
         return slots.view(b, n, c)
 
     @staticmethod
     @torch.amp.custom_bwd(device_type="cuda")
     def backward(ctx, grad_slots):
-        value, uv, off, att, order, lens = ctx.saved_tensors
-        need_value, need_uv, need_off, need_att = ctx.needs_input_grad[:4]
-        need_grid = need_uv or need_off
+        value, uv, off, att_q, q, w_off, b_off, w_att, b_att, order, lens = ctx.saved_tensors
+        lin = (w_off, b_off, w_att, b_att)
+        need_value, need_uv, need_off, need_att_q, need_q = ctx.needs_input_grad[:5]
+        need_lin = any(ctx.needs_input_grad[5:9])
+        need_att = need_att_q or need_q or need_lin    # the weights' gradient: queries and maps are reached through it
+        need_grid = need_uv or need_off or need_q or need_lin
         hd, anchors, points = ctx.shape
         b, v, n = order.shape
         d = value.shape[1]
         c = d * hd
+        fh, fw = value.shape[-2:]
         grad_slots = grad_slots.reshape(b * n, c)
         g_value = torch.zeros_like(value) if need_value else None
         g_uv = torch.zeros_like(uv) if need_uv else None
         g_off = torch.zeros_like(off) if need_off else None
-        g_att = torch.zeros_like(att) if need_att else None
+        g_att = torch.zeros_like(att_q) if need_att_q else None
+        g_q = torch.zeros_like(q).view(b * n, -1) if need_q else None
+        g_lin = [torch.zeros_like(t) for t in lin] if need_lin else None
+        norm = value.new_tensor([fw, fh])
         for g in ctx.groups:
             rows, L = g[1] - g[0], g[2]
-            grid, w, q_idx, p_idx, valid = _rows(uv, off, att, order, lens, g, ctx.shape)
+            grid, w, q_idx, p_idx, valid, q_rows, att = _rows(uv, off, att_q, q, lin, order, lens, g, ctx.shape, norm)
             val = value[g[0] * hd:g[1] * hd]
             go = grad_slots.index_select(0, q_idx).view(rows, L, hd, d) * valid[..., None, None]
             go = go.permute(0, 2, 3, 1).reshape(rows * hd, d, L, 1)
+            g_logit = None
             if need_att:
                 smp = F.grid_sample(val, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
                 g_w = (smp * go).sum(1).view(rows, hd, L, -1).permute(0, 2, 1, 3)     # (rows, L, heads, AP)
                 del smp
-                g_att.view(b * n, -1).index_add_(0, q_idx, g_w.reshape(rows * L, -1))
+                if need_att_q:
+                    g_att.view(b * n, -1).index_add_(0, q_idx, g_w.reshape(rows * L, -1))
+                if need_q or need_lin:
+                    g_logit = att * (g_w - (g_w * att).sum(-1, keepdim=True))         # through the softmax
+                    g_logit = g_logit.reshape(rows * L, -1)
             g_smp = (go * w).contiguous()                                            # (rows*heads, d, L, AP)
             gv, gg = torch.ops.aten.grid_sampler_2d_backward(g_smp, val, grid, 0, 0, False, [need_value, need_grid])
             del g_smp
@@ -309,8 +352,18 @@ class DeformableSum(torch.autograd.Function):
             del gv
             if need_grid:
                 g_loc = (2 * gg).view(rows, hd, L, anchors, points, 2).permute(0, 2, 1, 3, 4, 5)   # (rows, L, heads, A, P, 2)
-                if need_off:
-                    g_off.view(b * n, -1).index_add_(0, q_idx, g_loc.reshape(rows * L, -1))
                 if need_uv:
                     g_uv.view(b * v * n, -1).index_add_(0, p_idx, g_loc.sum((2, 4)).reshape(rows * L, -1))
-        return g_value, g_uv, g_off, g_att, None, None, None, None
+                if need_off:
+                    g_off.view(b * n, -1).index_add_(0, q_idx, g_loc.reshape(rows * L, -1))
+                if need_q or need_lin:
+                    g_raw = (g_loc / norm).reshape(rows * L, -1)                     # through offsets = raw / norm
+                    if need_q:
+                        g_q.index_add_(0, q_idx, g_raw @ w_off + g_logit @ w_att)
+                    if need_lin:
+                        g_lin[0].addmm_(g_raw.t(), q_rows)
+                        g_lin[1] += g_raw.sum(0)
+                        g_lin[2].addmm_(g_logit.t(), q_rows)
+                        g_lin[3] += g_logit.sum(0)
+        g_q = g_q.view_as(q) if need_q else None
+        return (g_value, g_uv, g_off, g_att, g_q, *(g_lin if need_lin else [None] * 4), None, None, None, None)

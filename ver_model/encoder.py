@@ -41,7 +41,8 @@ class CVALayer(nn.Module):
 
     def __init__(self, cfg):
         super().__init__()
-        self.attn = CrossViewAttention(cfg.dim, cfg.heads, cfg.points, cfg.anchors, cfg.dropout)
+        self.attn = CrossViewAttention(cfg.dim, cfg.heads, cfg.points, cfg.anchors, cfg.dropout,
+                                       offsets=cfg.cva_offsets)
         self.norm1 = nn.LayerNorm(cfg.dim)
         self.ffn = nn.Sequential(nn.Linear(cfg.dim, cfg.ffn_dim), nn.ReLU(inplace=True), nn.Dropout(cfg.dropout),
                                  nn.Linear(cfg.ffn_dim, cfg.dim))
