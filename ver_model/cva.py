@@ -280,7 +280,7 @@ class DeformableSum(torch.autograd.Function):
     weights and samples again and adds its gradients in place (the value's into the group's slice, the queries'
     and the four maps' by index). So the layer's training memory is its inputs, their gradients and one group, the
     cost one more `grid_sample` and three small products per group (benchmarks/RESULTS.md, CVA memory). The
-    backward pass is checked against plain autograd and by gradcheck in tests/test_perception.py.
+    backward pass is checked against plain autograd and by gradcheck in tests/test_cva.py.
     """
 
     @staticmethod
