@@ -5,7 +5,7 @@ import torch
 
 from ver_model.config import load_config
 from ver_model.cva import volume_frame_extrinsics
-from ver_model.encoder import VEREncoder, cell_centres, level_shapes
+from ver_model.encoder import VEREncoder, VolumeContext, cell_centres, level_shapes
 from ver_model.perception import VERPerception
 from ver_model.perception_metrics import DetectionMetric, LayoutMetric, OccupancyMetric, voc_ap
 from ver_model.train import checkpoint
@@ -119,15 +119,43 @@ def test_checkpoints_from_before_the_box_head_option_load_with_the_dense_head(tm
         VERPerception(load_config("tiny", ["model.box_head=detr"]))
 
 
-@pytest.mark.parametrize("upsample", ["deconv", "trilinear", "none"])
-def test_every_level_has_its_shape(upsample):
-    cfg = load_config("tiny", [f"model.upsample={upsample}", "model.levels=2"])
+@pytest.mark.parametrize("upsample,context", [("deconv", 0), ("trilinear", 0), ("none", 0), ("deconv", 3),
+                                               ("none", 3)])
+def test_every_level_has_its_shape(upsample, context):
+    cfg = load_config("tiny", [f"model.upsample={upsample}", "model.levels=2", f"model.volume_context={context}"])
     enc = VEREncoder(cfg.model)
+    assert len(enc.context) == context
     K, E, hw = _rig(np.zeros(3))
     feats = torch.randn(1, 4, cfg.model.dim, 3, 4)
     outs = enc(feats, K, volume_frame_extrinsics(E, torch.zeros(1, 3)), hw)
     assert [tuple(o.shape[2:]) for o in outs] == [(4, 15, 15), (8, 30, 30), (16, 60, 60)] == level_shapes(cfg.model)
     assert all(o.shape[:2] == (1, cfg.model.dim) for o in outs)
+
+
+def test_volume_context_lets_a_cell_see_its_neighbours():
+    """model.volume_context: a change in one cell reaches its 5x5x5 neighbourhood (two 3^3 convolutions) and,
+    beyond it, only through GroupNorm's statistics; without it the deconvolution keeps each cell to its children."""
+    torch.manual_seed(0)
+    ctx = VolumeContext(16).eval()
+    vol = torch.randn(1, 16, 9, 9, 9)
+    moved = vol.clone()
+    moved[0, :, 4, 4, 4] += 5.0
+    with torch.no_grad():
+        change = (ctx(moved) - ctx(vol)).abs().amax(1)[0]           # (Z, Y, X)
+    assert change[4, 4, 6] > 20 * change[4, 4, 7:].amax() and change[4, 6, 4] > 20 * change[4, 7:, 4].amax()
+    assert change[4, 4, 6] > 1e-2
+    cfg = load_config("tiny", ["model.levels=2", "model.volume_context=2"]).model
+    enc = VEREncoder(cfg)
+    assert sorted(enc.context) == ["0", "1"]                        # the two coarsest levels, not the finest
+    coarse = torch.randn(1, cfg.dim, 4, 15, 15)
+    bumped = coarse.clone()
+    bumped[0, :, 2, 7, 7] += 5.0
+    with torch.no_grad():
+        fine = (enc.ups[0](bumped) - enc.ups[0](coarse)).abs().amax(1)[0]
+    near = fine[4:6, 14:16, 14:16].amin()                            # the bumped cell's own 8 children
+    assert fine[4:6, 14:16, 16:].amax() < near / 20              # its neighbour's: GroupNorm's coupling alone
+    with pytest.raises(ValueError, match="model.volume_context must be 0..3"):
+        VEREncoder(load_config("tiny", ["model.levels=2", "model.volume_context=4"]).model)
 
 
 def test_cell_centres_follow_the_grid_convention():

@@ -38,6 +38,9 @@ class ModelConfig:
     cva_after_upsample: bool = True              # paper Eq. 2; the released code has none (`released_no_refine_cva`)
     cva_offsets: str = "query"                   # query: offsets and weights once per query (faster) | group: again
                                                  # per query-view pair in each group (less memory; same function)
+    volume_context: int = 0                      # the K coarsest levels get SurroundOcc's 3D convolution after their
+                                                 # CVA (2 x [Conv3d 3^3, GN, ReLU] + residual; a departure: our k = 2
+                                                 # deconvolution alone lets no cell see its neighbours; encoder)
     supervise_all_levels: bool = True            # paper; the released code supervises the final level only
     backbone: str = "cnn"                        # cnn (from scratch) | vit (ViT-B/16 from a local file)
     backbone_weights: str | None = None          # a local file the user names (vit); nothing is downloaded

@@ -8,6 +8,8 @@ levels pooled from it).
 """
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -53,6 +55,25 @@ class CVALayer(nn.Module):
         return self.norm2(x + self.ffn(x))
 
 
+class VolumeContext(nn.Module):
+    """SurroundOcc's OccLayer convolution (reference/perception.md §1, conv_num = 2): two [Conv3d 3x3x3 without
+    bias, GroupNorm(16), ReLU], added to the volume (B, C, Z, Y, X). model.volume_context: without it no cell of
+    our volume sees its neighbours (CVA reads the views per query, the k = 2, stride-2 deconvolution maps each cell
+    to its own 8 children), so a cell no view reaches cannot be completed from the wall or floor beside it; two of
+    these give each cell its 5x5x5 neighbourhood (4 m across at the 0.8 m level)."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        layers = []
+        for _ in range(2):
+            layers += [nn.Conv3d(dim, dim, 3, padding=1, bias=False), nn.GroupNorm(math.gcd(16, dim), dim),
+                       nn.ReLU(inplace=True)]
+        self.body = nn.Sequential(*layers)
+
+    def forward(self, vol: torch.Tensor) -> torch.Tensor:
+        return vol + self.body(vol)
+
+
 class PositionEmbedding(nn.Module):
     """A learned embedding of the normalised cell centre (B, N, C)."""
 
@@ -90,6 +111,11 @@ class VEREncoder(nn.Module):
         self.lift = nn.Linear(cfg.dim, cfg.dim) if cfg.surface_lift else None
         # model.semantic_lift: the same lift of the 2D head's class probabilities (what the views name each surface)
         self.sem_lift = nn.Linear(NUM_CLASSES, cfg.dim) if cfg.semantic_lift else None
+        if not 0 <= cfg.volume_context <= cfg.levels + 1:
+            raise ValueError(f"model.volume_context must be 0..{cfg.levels + 1} (levels to give the 3D convolution, "
+                             f"from the coarsest), got {cfg.volume_context!r}")
+        # level m has one where m < volume_context (upsample=none computes the finest alone: m = levels)
+        self.context = nn.ModuleDict({str(m): VolumeContext(cfg.dim) for m in range(cfg.volume_context)})
         self.ups = nn.ModuleList()
         self.refine = nn.ModuleList()
         if cfg.upsample != "none":
@@ -101,6 +127,10 @@ class VEREncoder(nn.Module):
                                        nn.Conv3d(cfg.dim, cfg.dim, 1))
                 self.ups.append(nn.Sequential(up, nn.GroupNorm(min(8, cfg.dim), cfg.dim), nn.ReLU(inplace=True)))
                 self.refine.append(CVALayer(cfg) if cfg.cva_after_upsample else nn.Identity())
+
+    def _with_context(self, m, vol):
+        """model.volume_context: level m's volume after SurroundOcc's 3D convolution, where it has one."""
+        return self.context[str(m)](vol) if str(m) in self.context else vol
 
     def _tokens_to_volume(self, x, shape):
         b, n, c = x.shape
@@ -145,7 +175,7 @@ class VEREncoder(nn.Module):
         x = self.query[None].expand(b, -1, -1) + cue
         for layer in self.layers:
             x = layer(x, pos, feats, uv, mask)
-        vol = self._tokens_to_volume(x, self.shapes[m0])
+        vol = self._with_context(m0, self._tokens_to_volume(x, self.shapes[m0]))
         if cfg.upsample == "none":
             outs = [vol]
             for _ in range(cfg.levels):                 # coarser levels pooled from the finest
@@ -161,5 +191,6 @@ class VEREncoder(nn.Module):
                 uv, mask, cue = self._project(m, intrinsic, extrinsic_vol, image_hw, depth, feats, sem)
                 t = vol.flatten(2).transpose(1, 2) + cue
                 vol = self._tokens_to_volume(refine(t, self.pos(ref), feats, uv, mask), self.shapes[m])
+            vol = self._with_context(m, vol)
             outs.append(vol)
         return outs
