@@ -124,7 +124,8 @@ def test_checkpoints_from_before_the_box_head_option_load_with_the_dense_head(tm
 def test_every_level_has_its_shape(upsample, context):
     cfg = load_config("tiny", [f"model.upsample={upsample}", "model.levels=2", f"model.volume_context={context}"])
     enc = VEREncoder(cfg.model)
-    assert len(enc.context) == context
+    # upsample=none computes the finest level alone, so only that level can have the convolution
+    assert sorted(enc.context) == ([] if not context else ["2"] if upsample == "none" else ["0", "1", "2"])
     K, E, hw = _rig(np.zeros(3))
     feats = torch.randn(1, 4, cfg.model.dim, 3, 4)
     outs = enc(feats, K, volume_frame_extrinsics(E, torch.zeros(1, 3)), hw)

@@ -114,8 +114,10 @@ class VEREncoder(nn.Module):
         if not 0 <= cfg.volume_context <= cfg.levels + 1:
             raise ValueError(f"model.volume_context must be 0..{cfg.levels + 1} (levels to give the 3D convolution, "
                              f"from the coarsest), got {cfg.volume_context!r}")
-        # level m has one where m < volume_context (upsample=none computes the finest alone: m = levels)
-        self.context = nn.ModuleDict({str(m): VolumeContext(cfg.dim) for m in range(cfg.volume_context)})
+        # level m has one where m < volume_context and the CVA computes it (upsample=none: the finest alone, so
+        # none below it: no parameters that nothing uses)
+        computed = range(cfg.levels + 1) if cfg.upsample != "none" else [cfg.levels]
+        self.context = nn.ModuleDict({str(m): VolumeContext(cfg.dim) for m in computed if m < cfg.volume_context})
         self.ups = nn.ModuleList()
         self.refine = nn.ModuleList()
         if cfg.upsample != "none":
