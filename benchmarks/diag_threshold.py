@@ -7,7 +7,7 @@ p_occ under-confident, so 0.5 need not be the best reading.
 
     python benchmarks/diag_threshold.py --ckpt out/runsF422/perception/checkpoint.pt --data out/pdata40p/hold4 \\
         [--thresholds 0.2,0.3,0.4,0.5] [--limit N] [--out F.json] [--save-best F.pt [--level 1]] [--per-class]
-        [--class-adjust 0.25,0.5 --prior-data out/pdata40p/train36]
+        [--class-adjust 0.25,0.5 --prior-data out/pdata40p/train36] [--by-visibility]
 
 --save-best (a model trained with model.occupancy_split) writes a copy of the checkpoint that carries the P with the
 best mIoU at --level (0 = coarsest; default the middle level, 0.4 m), with the data it was chosen on; evaluate,
@@ -17,6 +17,15 @@ eval_perception.py and the viewer then read that model at it (an explicit --occu
 coordinate ascent over the --thresholds grid on the mIoU, from the best single P; it reports the fit on the whole
 folder (in-sample) and cross-fitted (fitted on half the folder's houses, scored on the other half, both ways, the
 confusions pooled), the figure to trust; with --save-best the copy carries the per-class thresholds.
+
+--by-visibility (needs the folder's visibility masks) asks whether the cells no view reaches carry a signal that
+the single P leaves under it: at --level, the AUROC of p_occ (labelled occupied against labelled empty) on the
+observed cells, the occluded ones (in some view's frustum, behind its surface), the ones outside every view and the
+two last together (unobserved); then the readout with one P for the observed cells and another for the unobserved
+ones (ver_sim.fusion's masks: what the depth sensor's views give at run time, no label), each on the --thresholds
+grid, in-sample and cross-fitted over the houses as --per-class does; and, at the single P, the mIoU of each part
+alone, the amodal mIoU were either part's cells all called right (what each part holds back), and the mIoU either
+part alone would need for an amodal 20 (issue 11's target) with the other unchanged.
 
 --class-adjust adds, at each P, readings whose class among the occupied is the argmax of logit_k - tau log pi_k
 (post-hoc logit adjustment, Menon et al., ICLR 2021; pi the occupied classes' shares in --prior-data's labels at
@@ -40,7 +49,8 @@ from ver_model.perception import load_perception  # noqa: E402
 from ver_model.losses import occupancy_classes  # noqa: E402
 from ver_model.perception_metrics import OccupancyMetric  # noqa: E402
 from ver_model.train import checkpoint  # noqa: E402
-from ver_sim.categories import CLASS_NAMES, NUM_CLASSES  # noqa: E402
+from ver_sim.categories import CLASS_NAMES, IGNORE, NUM_CLASSES  # noqa: E402
+from ver_sim.fusion import OBSERVED, OCCLUDED, OUTSIDE  # noqa: E402
 from ver_sim.io import atomic_write_json  # noqa: E402
 
 
@@ -74,7 +84,7 @@ def sweep(model, dataset, thresholds, limit=None, device="cpu", keep_level=None,
     adjusted = {f"{t:g}, tau={a:g}": (t, a) for t in thresholds for a in adjust}
     metrics = {r: [OccupancyMetric() for _ in keys] for r in [*readings, *adjusted]}
     n = len(dataset) if limit is None else min(limit, len(dataset))
-    kept = {"p_empty": [], "cls": [], "gt": [], "file": [str(dataset.items[i][0]) for i in range(n)]}
+    kept = {"p_empty": [], "cls": [], "gt": [], "vis": [], "file": [str(dataset.items[i][0]) for i in range(n)]}
     with torch.no_grad():
         for i in tqdm(range(n), desc="threshold sweep", unit="vp"):
             b = to_device(collate([dataset[i]]), dev)
@@ -90,8 +100,13 @@ def sweep(model, dataset, thresholds, limit=None, device="cpu", keep_level=None,
                     kept["p_empty"].append(logits.float().softmax(1)[0, 0].flatten().cpu().numpy())
                     kept["cls"].append((logits[0, 1:].argmax(0) + 1).flatten().cpu().numpy().astype(np.uint8))
                     kept["gt"].append(gt.flatten())
+                    vis = dataset.visibility(i, keys[lvl])
+                    if vis is not None:
+                        kept["vis"].append(vis.flatten())
     res = {r: {k: m.compute() for k, m in zip(keys, ms)} for r, ms in metrics.items()}
     if keep_level is not None:
+        if len(kept["vis"]) != n:                              # masks on every viewpoint or none used
+            kept.pop("vis")
         res["kept"] = {k: (np.stack(v) if k != "file" else np.asarray(v)) for k, v in kept.items()}
     return res
 
@@ -149,6 +164,105 @@ def per_class_report(kept: dict, grid, start: float) -> dict:
     return out
 
 
+def auroc(score: np.ndarray, positive: np.ndarray) -> float | None:
+    """The area under the ROC curve of `score` for the boolean `positive` (Mann-Whitney U over the ranks, ties at
+    their mean rank): the chance that a random positive scores above a random negative. None without both kinds."""
+    from scipy.stats import rankdata
+
+    score, positive = np.asarray(score, np.float64).ravel(), np.asarray(positive, bool).ravel()
+    n_pos, n_neg = int(positive.sum()), int((~positive).sum())
+    if not n_pos or not n_neg:
+        return None
+    ranks = rankdata(score)
+    return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def _dual_confusions(kept: dict, idx: np.ndarray, grid) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The (K, K) confusions of viewpoints idx, their observed cells and their unobserved cells apart, read at each
+    P of grid (the rule of _metric): the confusion of a reading with P_obs and P_unobs is the sum of one of each."""
+    cls, gt, seen = kept["cls"][idx].astype(np.int64), kept["gt"][idx], kept["vis"][idx] == OBSERVED
+    out = ([], [])
+    for part, mask in enumerate((seen, ~seen)):
+        for t in grid:
+            m = OccupancyMetric()
+            pred = np.where(kept["p_empty"][idx] < np.float32(1) - np.float32(t), cls, 0)
+            m.add(pred[mask], gt[mask])
+            out[part].append(m.hist.copy())
+    return out
+
+
+def _miou_of(hist: np.ndarray) -> float:
+    m = OccupancyMetric()
+    m.hist = hist
+    return m.compute()["miou"]
+
+
+def fit_dual(kept: dict, idx: np.ndarray, grid) -> tuple[float, float]:
+    """(P_obs, P_unobs) on grid with the best mIoU of viewpoints idx (the first of any tie, observed P first)."""
+    obs, unobs = _dual_confusions(kept, idx, grid)
+    best, pair = -1.0, None
+    for i, a in enumerate(obs):
+        for j, b in enumerate(unobs):
+            score = _miou_of(a + b)
+            if score > best + 1e-12:
+                best, pair = score, (float(grid[i]), float(grid[j]))
+    return pair
+
+
+def part_needed(part: np.ndarray, other: np.ndarray, target: float) -> float | None:
+    """The mIoU one part's cells alone would need for the amodal mIoU (that part's confusion plus `other`'s) to
+    reach `target`, if that part improves by calling the same fraction f of every class's cells right that it calls
+    wrong now (the confusion (1 - f) part + f diag(its labels)), found by bisection on f; None if even f = 1 falls
+    short. One model of improvement among many: a yardstick, not a forecast."""
+    right = np.diag(part.sum(1))
+    at = lambda f: (1 - f) * part + f * right                                   # noqa: E731
+    if _miou_of(at(1.0) + other) < target:
+        return None
+    lo, hi = 0.0, 1.0
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if _miou_of(at(mid) + other) < target else (lo, mid)
+    return _miou_of(at(hi))
+
+
+def visibility_report(kept: dict, grid, single: float, target: float = 20.0) -> dict:
+    """The AUROC of p_occ per visibility state, and the two-threshold readout (observed / unobserved cells) fitted
+    in-sample and cross-fitted over the folder's houses, beside the single P on the same cells; at the single P,
+    each part's mIoU alone, the amodal mIoU were either part right, and the mIoU either part would need for an
+    amodal `target` with the other unchanged (part_needed; issue 11's 20 by default)."""
+    vis, gt, p_occ = kept["vis"], kept["gt"], 1 - kept["p_empty"].astype(np.float64)
+    labelled = gt != IGNORE
+    out = {"auroc": {}, "labelled_occupied_share": {}}
+    for name, mask in (("observed", vis == OBSERVED), ("occluded", vis == OCCLUDED), ("outside", vis == OUTSIDE),
+                       ("unobserved", vis != OBSERVED), ("every cell", np.ones_like(vis, bool))):
+        m = mask & labelled
+        out["auroc"][name] = auroc(p_occ[m], gt[m] > 0)
+        out["labelled_occupied_share"][name] = float((gt[m] > 0).mean()) if m.any() else None
+    every = np.arange(len(kept["file"]))
+    grid = sorted(grid)
+    p_obs, p_unobs = fit_dual(kept, every, grid)
+    obs, unobs = _dual_confusions(kept, every, [single, p_obs, p_unobs])
+    out.update(single=single, thresholds={"observed": p_obs, "unobserved": p_unobs},
+               miou_single=_miou_of(obs[0] + unobs[0]), miou_in_sample=_miou_of(obs[1] + unobs[2]),
+               # what each part holds back at the single P: the amodal mIoU were its cells called right
+               miou_observed_perfect=_miou_of(np.diag(obs[0].sum(1)) + unobs[0]),
+               miou_unobserved_perfect=_miou_of(obs[0] + np.diag(unobs[0].sum(1))),
+               miou_observed_alone=_miou_of(obs[0]), miou_unobserved_alone=_miou_of(unobs[0]), target=target,
+               observed_needed=part_needed(obs[0].astype(np.float64), unobs[0], target),
+               unobserved_needed=part_needed(unobs[0].astype(np.float64), obs[0], target))
+    files = sorted(set(kept["file"].tolist()))
+    if len(files) >= 2:
+        halves = (files[:len(files) // 2], files[len(files) // 2:])
+        pooled, fits = 0, []
+        for fit_on, read_on in (halves, halves[::-1]):
+            a, b = (np.where(np.isin(kept["file"], h))[0] for h in (fit_on, read_on))
+            fit = fit_dual(kept, a, grid)
+            o, u = _dual_confusions(kept, b, list(fit))
+            pooled, fits = pooled + o[0] + u[1], fits + [fit]
+        out.update(miou_cross_fitted=_miou_of(pooled), cross_fits=fits)
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ckpt", required=True)
@@ -159,6 +273,8 @@ def main(argv=None):
     ap.add_argument("--save-best", metavar="CKPT", help="write a copy of the checkpoint that carries the best P")
     ap.add_argument("--level", type=int, default=None, help="the level --save-best chooses at (default: the middle)")
     ap.add_argument("--per-class", action="store_true", help="fit one threshold per class at --level (see above)")
+    ap.add_argument("--by-visibility", action="store_true",
+                    help="AUROC per visibility state and one P for observed, another for unobserved cells (see above)")
     ap.add_argument("--class-adjust", help="taus of the logit-adjusted readings, separated by commas (see above)")
     ap.add_argument("--prior-data", help="the training folder whose labels give --class-adjust its class shares")
     args = ap.parse_args(argv)
@@ -193,7 +309,7 @@ def main(argv=None):
             ap.error("--class-adjust needs --prior-data: the training folder whose labels give the class shares")
         priors = class_priors(PerceptionDataset(args.prior_data, model.cfg.model), n_levels)
     res = sweep(model, PerceptionDataset(args.data, model.cfg.model, args.limit), thresholds,
-                keep_level=level if args.per_class else None, adjust=taus, priors=priors)
+                keep_level=level if args.per_class or args.by_visibility else None, adjust=taus, priors=priors)
     kept = res.pop("kept", None)
     keys = list(next(iter(res.values())))
     print("| reading | " + " | ".join(f"IoU / mIoU {k}" for k in keys) + " |")
@@ -206,7 +322,25 @@ def main(argv=None):
     best = max(thresholds, key=lambda t: res[f"{t:g}"][key]["miou"])          # the first of any tie
     miou = res[f"{best:g}"][key]["miou"]
     per_class = None
-    if kept is not None:
+    if args.by_visibility:
+        if "vis" not in kept:
+            ap.error(f"--by-visibility: {args.data} has no visibility/{key} masks on every viewpoint (render it with "
+                     "a dataset format of version 2 or later: scripts/render_dataset.py writes them)")
+        rep = res["by_visibility"] = visibility_report(kept, thresholds, best)
+        print(f"AUROC of p_occ at {key}: " + ", ".join(f"{k} {'-' if v is None else f'{v:.3f}'}"
+                                                        for k, v in rep["auroc"].items()))
+        print(f"mIoU at {key}: single P {best:g} {rep['miou_single']:.2f}; observed P {rep['thresholds']['observed']:g}, "
+              f"unobserved P {rep['thresholds']['unobserved']:g} in-sample {rep['miou_in_sample']:.2f}"
+              + (f", cross-fitted {rep['miou_cross_fitted']:.2f} (fits {rep['cross_fits']})"
+                 if "miou_cross_fitted" in rep else ""))
+        print(f"mIoU at {key}, single P: observed cells {rep['miou_observed_alone']:.2f}, unobserved "
+              f"{rep['miou_unobserved_alone']:.2f}; amodal were the observed cells right "
+              f"{rep['miou_observed_perfect']:.2f}, were the unobserved right {rep['miou_unobserved_perfect']:.2f}")
+        need = {k: "out of reach" if rep[f"{k}_needed"] is None else f"{rep[f'{k}_needed']:.2f}"
+                for k in ("observed", "unobserved")}
+        print(f"for an amodal mIoU of {rep['target']:g}, the other part unchanged: the observed cells would need "
+              f"{need['observed']}, the unobserved {need['unobserved']} (part_needed)")
+    if args.per_class:
         per_class = per_class_report(kept, sorted(thresholds), best)
         res["per_class"] = per_class
         moved = {CLASS_NAMES[c]: v for c, v in enumerate(per_class["thresholds"]) if c and v != best}

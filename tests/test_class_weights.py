@@ -187,3 +187,49 @@ def test_the_class_lovasz_term_is_the_iou_of_the_occupied_classes_among_the_occu
     import pytest
     with pytest.raises(ValueError, match="loss.lovasz_class"):
         occupancy_loss([y], [target], 2.0, lovasz_class=-1.0)
+
+
+def test_the_unobserved_weight_scales_the_cells_no_view_reaches():
+    """loss.unobserved_weight through VERPerception._cell_weights: at 1 no weights (the old loss, bit for bit); at 0
+    both focal losses equal the loss with every unobserved cell's label ignored (the observed cells alone, Occ3D's
+    camera-mask training); at 0.5 the unobserved cells' share of the mean halves against the observed ones'; a
+    batch without masks and a negative weight are refused by name."""
+    import pytest
+
+    from ver_model.config import load_config
+    from ver_model.losses import occupancy_loss
+    from ver_model.perception import VERPerception
+    from ver_sim.categories import IGNORE
+    from ver_sim.fusion import OBSERVED, OCCLUDED, OUTSIDE
+
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(2, 17, 2, 3, 3, generator=g)
+    target = torch.randint(0, 17, (2, 2, 3, 3), generator=g)
+    target[0, 0, 0, 0] = IGNORE
+    vis = torch.tensor([OBSERVED, OCCLUDED, OUTSIDE], dtype=torch.uint8).repeat(12)[:36].view(2, 2, 3, 3)
+    masked = torch.where(vis == OBSERVED, target, torch.full_like(target, IGNORE))
+    cw = torch.rand(17, generator=g) + 0.5
+    model = VERPerception(load_config("tiny"))
+    batch = {"visibility": [vis]}
+    for split in (False, True):
+        def loss(weight, t=target):
+            model.cfg.loss.unobserved_weight = weight
+            return occupancy_loss([logits], [t], 2.0, class_weights=cw, split=split,
+                                  cell_weights=model._cell_weights(batch, [0]))
+        model.cfg.loss.unobserved_weight = 1.0
+        assert model._cell_weights(batch, [0]) is None
+        torch.testing.assert_close(loss(0.0), loss(1.0, masked))
+        half, full, obs = loss(0.5), loss(1.0), loss(0.0)
+        assert not torch.isclose(half, full) and not torch.isclose(half, obs)
+        if not split:           # one weighted mean: (n_o L_o + a n_u L_u) / (n_o + a n_u), n the class weights' sums
+            unseen = torch.where(vis != OBSERVED, target, torch.full_like(target, IGNORE))
+            n_o, n_u = (cw[t[t != IGNORE]].sum() for t in (masked, unseen))
+            torch.testing.assert_close(half, (n_o * obs + 0.5 * n_u * loss(1.0, unseen)) / (n_o + 0.5 * n_u))
+    model.cfg.loss.unobserved_weight = 0.5
+    w = model._cell_weights(batch, [0])[0]
+    assert w.dtype == torch.float32 and set(w.unique().tolist()) == {0.5, 1.0} and bool((w[vis == OBSERVED] == 1).all())
+    with pytest.raises(ValueError, match="visibility masks"):
+        model._cell_weights({"visibility": None}, [0])
+    model.cfg.loss.unobserved_weight = -1.0
+    with pytest.raises(ValueError, match="loss.unobserved_weight"):
+        model._cell_weights(batch, [0])

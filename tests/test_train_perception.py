@@ -105,6 +105,30 @@ def test_a_dataset_without_the_needed_grid_is_named(tiny_dataset, tmp_path):
     assert r.returncode == 2 and "no occupancy grid 5x15x15" in r.stderr
 
 
+def test_a_dataset_without_visibility_masks_is_named_before_training(tiny_dataset, tmp_path):
+    """loss.unobserved_weight reads the masks: a file without them is named, with the fix, before any step."""
+    import shutil
+
+    import h5py
+    import pytest
+
+    from ver_model.config import load_config
+    from ver_model.train.perception import train
+    from ver_sim.dataset import DatasetError
+
+    data = tmp_path / "data"
+    data.mkdir()
+    src = sorted(tiny_dataset.glob("*.h5"))[0]
+    shutil.copy(src, data / src.name)
+    with h5py.File(data / src.name, "a") as h:
+        for vid in h:
+            del h[vid]["visibility"]
+    cfg = load_config("tiny", ["loss.unobserved_weight=0.25", "train.steps=1"])
+    with pytest.raises(DatasetError, match=f"{src.name}: no visibility masks.*render_dataset"):
+        train(cfg, data, tmp_path / "run", device="cpu", log=lambda *_: None)
+    assert not (tmp_path / "run" / "checkpoint.pt").exists()
+
+
 def test_the_split_occupancy_loss_trains_and_is_read_as_trained(tiny_dataset, tmp_path):
     """model.occupancy_split: the class weights are computed among the occupied cells (empty unweighted), the run
     trains, and evaluation reads its volume with the split decision (a model whose every cell has p_occ 0.76 but no
@@ -240,3 +264,72 @@ def test_logit_adjustment_moves_the_class_not_the_occupancy():
     plain = adjusted_classes(logits, 0.5, torch.zeros(2))
     moved = adjusted_classes(logits, 0.5, -1.0 * prior.log())
     assert plain[0, :, 0].tolist() == [1, 0] and moved[0, :, 0].tolist() == [2, 0]
+
+
+def test_the_visibility_readout_finds_the_signal_under_the_single_threshold():
+    """diag_threshold.auroc is the share of (positive, negative) pairs ranked right (ties count half), and
+    visibility_report on made-up cells: the unobserved occupied cells sit at p_occ 0.3, their empty ones at 0.1,
+    the observed ones at 0.8 and 0.35, so one P of 0.5 misses the unobserved walls and P_unobs 0.2 finds them, in
+    sample and cross-fitted (P 0.2 on the observed cells would call their empty ones occupied); the AUROC is 1 in
+    each state and below 1 over every cell, where the states' scales mix."""
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from diag_threshold import auroc, visibility_report
+
+    from ver_sim.fusion import OBSERVED, OCCLUDED, OUTSIDE
+
+    rng = np.random.default_rng(0)
+    s, pos = rng.integers(0, 5, 60).astype(float), rng.random(60) < 0.4
+    pairs = [(a > b) + 0.5 * (a == b) for a in s[pos] for b in s[~pos]]
+    assert auroc(s, pos) == pytest.approx(np.mean(pairs)) and auroc(s, np.zeros(60, bool)) is None
+    n = 40
+    gt = np.tile(np.r_[np.ones(n // 2), np.zeros(n // 2)].astype(np.uint8), (4, 1))     # class 1 or empty
+    vis = np.tile(np.r_[np.full(n // 4, OBSERVED), np.full(n // 4, OCCLUDED)], (4, 2)).astype(np.uint8)
+    vis[:, -3:] = OUTSIDE
+    p_occ = np.where(vis == OBSERVED, np.where(gt > 0, 0.8, 0.35), np.where(gt > 0, 0.3, 0.1)).astype(np.float32)
+    kept = {"p_empty": 1 - p_occ, "cls": np.ones_like(gt), "gt": gt, "vis": vis,
+            "file": np.array(["a", "a", "b", "b"])}
+    rep = visibility_report(kept, [0.2, 0.5], 0.5)
+    assert rep["thresholds"] == {"observed": 0.5, "unobserved": 0.2} and rep["cross_fits"] == [(0.5, 0.2)] * 2
+    assert rep["miou_single"] == pytest.approx(50.0) and rep["miou_in_sample"] == rep["miou_cross_fitted"] == 100.0
+    assert all(rep["auroc"][k] == 1.0 for k in ("observed", "occluded", "unobserved")) and rep["auroc"]["every cell"] < 1
+    assert rep["auroc"]["outside"] is None                     # its cells are all empty: no positive to rank
+    assert rep["miou_unobserved_perfect"] == rep["miou_observed_alone"] == 100.0 and rep["miou_unobserved_alone"] == 0
+    assert rep["miou_observed_perfect"] == pytest.approx(50.0)  # the observed cells were already right
+    # part_needed: one class, 10 cells right and 10 called empty (IoU 50); alone, it reaches 75 at f = 0.5
+    from diag_threshold import part_needed
+    part, none = np.zeros((NUM_CLASSES, NUM_CLASSES)), np.zeros((NUM_CLASSES, NUM_CLASSES))
+    part[1, 1] = part[1, 0] = 10
+    assert part_needed(part, none, 75.0) == pytest.approx(75.0, abs=1e-6) and part_needed(part, none, 101.0) is None
+    other = np.zeros_like(part)
+    other[2, 0] = 10                                          # a second class the part cannot help: mIoU halves
+    assert part_needed(part, other, 40.0) == pytest.approx(80.0, abs=1e-6) and part_needed(part, other, 60.0) is None
+
+
+def test_the_visibility_masks_reach_the_loss_from_a_rendered_dataset(tiny_dataset):
+    """The dataset's visibility masks travel with the batch (collate, to_device) at every level, match
+    PerceptionDataset.visibility, and loss.unobserved_weight weighs them in the loss: a weight of 0 changes the loss
+    and gives every parameter of the occupancy head a finite gradient."""
+    import torch
+
+    from ver_model.config import load_config
+    from ver_model.data import PerceptionDataset, collate, to_device
+    from ver_model.perception import VERPerception
+
+    cfg = load_config("tiny", ["model.occupancy_split=true"])
+    dataset = PerceptionDataset(tiny_dataset, cfg.model)
+    b = to_device(collate([dataset[0], dataset[1]]), "cpu")
+    assert len(b["visibility"]) == len(b["occupancy"])
+    for lvl, key in enumerate(dataset.keys):
+        assert b["visibility"][lvl].shape == b["occupancy"][lvl].shape
+        assert np.array_equal(b["visibility"][lvl][1].numpy(), dataset.visibility(1, key))
+    torch.manual_seed(0)
+    model = VERPerception(cfg)
+    out = model(b)
+    plain = model.loss(out, b)[1]["occupancy"]
+    model.cfg.loss.unobserved_weight = 0.0
+    total, parts = model.loss(out, b)
+    assert parts["occupancy"] != plain
+    total.backward()
+    grads = [p.grad for p in model.occ.parameters()]
+    assert all(g is not None and bool(torch.isfinite(g).all()) for g in grads)

@@ -112,6 +112,10 @@ class LossConfig:
     lovasz_class: float = 0.0                    # weight of a Lovasz-softmax over the class among the occupied cells
                                                  # alone (q = softmax of logits 1..K-1 on cells labelled occupied: the
                                                  # split's class term in IoU form), every level; 0: off
+    unobserved_weight: float = 1.0               # weight of the cells no view reaches (the dataset's visibility masks,
+                                                 # ver_sim.fusion) in the occupancy focal terms, the observed cells'
+                                                 # being 1: 1 every cell alike (the paper); 0 the observed cells alone
+                                                 # (Occ3D's camera-mask training); a departure where not 1
     image_semantic: float = 1.0                  # weight of the 2D semantic loss, where model.image_semantic builds its head
     centre_heatmap: float = 1.0                  # weight of CenterNet's focal loss on the centre heatmaps, where
                                                  # model.det_seeds=heatmap builds them (TransFusion's heatmap weight)

@@ -85,6 +85,8 @@ class PerceptionDataset(Dataset):
         extra = {"depth": torch.from_numpy(g["depth"][()][sel].astype(np.float32))} if self.depth else {}
         if self.semantic:
             extra["semantic"] = torch.from_numpy(np.ascontiguousarray(g["semantic"][()][sel]))
+        if all(f"visibility/{k}" in g for k in self.keys):        # ver_sim.fusion's masks (loss.unobserved_weight)
+            extra["visibility"] = [torch.from_numpy(g[f"visibility/{k}"][()]) for k in self.keys]
         return {**extra,
             "rgb": torch.from_numpy(np.ascontiguousarray(g["rgb"][()][sel])),
             "intrinsic_cv": torch.from_numpy(g["intrinsic_cv"][()][sel].astype(np.float32)),
@@ -111,6 +113,8 @@ def collate(items: list[dict]) -> dict:
         "layout": torch.stack([x["layout"] for x in items]),
         "layout_valid": torch.tensor([x["layout_valid"] for x in items]),
         "ids": [x["id"] for x in items],
+        "visibility": ([torch.stack([x["visibility"][i] for x in items]) for i in range(len(items[0]["visibility"]))]
+                       if all("visibility" in x for x in items) else None),
     }
 
 
@@ -122,6 +126,8 @@ def to_device(batch: dict, device, zero_images: bool = False) -> dict:
     out = {k: (mv(v) if torch.is_tensor(v) else v) for k, v in batch.items()}
     out["occupancy"] = [mv(t) for t in batch["occupancy"]]
     out["targets"] = [(mv(c), mv(b)) for c, b in batch["targets"]]
+    if batch.get("visibility") is not None:
+        out["visibility"] = [mv(t) for t in batch["visibility"]]
     if zero_images:
         out["rgb"] = torch.zeros_like(out["rgb"])
         if "depth" in out:

@@ -18,9 +18,10 @@ from .matcher import box_params, hungarian_match
 
 
 def softmax_focal(logits: torch.Tensor, target: torch.Tensor, gamma: float = 2.0,
-                  class_weights: torch.Tensor | None = None) -> torch.Tensor:
+                  class_weights: torch.Tensor | None = None, cell_weight: torch.Tensor | None = None) -> torch.Tensor:
     """logits (B, K, ...), target (B, ...) long with IGNORE -> focal loss over the valid voxels: the mean,
-    or with class_weights (K,) the weighted mean (each voxel weighted by its target class's weight)."""
+    or with class_weights (K,) the weighted mean (each voxel weighted by its target class's weight); cell_weight
+    (B, ...) multiplies each voxel's weight (loss.unobserved_weight), the mean stays a weighted mean."""
     valid = target != IGNORE
     if not valid.any():
         return logits.sum() * 0
@@ -28,9 +29,11 @@ def softmax_focal(logits: torch.Tensor, target: torch.Tensor, gamma: float = 2.0
     t = torch.where(valid, target, torch.zeros_like(target))
     lp = logp.gather(1, t[:, None])[:, 0]
     loss = -((1 - lp.exp()) ** gamma) * lp
-    if class_weights is None:
+    if class_weights is None and cell_weight is None:
         return loss[valid].mean()
-    w = class_weights[t] * valid
+    w = (class_weights[t] if class_weights is not None else torch.ones_like(loss)) * valid
+    if cell_weight is not None:
+        w = w * cell_weight
     return (loss * w).sum() / w.sum().clamp(min=1e-6)
 
 
@@ -104,12 +107,14 @@ def sigmoid_focal(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.2
 
 
 def split_occupancy_focal(logits: torch.Tensor, target: torch.Tensor, gamma: float = 2.0,
-                          class_weights: torch.Tensor | None = None) -> torch.Tensor:
+                          class_weights: torch.Tensor | None = None,
+                          cell_weight: torch.Tensor | None = None) -> torch.Tensor:
     """The same K logits read as occupancy times class (p_k = p_occ q_k: a softmax is already this product,
     p_occ = 1 - p_0), supervised in two terms: a binary focal loss of occupied against empty over every
     valid cell, unweighted, and a focal loss of the class among the occupied ones (q = softmax of logits 1..K-1)
     over the occupied cells alone, weighted by `class_weights` (K,; entry 0 unused). The class balance then
-    cannot trade geometry: an empty cell is never down-weighted. A departure (model.occupancy_split)."""
+    cannot trade geometry: an empty cell is never down-weighted. A departure (model.occupancy_split). cell_weight
+    (B, ...) weights each cell in both terms (loss.unobserved_weight); both stay weighted means."""
     valid = target != IGNORE
     if not valid.any():
         return logits.sum() * 0
@@ -117,12 +122,19 @@ def split_occupancy_focal(logits: torch.Tensor, target: torch.Tensor, gamma: flo
     occupied = valid & (target > 0)
     lp_occ = torch.logsumexp(logp[:, 1:], 1)
     lp = torch.where(occupied, lp_occ, logp[:, 0])                              # log p of the binary label
-    geometry = (-((1 - lp.exp()) ** gamma) * lp)[valid].mean()
+    g = -((1 - lp.exp()) ** gamma) * lp
+    if cell_weight is None:
+        geometry = g[valid].mean()
+    else:
+        cw = cell_weight * valid
+        geometry = (g * cw).sum() / cw.sum().clamp(min=1e-6)
     logq = logp[:, 1:] - lp_occ[:, None]                                        # log q = log p_k - log p_occ
     t = torch.where(occupied, target - 1, torch.zeros_like(target))
     lq = logq.gather(1, t[:, None])[:, 0]
     term = -((1 - lq.exp()) ** gamma) * lq
     w = (class_weights[t + 1] if class_weights is not None else torch.ones_like(term)) * occupied
+    if cell_weight is not None:
+        w = w * cell_weight
     return geometry + (term * w).sum() / w.sum().clamp(min=1e-6)
 
 
@@ -154,12 +166,13 @@ def occupancy_classes(logits: torch.Tensor, split: bool = False, occupied_above=
 
 def occupancy_loss(logits_per_level, targets_per_level, gamma: float, level_weights: str = "equal",
                    class_weights: torch.Tensor | None = None, scal: bool = False, split: bool = False,
-                   lovasz: float = 0.0, lovasz_class: float = 0.0):
+                   lovasz: float = 0.0, lovasz_class: float = 0.0, cell_weights=None):
     """The focal loss (or, with `split`, split_occupancy_focal; with `scal`, plus MonoScene's affinity terms; with
     `lovasz` > 0, plus that weight times the Lovasz-softmax of the K joint probabilities; with `lovasz_class` > 0,
     plus that weight times the Lovasz-softmax of the class among the cells labelled occupied,
     lovasz_softmax_occupied) at each level, averaged with `level_weights` (equal, or SurroundOcc's 0.5^(M-i) from
-    coarse to fine)."""
+    coarse to fine). cell_weights: per level (B, ...) weights of the cells in the focal term (loss.unobserved_weight;
+    the affinity and Lovasz terms, set-level ratios, take none)."""
     for name, value in (("lovasz", lovasz), ("lovasz_class", lovasz_class)):
         if value < 0:
             raise ValueError(f"loss.{name} is a Lovasz term's weight: it must be >= 0 (0 turns it off), got {value}")
@@ -167,8 +180,10 @@ def occupancy_loss(logits_per_level, targets_per_level, gamma: float, level_weig
     w = [1.0] * n if level_weights == "equal" else [0.5 ** (n - 1 - i) for i in range(n)]
     focal = split_occupancy_focal if split else softmax_focal
     total = 0
-    for wi, l, t in zip(w, logits_per_level, targets_per_level):
-        term = focal(l, t, gamma, class_weights)
+    if cell_weights is None:
+        cell_weights = [None] * n
+    for wi, l, t, cw in zip(w, logits_per_level, targets_per_level, cell_weights):
+        term = focal(l, t, gamma, class_weights, cw)
         if scal:
             term = term + scal_losses(l, t)
         if lovasz:

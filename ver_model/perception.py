@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 from ver_sim.categories import NUM_CLASSES, OBJECT_CLASSES
+from ver_sim.fusion import OBSERVED
 
 from .backbone import build_backbone
 from .cva import volume_frame_extrinsics
@@ -148,6 +149,20 @@ class VERPerception(nn.Module):
         gt = torch.where((gt >= 0) & (gt < NUM_CLASSES), gt, 0)
         return 10.0 * torch.nn.functional.one_hot(gt, NUM_CLASSES).permute(0, 4, 1, 2, 3).to(logits.dtype)
 
+    def _cell_weights(self, batch: dict, levels) -> list[torch.Tensor] | None:
+        """loss.unobserved_weight as per-level (B, Z, Y, X) weights: 1 where the batch's visibility mask says
+        observed, the weight elsewhere; None at 1 (every cell alike)."""
+        w = self.cfg.loss.unobserved_weight
+        if not w >= 0:
+            raise ValueError(f"loss.unobserved_weight must be >= 0 (1: every cell alike; 0: observed cells alone), got {w}")
+        if w == 1:
+            return None
+        if batch.get("visibility") is None:
+            raise ValueError("loss.unobserved_weight needs the dataset's visibility masks at every supervised level: "
+                             "this batch has none (render the data again with scripts/render_dataset.py, which writes "
+                             "visibility/<grid> for the grids of up to 16x60x60 cells)")
+        return [torch.where(batch["visibility"][i] == OBSERVED, 1.0, w) for i in levels]
+
     def loss(self, out: dict, batch: dict) -> tuple[torch.Tensor, dict]:
         """The multi-task loss: task weights applied once (LossConfig.effective); detection and layout
         averaged over the levels they are supervised at and the decoder layers of each (Deformable DETR's
@@ -160,7 +175,7 @@ class VERPerception(nn.Module):
             levels = range(len(self.shapes)) if self.cfg.model.supervise_all_levels else [len(self.shapes) - 1]
             l_occ = occupancy_loss([out["occupancy"][i] for i in levels], [batch["occupancy"][i] for i in levels],
                                    lc.focal_gamma, lc.level_weights, cw, lc.scal, self.cfg.model.occupancy_split,
-                                   lc.lovasz, lc.lovasz_class)
+                                   lc.lovasz, lc.lovasz_class, self._cell_weights(batch, levels))
             total = total + w_occ * l_occ
             parts["occupancy"] = float(l_occ.detach())
         if "detection" in lc.tasks:

@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from ver_sim.categories import CLASS_NAMES, EMPTY, IGNORE
 from ver_sim.fusion import OBSERVED
+from ver_sim.dataset import DatasetError
 from ver_sim.geometry import GridSpec
 
 from ..data import PerceptionDataset, collate, label_counts, to_device
@@ -40,6 +41,16 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, device: s
     torch.manual_seed(tc.seed)
     np.random.seed(tc.seed)
     dataset = PerceptionDataset(data, cfg.model)
+    if cfg.loss.unobserved_weight != 1:                         # the loss reads every supervised level's mask
+        first = {}
+        for i, (f, _) in enumerate(dataset.items):
+            first.setdefault(f, i)
+        for f, i in first.items():
+            missing = [k for k in dataset.keys if dataset.visibility(i, k) is None]
+            if missing:
+                raise DatasetError(f"{f}: no visibility masks for the grids {missing}: loss.unobserved_weight needs "
+                                   "them (render the data again with scripts/render_dataset.py, which writes them for "
+                                   "grids of up to 16x60x60 cells, or leave loss.unobserved_weight at 1)")
     model = VERPerception(cfg)
     if cfg.loss.class_weights in ("frequency", "enet"):
         counts = label_counts(dataset)
