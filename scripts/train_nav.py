@@ -37,7 +37,7 @@ from ver_model.agent import LOCAL_SCORES, NODE_FEATURES, AgentConfig, VERAgent
 from ver_model.memory import FUSIONS, PILLAR_POOLS
 from ver_model.train import checkpoint
 from ver_model.train.closed_loop import checkpoint_weights
-from ver_model.train.device import close_distributed
+from ver_model.train.device import end_distributed_run
 from ver_model.train.navigation import LossConfig, OptimConfig, feature_stats, resolve_device, train_nav
 from ver_sim.dataset import DatasetError
 from ver_sim.env import VLNEnv
@@ -301,7 +301,7 @@ def main(argv=None) -> dict:
     except (SceneFormatError, DatasetError, checkpoint.CheckpointError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2)
-    close_distributed()
+    end_distributed_run()
     return res
 
 

@@ -14,7 +14,7 @@ import sys
 
 from ver_model.config import load_config
 from ver_model.train.checkpoint import CheckpointError
-from ver_model.train.device import close_distributed
+from ver_model.train.device import end_distributed_run
 from ver_model.train.perception import train
 from ver_sim.dataset import DatasetError
 
@@ -34,7 +34,7 @@ def main(argv=None) -> dict:
     except (DatasetError, CheckpointError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2)
-    close_distributed()
+    end_distributed_run()
     return res
 
 

@@ -25,6 +25,25 @@ def test_close_distributed_destroys_the_group_and_is_a_no_op_without_one(tmp_pat
     close_distributed()                                   # nothing to close: no error
 
 
+def test_end_distributed_run_flushes_and_ends_a_gloo_rank_and_is_a_no_op_without_a_group(tmp_path):
+    """Under gloo the process ends with status 0 at end_distributed_run, what it printed before (buffered, a pipe)
+    flushed and nothing after it run; without a process group it returns."""
+    code = (
+        "import sys, torch\n"
+        "from ver_model.train.device import end_distributed_run\n"
+        "end_distributed_run()\n"
+        "print('no group: returned')\n"
+        f"torch.distributed.init_process_group('gloo', init_method='file://{tmp_path / 'store'}', rank=0, world_size=1)\n"
+        "print('before')\n"
+        "print('to stderr', file=sys.stderr)\n"
+        "end_distributed_run()\n"
+        "print('after')\n"
+        "raise SystemExit(3)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["no", "group:", "returned", "before"] and "to stderr" in r.stderr
+
+
 def test_two_ranks_stay_in_sync_during_perception_training(tiny_dataset, tmp_path):  # noqa: F811
     env = dict(os.environ, OMP_NUM_THREADS="1")
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",

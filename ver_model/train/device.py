@@ -3,6 +3,7 @@ process group under torchrun (nccl on GPUs with one GPU per rank from LOCAL_RANK
 from __future__ import annotations
 
 import os
+import sys
 from contextlib import nullcontext
 
 import torch
@@ -54,3 +55,22 @@ def close_distributed() -> None:
         if torch.distributed.get_backend() == "gloo":
             torch.distributed.barrier()
         torch.distributed.destroy_process_group()
+
+
+def end_distributed_run() -> None:
+    """A training script's last act once it has succeeded: nothing without a process group; under nccl,
+    close_distributed; under gloo, the ranks meet at a barrier, stdout and stderr are flushed and the process ends
+    with status 0 at once (os._exit), neither destroying the group nor finalising the interpreter. The barrier and
+    the destroy of close_distributed were not enough: a fresh-clone CI run of 2026-12-24 saw rank 1 of the two-rank
+    perception test abort again with "terminate called without an active exception" after all three steps, the
+    checkpoint and the log were written (gloo's C++ threads torn down with the interpreter, pytorch/pytorch#179291).
+    Every file the scripts write is closed (or written atomically) before this."""
+    if not (torch.distributed.is_available() and torch.distributed.is_initialized()):
+        return
+    if torch.distributed.get_backend() != "gloo":
+        close_distributed()
+        return
+    torch.distributed.barrier()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
