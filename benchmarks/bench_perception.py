@@ -3,9 +3,9 @@
     python benchmarks/bench_perception.py [--configs tiny,small] [--device cpu|cuda] [--batch 2] [--steps 4]
         [--paper-eval]   (also one forward of the paper config: minutes and ~20 GB on a CPU)
 
-Synthetic viewpoints (36 views at --size, random pictures, depth and pixel classes, labels of the config's levels,
-three boxes) so that no dataset is needed; each (config, mode) runs in a fresh process so that its peak
-memory is its own (max RSS on the CPU, torch's peak allocation on CUDA). The first step is a warm-up
+Synthetic viewpoints (--views views, 36 by default, at --size, random pictures, depth and pixel classes, labels of
+the config's levels, three boxes) so that no dataset is needed; each (config, mode) runs in a fresh process so that
+its peak memory is its own (max RSS on the CPU, torch's peak allocation on CUDA). The first step is a warm-up
 and is not timed.
 """
 from __future__ import annotations
@@ -120,7 +120,7 @@ def main(argv=None) -> list[dict]:
         else:
             print(f"| {r['config']} | {r['mode']} | {r['batch']} | {r['samples_per_s']:.2f} | {r['s_per_step']:.2f} | "
                   f"{r['peak_mb']:.0f} | {r['params']:,} |")
-    print(f"device {args.device}, 36 views at {args.size}x{args.size}; overrides {args.overrides or 'none'}")
+    print(f"device {args.device}, {args.views} views at {args.size}x{args.size}; overrides {args.overrides or 'none'}")
     return rows
 
 
