@@ -317,7 +317,8 @@ def test_the_visibility_masks_reach_the_loss_from_a_rendered_dataset(tiny_datase
     from ver_model.perception import VERPerception
 
     cfg = load_config("tiny", ["model.occupancy_split=true"])
-    dataset = PerceptionDataset(tiny_dataset, cfg.model)
+    assert collate([PerceptionDataset(tiny_dataset, cfg.model)[0]])["visibility"] is None     # read only when asked
+    dataset = PerceptionDataset(tiny_dataset, cfg.model, visibility=True)
     b = to_device(collate([dataset[0], dataset[1]]), "cpu")
     assert len(b["visibility"]) == len(b["occupancy"])
     for lvl, key in enumerate(dataset.keys):

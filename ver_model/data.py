@@ -22,7 +22,8 @@ def occupancy_keys(model_cfg) -> list[str]:
 class PerceptionDataset(Dataset):
     """Every viewpoint of every complete `<scan>.h5` in a folder (or a list of files)."""
 
-    def __init__(self, path: str | Path | list, model_cfg, limit: int | None = None):
+    def __init__(self, path: str | Path | list, model_cfg, limit: int | None = None, visibility: bool = False):
+        self.with_visibility = visibility              # items carry the visibility masks (loss.unobserved_weight)
         self.depth = bool(getattr(model_cfg, "depth_input", False) or getattr(model_cfg, "depth_cue", False)
                           or getattr(model_cfg, "surface_lift", False) or getattr(model_cfg, "semantic_lift", False))
         self.semantic = bool(getattr(model_cfg, "image_semantic", False))
@@ -85,7 +86,7 @@ class PerceptionDataset(Dataset):
         extra = {"depth": torch.from_numpy(g["depth"][()][sel].astype(np.float32))} if self.depth else {}
         if self.semantic:
             extra["semantic"] = torch.from_numpy(np.ascontiguousarray(g["semantic"][()][sel]))
-        if all(f"visibility/{k}" in g for k in self.keys):        # ver_sim.fusion's masks (loss.unobserved_weight)
+        if self.with_visibility and all(f"visibility/{k}" in g for k in self.keys):   # ver_sim.fusion's masks
             extra["visibility"] = [torch.from_numpy(g[f"visibility/{k}"][()]) for k in self.keys]
         return {**extra,
             "rgb": torch.from_numpy(np.ascontiguousarray(g["rgb"][()][sel])),

@@ -40,7 +40,7 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, device: s
     tc = cfg.train
     torch.manual_seed(tc.seed)
     np.random.seed(tc.seed)
-    dataset = PerceptionDataset(data, cfg.model)
+    dataset = PerceptionDataset(data, cfg.model, visibility=cfg.loss.unobserved_weight != 1)
     if cfg.loss.unobserved_weight != 1:                         # the loss reads every supervised level's mask
         first = {}
         for i, (f, _) in enumerate(dataset.items):
