@@ -8,12 +8,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 MINUTES=${MINUTES:-58}
-# the recipe of RESULTS (issue 11, "The split recipe at the issue's 60 minutes", F60): RGB-D input, the depth cue,
-# stride-4 maps, the 2D semantic head, the surface lift, the centre-heatmap box seeds, the colour skip, the split
-# occupancy loss with ENet's weights (c = 1.02) over the occupied classes, warm-up and a cosine over the time limit.
-# F60 itself trained on 36 of out/nav40p's 40 training houses (TRAIN_HOUSES=40 BENCH=out/nav40p ...), the other 4
-# held out for choices; its readout threshold was chosen there (benchmarks/diag_threshold.py --save-best).
-RECIPE=${RECIPE:-model.depth_input=true model.depth_cue=true model.backbone_stride=4 model.image_semantic=true model.surface_lift=true model.det_seeds=heatmap model.colour_skip=true model.occupancy_split=true loss.class_weights=enet loss.enet_c=1.02 train.warmup=20 train.schedule=cosine train.steps=100000}
+# the recipe of RESULTS (issue 11, "Fewer views at the same 58 minutes", H2: F60's of "The split recipe at the
+# issue's 60 minutes" read on 18 of the 36 views): RGB-D input, the depth cue, stride-4 maps, the 2D semantic head,
+# the surface lift, the centre-heatmap box seeds, the colour skip, the split occupancy loss with ENet's weights
+# (c = 1.02) over the occupied classes, every second heading of the rig (6 x 3 views, the whole horizon), warm-up
+# and a cosine over the time limit. H2 itself trained on 36 of out/nav40p's 40 training houses (TRAIN_HOUSES=40
+# BENCH=out/nav40p ...), the other 4 held out for choices; its readout threshold was chosen there
+# (benchmarks/diag_threshold.py --save-best).
+RECIPE=${RECIPE:-model.depth_input=true model.depth_cue=true model.backbone_stride=4 model.image_semantic=true model.surface_lift=true model.det_seeds=heatmap model.colour_skip=true model.occupancy_split=true loss.class_weights=enet loss.enet_c=1.02 model.heading_stride=2 train.warmup=20 train.schedule=cosine train.steps=100000}
 BENCH=${BENCH:-out/nav10}
 DATA=${DATA:-out/pdata10}
 RUN=${RUN:-out/runs10/perception}
