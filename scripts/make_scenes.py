@@ -1,42 +1,7 @@
-"""Write N procedural houses in the real Matterport3D layout.
+"""`python scripts/make_scenes.py ARGS` is the console command `ver-make-scenes ARGS`; the code is ver_cli/make_scenes.py."""
+import sys
 
-    python scripts/make_scenes.py --out DIR --houses N --seed S
-
-writes DIR/v1/scans/<scan>/house_segmentations/<scan>.house and .ply,
-DIR/connectivity/<scan>_connectivity.json and DIR/connectivity/scans.txt.
-The same seed gives byte-identical files; a house already written is written again identically.
-"""
-from __future__ import annotations
-
-import argparse
-import time
-
-from tqdm import tqdm
-
-from ver_sim.scene.procedural import generate_house, update_scans_txt, write_house_files
-
-
-def main(argv=None) -> list[str]:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", required=True, help="root folder (gets v1/scans/ and connectivity/)")
-    ap.add_argument("--houses", type=int, default=5)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--first", type=int, default=0, help="index of the first house (houses are numbered per seed)")
-    args = ap.parse_args(argv)
-    if args.houses < 1:
-        ap.error("--houses must be at least 1")
-    t0 = time.time()
-    scans = []
-    for i in tqdm(range(args.first, args.first + args.houses), desc="houses", unit="house"):
-        h = generate_house(args.seed, i)
-        write_house_files(h, args.out)
-        scans.append(h.scan)
-    update_scans_txt(args.out, scans)
-    print(f"wrote {len(scans)} houses to {args.out} in {time.time() - t0:.1f} s: {' '.join(scans)}")
-    return scans
-
+from ver_cli.make_scenes import cli
 
 if __name__ == "__main__":
-    from ver_sim.cli import run
-
-    run(main)
+    sys.exit(cli())

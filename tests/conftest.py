@@ -55,8 +55,7 @@ def benchmark_dir(tmp_path_factory) -> Path:
     """A tiny procedural benchmark: 2 train houses, 1 val_unseen, 1 test, R2R/REVERIE/R4R episodes."""
     import sys
 
-    sys.path.insert(0, str(REPO / "scripts"))
-    import make_benchmark
+    from ver_cli import make_benchmark
 
     root = tmp_path_factory.mktemp("bench")
     make_benchmark.main(["--out", str(root), "--seed", "3", "--train-houses", "2", "--val-unseen-houses", "1",
@@ -69,8 +68,7 @@ def oracle_train(benchmark_dir) -> Path:
     """The oracle VER (ground-truth occupancy, one-hot) of the tiny benchmark's training scans."""
     import sys
 
-    sys.path.insert(0, str(REPO / "scripts"))
-    from train_nav import oracle_features, split_scans
+    from ver_model.nav_setup import oracle_features, split_scans
 
     return oracle_features(benchmark_dir, split_scans(benchmark_dir, ["r2r"], "train"))
 

@@ -15,8 +15,7 @@ def _args(steps: int) -> argparse.Namespace:
 
 
 def test_side_by_side_trains_every_agent(benchmark_dir, oracle_train, tmp_path, capsys):
-    sys.path.insert(0, str(REPO / "scripts"))
-    from demo import train_side_by_side
+    from ver_cli.demo import train_side_by_side
 
     runs = {"a": (tmp_path / "a", "oracle"), "b": (tmp_path / "b", "oracle")}
     train_side_by_side(runs, benchmark_dir, _args(2))
@@ -28,8 +27,7 @@ def test_side_by_side_trains_every_agent(benchmark_dir, oracle_train, tmp_path, 
 
 
 def test_side_by_side_failure_names_the_run_and_keeps_the_other(benchmark_dir, oracle_train, tmp_path):
-    sys.path.insert(0, str(REPO / "scripts"))
-    from demo import train_side_by_side
+    from ver_cli.demo import train_side_by_side
 
     runs = {"good": (tmp_path / "good", "oracle"), "bad": (tmp_path / "bad", str(tmp_path / "no_features"))}
     with pytest.raises(SystemExit) as e:

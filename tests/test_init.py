@@ -13,8 +13,7 @@ from ver_model.train import checkpoint
 from ver_sim.scene.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "scripts"))
-from train_nav import init_weights  # noqa: E402
+from ver_model.nav_setup import init_weights
 
 VOCAB = ["<pad>", "<unk>", "walk", "left", "stop"]
 

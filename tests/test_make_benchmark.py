@@ -12,8 +12,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_extra_train_houses_keep_the_evaluation(benchmark_dir, tmp_path):
-    sys.path.insert(0, str(REPO / "scripts"))
-    import make_benchmark
+    from ver_cli import make_benchmark
 
     out = tmp_path / "bench_x"
     shutil.copytree(benchmark_dir / "cache", out / "cache", ignore=shutil.ignore_patterns("oracle*"))  # grids: speed
@@ -34,8 +33,7 @@ def test_extra_train_houses_keep_the_evaluation(benchmark_dir, tmp_path):
 
 
 def test_extra_train_houses_refuse_a_negative_count(tmp_path):
-    sys.path.insert(0, str(REPO / "scripts"))
-    import make_benchmark
+    from ver_cli import make_benchmark
 
     with pytest.raises(SystemExit, match="extra-train-houses"):
         make_benchmark.main(["--out", str(tmp_path / "b"), "--extra-train-houses", "-1"])
@@ -48,8 +46,7 @@ def _files(root: Path) -> dict[str, bytes]:
 def test_workers_build_the_same_files(benchmark_dir, tmp_path):
     """--workers 2 builds the houses in two processes (their files, label grids and boxes) and writes every file
     the one-process build of the session's tiny benchmark wrote, byte for byte: the grids too, computed afresh."""
-    sys.path.insert(0, str(REPO / "scripts"))
-    import make_benchmark
+    from ver_cli import make_benchmark
 
     out = tmp_path / "bench_w"
     make_benchmark.main(["--out", str(out), "--seed", "3", "--train-houses", "2", "--val-unseen-houses", "1",
@@ -61,8 +58,7 @@ def test_workers_build_the_same_files(benchmark_dir, tmp_path):
 
 
 def test_workers_refuse_zero(tmp_path):
-    sys.path.insert(0, str(REPO / "scripts"))
-    import make_benchmark
+    from ver_cli import make_benchmark
 
     with pytest.raises(SystemExit, match="workers"):
         make_benchmark.main(["--out", str(tmp_path / "b"), "--workers", "0"])

@@ -27,8 +27,7 @@ def test_oracle_features_are_the_ground_truth_classes(benchmark_dir, oracle_trai
 def test_oracle_room_channels_name_the_region_of_every_viewpoint(benchmark_dir, tmp_path):
     """oracle+rooms: the 17 class channels unchanged, then one-hot room types; the cell under each
     viewpoint carries the room word of the region Scan.region_of finds there."""
-    sys.path.insert(0, "scripts")
-    from train_nav import oracle_features, split_scans
+    from ver_model.nav_setup import oracle_features, split_scans
     from ver_sim.episodes.instructions import room_word
     from ver_sim.oracle import ROOM_CHANNELS, points_in_polygon
     from ver_sim.scene.scan import Scan
@@ -87,8 +86,7 @@ def test_class_shares_count_every_sub_sample_the_majority_rule_drops(benchmark_d
 def test_oracle_share_features_keep_the_one_hot_classes_and_more(benchmark_dir):
     """oracle_share: one channel a class, shares in [0, 1] summing to at most 1; the majority class of every
     occupied cell has the largest non-empty share, and some cells hold classes the one-hot oracle drops."""
-    sys.path.insert(0, "scripts")
-    from train_nav import oracle_features, split_scans
+    from ver_model.nav_setup import oracle_features, split_scans
     from ver_sim.oracle import write_oracle_features
 
     scan_id = split_scans(benchmark_dir, ["r2r"], "train")[0]

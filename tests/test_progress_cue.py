@@ -13,8 +13,7 @@ from ver_model.agent import PROGRESS_BINS
 from ver_model.train.navigation import action_total, rollout
 from ver_sim.vector_env import VectorVLNEnv
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-from train_nav import words_per_metre  # noqa: E402
+from ver_model.nav_setup import words_per_metre
 
 
 def _teacher_steps(venv, batch, n):

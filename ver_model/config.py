@@ -1,4 +1,4 @@
-"""Configs: plain dataclasses, loaded from YAML (scripts/configs/{tiny,small,paper}.yaml) and
+"""Configs: plain dataclasses, loaded from YAML (ver_model/configs/{tiny,small,paper}.yaml, package data) and
 overridden from the command line with `key=value` (nested keys with dots: `model.dim=128`).
 
 The paper (§3.1, "Implementation Details") is the default of every field; where the released code
@@ -15,7 +15,7 @@ import yaml
 
 from ver_sim.scene.errors import InputError
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "scripts" / "configs"
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"      # package data: a wheel carries them
 
 
 class ConfigError(InputError):
