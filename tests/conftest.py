@@ -53,8 +53,6 @@ def label_maker(scan):
 @pytest.fixture(scope="session")
 def benchmark_dir(tmp_path_factory) -> Path:
     """A tiny procedural benchmark: 2 train houses, 1 val_unseen, 1 test, R2R/REVERIE/R4R episodes."""
-    import sys
-
     from ver_cli import make_benchmark
 
     root = tmp_path_factory.mktemp("bench")
@@ -66,8 +64,6 @@ def benchmark_dir(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def oracle_train(benchmark_dir) -> Path:
     """The oracle VER (ground-truth occupancy, one-hot) of the tiny benchmark's training scans."""
-    import sys
-
     from ver_model.nav_setup import oracle_features, split_scans
 
     return oracle_features(benchmark_dir, split_scans(benchmark_dir, ["r2r"], "train"))

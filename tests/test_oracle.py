@@ -1,5 +1,4 @@
 """The oracle VER (ver_sim.oracle): ground-truth classes of every viewpoint, and the room-type channels."""
-import sys
 
 import h5py
 import numpy as np

@@ -1,8 +1,6 @@
 """The progress cue (AgentConfig.progress_cue, train_nav.py --progress-cue; a departure from the paper): the metres
 walked that the vector env reports, each word's bin against them, an agent that starts as it was without the cue and
 learns through it, and the words per metre train_nav.py reads from the training episodes."""
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest

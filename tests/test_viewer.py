@@ -143,3 +143,46 @@ def test_a_browser_shows_the_house(benchmark_dir, traced_episodes, tmp_path):
         v.close()
     finally:
         server.stop()
+
+
+def test_a_perception_overlay_is_drawn_beside_the_ground_truth(benchmark_dir, traced_episodes, tmp_path):
+    """ver-viewer --ckpt: the viewer is handed a predictor (ver_model.overlay) and draws its occupancy under /pred,
+    shifted off the ground truth; at a level the model lacks it draws nothing there. The viewer itself imports no
+    model code (tests/test_layout.py)."""
+    import sys
+
+    import torch
+
+    from ver_model.config import load_config
+    from ver_model.overlay import PerceptionOverlay
+    from ver_model.perception import VERPerception
+    from ver_sim import geometry
+    from ver_sim.viewer import SceneViewer
+
+    _, scan = traced_episodes
+    views = tmp_path / "views"
+    r = subprocess.run([sys.executable, "scripts/render_dataset.py", "--data", str(benchmark_dir), "--split", "val_unseen", "--out", str(views), "--limit", "1", "--width", "32", "--height", "32",
+                        "--headings", "4", "--elevations=0"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    torch.manual_seed(0)
+    overlay = PerceptionOverlay(VERPerception(load_config("tiny")))
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        with pytest.raises(ValueError, match="--views"):
+            SceneViewer(server, benchmark_dir, scan, predictor=overlay)
+        v = SceneViewer(server, benchmark_dir, scan, views=views, predictor=overlay)
+        import h5py
+
+        with h5py.File(views / f"{scan}.h5") as f:
+            vid = next(k for k in sorted(f) if k in v.positions)          # the one viewpoint rendered
+        drawn = {}
+        for spec in geometry.VER_LEVELS:
+            v.g_level.value = spec.key()
+            v.select(vid)
+            drawn[spec.key()] = any(n.startswith("/pred/") for n in _nodes(server))
+        shapes = {tuple(s) for s in overlay.shapes}
+        assert drawn == {s.key(): tuple(s.shape) in shapes for s in geometry.VER_LEVELS}
+        assert any(drawn.values())
+        v.close()
+    finally:
+        server.stop()

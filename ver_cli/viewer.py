@@ -48,7 +48,12 @@ def main(argv=None):
         raise InputError(f"{data / 'v1' / 'scans' / scan}: no such scan (see {data / 'connectivity' / 'scans.txt'})")
     warn_if_public(args.host)
     server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
-    viewer = SceneViewer(server, data, scan, views=args.views, perception=args.ckpt, episodes=args.episodes,
+    predictor = None
+    if args.ckpt:
+        from ver_model.overlay import PerceptionOverlay
+
+        predictor = PerceptionOverlay.load(args.ckpt)
+    viewer = SceneViewer(server, data, scan, views=args.views, predictor=predictor, episodes=args.episodes,
                          dataset=args.dataset, split=args.split)
     first = args.viewpoint or (viewer.episodes[0]["reference"][0] if viewer.episodes else sorted(viewer.positions)[0])
     viewer.select(first)

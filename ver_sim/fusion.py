@@ -147,8 +147,6 @@ def surface_occupancy(points: np.ndarray, classes: np.ndarray, centre: np.ndarra
     """[Z,Y,X] uint8: each cell holding points takes their majority class; cells without points are EMPTY.
     Points of no class (IGNORE: surfaces the scene leaves unlabelled) are dropped, so every occupied cell
     has a class the metrics score."""
-    from .labels import _majority
-
     nz, ny, nx = spec.shape
     keep = (classes != IGNORE) & (classes != EMPTY)
     rel = (points[keep] - np.asarray(centre, np.float64)) - np.array(spec.lo)
@@ -157,7 +155,7 @@ def surface_occupancy(points: np.ndarray, classes: np.ndarray, centre: np.ndarra
     ijk, c = ijk[ok], classes[keep][ok].astype(np.int64)
     out = np.zeros(nz * ny * nx, np.uint8)
     if len(c):
-        k, v = _majority((ijk[:, 2] * ny + ijk[:, 1]) * nx + ijk[:, 0], c, NUM_CLASSES)
+        k, v = geometry.majority((ijk[:, 2] * ny + ijk[:, 1]) * nx + ijk[:, 0], c, NUM_CLASSES)
         out[k] = v
     return out.reshape(nz, ny, nx)
 

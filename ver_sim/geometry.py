@@ -401,3 +401,16 @@ def box3d_iou(a: np.ndarray, b: np.ndarray, generalized: bool = False) -> np.nda
         return np.zeros((len(a), len(b)))
     return box3d_iou_pairs(np.broadcast_to(a[:, None], (len(a), len(b), 7)),
                            np.broadcast_to(b[None], (len(a), len(b), 7)), generalized)
+
+
+def majority(keys: np.ndarray, values: np.ndarray, n_values: int) -> tuple[np.ndarray, np.ndarray]:
+    """For each distinct key, the most frequent value (ties: the smaller value): a voxel's class from the classes
+    of the samples in it (the labels' scene grid, fusion's point clouds). Returns (keys sorted, values)."""
+    comb = keys.astype(np.int64) * n_values + values
+    u, cnt = np.unique(comb, return_counts=True)
+    k, v = u // n_values, u % n_values
+    order = np.lexsort((v, -cnt, k))           # per key: highest count first, then smaller value
+    k, v = k[order], v[order]
+    first = np.ones(len(k), dtype=bool)
+    first[1:] = k[1:] != k[:-1]
+    return k[first], v[first]

@@ -91,18 +91,6 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> t
     return np.concatenate(pts), np.concatenate(fid)
 
 
-def _majority(keys: np.ndarray, values: np.ndarray, n_values: int) -> tuple[np.ndarray, np.ndarray]:
-    """For each distinct key, the most frequent value (ties: the smaller value)."""
-    comb = keys.astype(np.int64) * n_values + values
-    u, cnt = np.unique(comb, return_counts=True)
-    k, v = u // n_values, u % n_values
-    order = np.lexsort((v, -cnt, k))           # per key: highest count first, then smaller value
-    k, v = k[order], v[order]
-    first = np.ones(len(k), dtype=bool)
-    first[1:] = k[1:] != k[:-1]
-    return k[first], v[first]
-
-
 def _lattice_lo(p: np.ndarray, res: float) -> np.ndarray:
     """The corner of a grid that holds `p` and whose voxel centres lie on multiples of res (the scene grid's and
     the accumulated grids' common lattice)."""
@@ -124,7 +112,7 @@ def build_scene_grid(scan: Scan, res: float = 0.05) -> SceneGrid:
     ijk = np.floor((pts - lo) / res).astype(np.int64)
     flat = (ijk[:, 2] * ny + ijk[:, 1]) * nx + ijk[:, 0]
     labels = np.zeros(nz * ny * nx, dtype=np.uint8)
-    k, c = _majority(flat, cls, 256)
+    k, c = geometry.majority(flat, cls, 256)
     labels[k] = c
     labels = labels.reshape(nz, ny, nx)
     # 2. amodal objects: fill each object's own columns between its lowest and highest voxel
@@ -181,7 +169,7 @@ def accumulate_grid(points: np.ndarray, classes: np.ndarray, instances: np.ndarr
     ijk = np.floor((pts - glo) / res).astype(np.int64)
     flat = (ijk[:, 2] * ny + ijk[:, 1]) * nx + ijk[:, 0]
     labels = np.zeros(nz * ny * nx, np.uint8)
-    k, c = _majority(flat, cls, 256)
+    k, c = geometry.majority(flat, cls, 256)
     labels[k] = c
     known = np.flatnonzero((labels != EMPTY) & (labels != IGNORE))       # the labelled voxels: the NN references
     if len(known) == 0:

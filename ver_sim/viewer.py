@@ -1,6 +1,6 @@
 """The interactive viewer (viser): a scan, its graph, views, labels, predictions and episodes.
 
-    viewer = SceneViewer(viser.ViserServer(host="127.0.0.1"), root, scan, views=..., perception=..., episodes=...)
+    viewer = SceneViewer(viser.ViserServer(host="127.0.0.1"), root, scan, views=..., predictor=..., episodes=...)
 
 Scene tree (node names are stable; tests and the HTML export rely on them):
 - /mesh/colour, /mesh/classes: the house mesh (ceilings left out, so the rooms are seen from above) in
@@ -60,12 +60,15 @@ def depth_image(depth: np.ndarray, max_depth: float = 8.0) -> np.ndarray:
 class SceneViewer:
     """Builds and updates the viser scene for one scan. Arguments:
     root: the benchmark or Matterport3D root; views: a folder of rendered <scan>.h5 (render_dataset.py)
-    or None to render live with SAPIEN; perception: a perception checkpoint (needs `views`);
+    or None to render live with SAPIEN; predictor: the predictions drawn beside the ground truth (needs
+    `views`), a callable (views of a viewpoint, its position, a GridSpec) -> dict of occupancy, boxes,
+    box_classes and layout in the volume frame, or None where it has no such level (ver_model.overlay's
+    PerceptionOverlay; the viewer itself never imports the model);
     episodes: trajectories of scripts/evaluate.py (<agent>_trajectories.json), with its
     <agent>_trace.json beside it when there is one; dataset/split: the episodes' reference paths."""
 
     def __init__(self, server, root: str | Path, scan: str, views: str | Path | None = None,
-                 perception: str | Path | None = None, episodes: str | Path | None = None,
+                 predictor=None, episodes: str | Path | None = None,
                  dataset: str = "r2r", split: str = "val_unseen", level: int = 1):
         self.server, self.root = server, Path(root)
         self.scan = Scan.load(self.root, scan)
@@ -74,13 +77,9 @@ class SceneViewer:
             raise FileNotFoundError(f"{self.views}: no rendered views for scan {scan} (run scripts/render_dataset.py)")
         self._renderer = None
         self._labels = None
-        self.model = None
-        if perception:
-            if self.views is None:
-                raise ValueError("--ckpt needs --views: the model reads the rendered views it was trained on")
-            from ver_model.perception import load_perception
-
-            self.model = load_perception(perception)
+        if predictor is not None and self.views is None:
+            raise ValueError("--ckpt needs --views: the model reads the rendered views it was trained on")
+        self.predictor = predictor
         self.level = level
         self.selected: str | None = None
         self.episodes: list[dict] = []
@@ -238,38 +237,15 @@ class SceneViewer:
         centre = self.scan.viewpoint_position(self.selected)
         lab = self.label_maker().at(centre, (spec,))
         self._draw_volume("/gt", lab.occupancy[spec.key()], spec, centre, lab.boxes, lab.box_classes, lab.layout)
-        if self.model is not None:
-            pred = self.predict(self.selected, spec)
-            if pred is not None:
+        if self.predictor is not None:
+            pred = self.predictor(self._views, self.scan.viewpoint_position(self.selected), spec)
+            if pred is None:                  # no such level in the model: the last level's prediction goes
+                self._clear("/pred")
+            else:
                 shift = (spec.hi[0] - spec.lo[0] + 1.0, 0.0, 0.0)
                 self._draw_volume("/pred", pred["occupancy"], spec, centre, pred["boxes"], pred["box_classes"],
                                   pred["layout"], offset=shift)
         self._update_class_visibility()
-
-    def predict(self, vid: str, spec) -> dict | None:
-        """The perception model's occupancy at `spec`'s level (None if the model has no such level),
-        its boxes (score >= 0.3) and layout, in the volume frame."""
-        import torch
-
-        from ver_model.encoder import level_shapes
-        from ver_model.train.perception import decode_detections
-
-        shapes = level_shapes(self.model.cfg.model)
-        if tuple(spec.shape) not in [tuple(s) for s in shapes]:
-            return None
-        v = self._views
-        batch = {"rgb": torch.from_numpy(v["rgb"])[None],
-                 "intrinsic_cv": torch.from_numpy(v["intrinsic_cv"].astype(np.float32))[None],
-                 "extrinsic_cv": torch.from_numpy(v["extrinsic_cv"].astype(np.float32))[None],
-                 "position": torch.from_numpy(self.scan.viewpoint_position(vid).astype(np.float32))[None]}
-        with torch.no_grad():
-            out = self.model(batch)
-        level = [tuple(s) for s in shapes].index(tuple(spec.shape))
-        occ = self.model.classes(out["occupancy"][level])[0].numpy().astype(np.uint8)
-        boxes, cls, _ = decode_detections(out["det_logits"][0], out["det_boxes"][0], 0.3)
-        from .categories import OBJECT_CLASSES
-
-        return {"occupancy": occ, "boxes": boxes, "box_classes": cls + OBJECT_CLASSES[0], "layout": out["layout"][0].numpy()}
 
     def _draw_volume(self, root: str, occ: np.ndarray, spec, centre, boxes, box_classes, layout, offset=(0.0, 0.0, 0.0)):
         sc = self.server.scene

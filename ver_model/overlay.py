@@ -1,0 +1,47 @@
+"""A perception model's prediction at one viewpoint, in numpy, as the viewer draws it beside the ground truth.
+
+The viewer (ver_sim/viewer.py) knows nothing of torch or of this package: `ver-viewer --ckpt` (ver_cli/viewer.py)
+hands it a `PerceptionOverlay`, a callable from the rendered views of a viewpoint to its occupancy, boxes and
+layout at one level of the volume."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ver_sim.categories import OBJECT_CLASSES
+from ver_sim.geometry import GridSpec
+
+from .encoder import level_shapes
+from .perception import VERPerception, load_perception
+from .train.perception import decode_detections
+
+
+class PerceptionOverlay:
+    """`overlay(views, position, spec)`: the model's prediction at `spec`'s level, or None where the model has
+    no level of that shape. views: the rendered views of one viewpoint (rgb (V, H, W, 3) uint8, intrinsic_cv
+    (V, 3, 3), extrinsic_cv (V, 4, 4)); position: the viewpoint's (3,) world position. Returns occupancy
+    (Z, Y, X) uint8 classes, boxes (N, 7) with score >= `min_score` and their classes, layout (7,), all in the
+    volume frame."""
+
+    def __init__(self, model: VERPerception, min_score: float = 0.3):
+        self.model, self.min_score = model.eval(), min_score
+        self.shapes = [tuple(s) for s in level_shapes(model.cfg.model)]
+
+    @classmethod
+    def load(cls, path) -> PerceptionOverlay:
+        return cls(load_perception(path))
+
+    def __call__(self, views: dict, position: np.ndarray, spec: GridSpec) -> dict | None:
+        if tuple(spec.shape) not in self.shapes:
+            return None
+        batch = {"rgb": torch.from_numpy(np.asarray(views["rgb"]))[None],
+                 "intrinsic_cv": torch.from_numpy(np.asarray(views["intrinsic_cv"], np.float32))[None],
+                 "extrinsic_cv": torch.from_numpy(np.asarray(views["extrinsic_cv"], np.float32))[None],
+                 "position": torch.from_numpy(np.asarray(position, np.float32))[None]}
+        with torch.no_grad():
+            out = self.model(batch)
+        level = self.shapes.index(tuple(spec.shape))
+        occ = self.model.classes(out["occupancy"][level])[0].numpy().astype(np.uint8)
+        boxes, cls, _ = decode_detections(out["det_logits"][0], out["det_boxes"][0], self.min_score)
+        return {"occupancy": occ, "boxes": boxes, "box_classes": cls + OBJECT_CLASSES[0],
+                "layout": out["layout"][0].numpy()}
