@@ -16,59 +16,19 @@ graph from the departure viewpoint through the pick to the goal is at most DETOU
 walk: another way as short as the reference's) and their SR, and the median detour of the class. Sectors and turns are those of the generator (`instructions._turn`, 35 and 135 degrees), from the
 heading of arrival (the start heading at the first step).
 
-    python benchmarks/nav_errors.py --data out/nav40x --split val_unseen out/runsX/A/eval_r2r/ver_oracle
+    python diagnostics/nav_errors.py --data out/nav40x --split val_unseen out/runsX/A/eval_r2r/ver_oracle
 """
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from eval_results import Graphs, read_episodes, read_result  # noqa: E402
-from ver_sim import geometry  # noqa: E402
-from ver_sim.episodes import dataset_file  # noqa: E402
-from ver_sim.episodes.instructions import _turn  # noqa: E402
-from ver_sim.graph import NavGraph  # noqa: E402
+from ver_sim.episodes import dataset_file
+from ver_sim.results import CLASSES, Graphs, departure, read_episodes, read_result
 
 DETOUR = 0.5      # metres: a pick within this of the shortest walk to the goal is another way, not a wrong turn
-CLASSES = ["stops on the path, at the goal", "stops on the path, early", "walks past the goal",
-           "leaves at the first step: same sector", "leaves at the first step: another sector",
-           "leaves at an inner step, straight: same sector", "leaves at an inner step, straight: another sector",
-           "leaves at an inner step, a named turn: same sector", "leaves at an inner step, a named turn: another sector"]
-
-
-def _heading(g: NavGraph, a: str, b: str) -> float:
-    return float(geometry.direction_to_heading(g.position(b) - g.position(a)))
-
-
-def departure(g: NavGraph, path: list[str], heading: float, walk: list[str]) -> tuple[str, float | None]:
-    """The class (one of CLASSES) of the first place `walk` (viewpoints, start first, no repeats) leaves `path`,
-    and for a departure by a move, the detour of its pick: d(here, pick) + d(pick, goal) - d(here, goal) on the
-    graph (None otherwise)."""
-    if not walk or walk[0] != path[0]:
-        raise ValueError(f"the trajectory starts at {walk[:1]}, the reference at {path[0]}")
-    for k in range(len(path)):
-        if k + 1 >= len(walk):
-            return (CLASSES[0] if k == len(path) - 1 else CLASSES[1]), None
-        if k == len(path) - 1:
-            return CLASSES[2], None
-        if walk[k + 1] == path[k + 1]:
-            continue
-        arrive = heading if k == 0 else _heading(g, path[k - 1], path[k])
-        ref = _turn(_heading(g, path[k], path[k + 1]) - arrive)
-        same = _turn(_heading(g, path[k], walk[k + 1]) - arrive) == ref
-        here, pick, goal = path[k], walk[k + 1], path[-1]
-        detour = g.distance(here, pick) + g.distance(pick, goal) - g.distance(here, goal)
-        if k == 0:
-            return (CLASSES[3] if same else CLASSES[4]), detour
-        if ref == "straight":
-            return (CLASSES[5] if same else CLASSES[6]), detour
-        return (CLASSES[7] if same else CLASSES[8]), detour
-    raise AssertionError("unreachable")
 
 
 def table(root: Path, split: str, prefix: str) -> dict[str, list[tuple[float, float | None]]]:

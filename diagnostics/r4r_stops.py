@@ -7,22 +7,19 @@ result (evaluate.py's NAME_metrics.json and NAME_trajectories.json under one pre
 - the mean hops walked against the reference's;
 - the share of stops within 3 m of the end of the first joined R2R path.
 
-    python benchmarks/r4r_stops.py --data out/nav40p --split val_unseen \\
+    python diagnostics/r4r_stops.py --data out/nav40p --split val_unseen \\
         out/runs2285/baselines_r4r/random out/runs2285/nav_oracle_r4r_ft/eval_r4r/ver_oracle_r4r_ft
 """
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from eval_results import Graphs, read_episodes, read_result  # noqa: E402
-from ver_sim.episodes import dataset_file  # noqa: E402
-from ver_sim.metrics import ERROR_MARGIN  # noqa: E402  (R2R's 3 m success radius)
+from ver_sim.episodes import dataset_file
+from ver_sim.metrics import ERROR_MARGIN  # (R2R's 3 m success radius)
+from ver_sim.results import Graphs, read_episodes, read_result
 
 
 def main(argv=None) -> int:

@@ -1,13 +1,9 @@
-"""benchmarks/nav_errors.py: the class of an episode's first departure from its reference path."""
-import sys
-from pathlib import Path
-
+"""ver_sim.results.departure (diagnostics/nav_errors.py): the class of an episode's first departure from its
+reference path."""
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-
-from nav_errors import CLASSES, departure  # noqa: E402
+from ver_sim.results import CLASSES, departure
 
 
 class _Graph:

@@ -1,16 +1,25 @@
-"""Reading what scripts/evaluate.py wrote, for the diagnostics that score its results again (r4r_stops.py,
-nav_errors.py): one result is a prefix DIR/NAME of DIR/NAME_metrics.json and DIR/NAME_trajectories.json."""
+"""Reading and comparing what scripts/evaluate.py wrote, for the diagnostics that score its results again
+(diagnostics/r4r_stops.py, nav_errors.py, paired_sr.py): one result is a prefix DIR/NAME of DIR/NAME_metrics.json and
+DIR/NAME_trajectories.json.
+
+- read_episodes, read_result, Graphs: the episodes, one result's per-episode metrics and trajectories, each scan's
+  navigation graph;
+- successes, sign_test, compare, paired: two agents' success on the same instructions, paired by instruction, and
+  the exact two-sided sign test on the instructions where exactly one succeeds (McNemar's exact test; every p-value
+  of a sign test in benchmarks/RESULTS.md is this one);
+- CLASSES, departure: the class of an episode's first departure from its reference path (nav_errors.py's table).
+"""
 from __future__ import annotations
 
 import json
-import sys
+from math import comb
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from ver_sim.evaluation import load_results  # noqa: E402
-from ver_sim.graph import NavGraph  # noqa: E402
-from ver_sim.scene.connectivity import connectivity_path  # noqa: E402
+from ver_sim import geometry
+from ver_sim.episodes.instructions import _turn
+from ver_sim.evaluation import load_results
+from ver_sim.graph import NavGraph
+from ver_sim.scene.connectivity import connectivity_path
 
 
 def _need(path: Path, what: str) -> Path:
@@ -41,3 +50,96 @@ class Graphs(dict):
     def __missing__(self, scan: str) -> NavGraph:
         self[scan] = NavGraph.from_file(connectivity_path(self.root, scan), scan)
         return self[scan]
+
+
+# Paired comparison of two agents' success on the same instructions: the exact two-sided sign test. Two results of
+# scripts/evaluate.py on one split (NAME_metrics.json: per episode, `sr` is 100 or 0) are paired by instruction; only
+# the instructions where exactly one agent succeeds count (b and c), and under "no difference" each of those goes
+# either way with probability 1/2, so p = min(1, 2 P[Binomial(b + c, 1/2) <= min(b, c)]) (McNemar's exact test).
+
+def successes(path: Path, metric: str = "sr") -> dict[str, bool]:
+    """instr_id -> success of one evaluate.py metrics file; a file without per-episode results or the metric is a
+    clear error."""
+    try:
+        per = json.loads(Path(path).read_text())["per_episode"]
+    except FileNotFoundError:
+        raise SystemExit(f"{path}: no such file (give evaluate.py's NAME_metrics.json)") from None
+    except (json.JSONDecodeError, KeyError, TypeError):
+        raise SystemExit(f"{path}: not an evaluate.py metrics file (no 'per_episode' table)") from None
+    out = {}
+    for k, v in per.items():
+        if not isinstance(v, dict) or metric not in v:
+            raise SystemExit(f"{path}: episode {k} has no '{metric}' (metrics there: {sorted(v) if isinstance(v, dict) else v})")
+        out[k] = float(v[metric]) > 0
+    return out
+
+
+def sign_test(only_a: int, only_b: int) -> float:
+    """Exact two-sided p of the sign test on the discordant pairs."""
+    n = only_a + only_b
+    if n == 0:
+        return 1.0
+    k = min(only_a, only_b)
+    return min(1.0, 2 * sum(comb(n, i) for i in range(k + 1)) / 2 ** n)
+
+
+def compare(a: dict[str, bool], b: dict[str, bool], names=("A", "B")) -> dict:
+    if a.keys() != b.keys():
+        missing = sorted(a.keys() ^ b.keys())
+        raise SystemExit(f"{names[0]} and {names[1]} score different instructions ({len(missing)} in one only, e.g. "
+                         f"{missing[:3]}): evaluate both on the same split and --scans")
+    only_a = sum(a[k] and not b[k] for k in a)
+    only_b = sum(b[k] and not a[k] for k in a)
+    return {"episodes": len(a), "sr_a": 100 * sum(a.values()) / len(a), "sr_b": 100 * sum(b.values()) / len(b),
+            "only_a": only_a, "only_b": only_b, "p": sign_test(only_a, only_b)}
+
+
+def paired(a: str, b: str, metric: str = "sr") -> dict:
+    """compare of two metrics files `a` and `b` on `metric`, printed as one line (diagnostics/paired_sr.py)."""
+    r = compare(successes(a, metric), successes(b, metric), (a, b))
+    print(f"{r['episodes']} instructions: {metric} A {r['sr_a']:.2f}, B {r['sr_b']:.2f}; only A {r['only_a']}, "
+          f"only B {r['only_b']}; two-sided sign test p = {r['p']:.2g}")
+    return r
+
+
+# Where a closed-loop R2R episode first leaves its reference path (the path teacher's labels). Sectors and turns are
+# those of the generator (`instructions._turn`, 35 and 135 degrees), from the heading of arrival (the start heading
+# at the first step): an inner departure is split by the turn the reference makes there (straight, which the
+# instruction does not name, or left / right / around, which it does: `instructions.compose` writes a clause for
+# every turn that is not straight) and by whether the agent's pick lies in the same turn sector as the reference's
+# edge (the right turn, the wrong edge of it) or in another (the turn misread).
+
+CLASSES = ["stops on the path, at the goal", "stops on the path, early", "walks past the goal",
+           "leaves at the first step: same sector", "leaves at the first step: another sector",
+           "leaves at an inner step, straight: same sector", "leaves at an inner step, straight: another sector",
+           "leaves at an inner step, a named turn: same sector", "leaves at an inner step, a named turn: another sector"]
+
+
+def _heading(g: NavGraph, a: str, b: str) -> float:
+    return float(geometry.direction_to_heading(g.position(b) - g.position(a)))
+
+
+def departure(g: NavGraph, path: list[str], heading: float, walk: list[str]) -> tuple[str, float | None]:
+    """The class (one of CLASSES) of the first place `walk` (viewpoints, start first, no repeats) leaves `path`,
+    and for a departure by a move, the detour of its pick: d(here, pick) + d(pick, goal) - d(here, goal) on the
+    graph (None otherwise)."""
+    if not walk or walk[0] != path[0]:
+        raise ValueError(f"the trajectory starts at {walk[:1]}, the reference at {path[0]}")
+    for k in range(len(path)):
+        if k + 1 >= len(walk):
+            return (CLASSES[0] if k == len(path) - 1 else CLASSES[1]), None
+        if k == len(path) - 1:
+            return CLASSES[2], None
+        if walk[k + 1] == path[k + 1]:
+            continue
+        arrive = heading if k == 0 else _heading(g, path[k - 1], path[k])
+        ref = _turn(_heading(g, path[k], path[k + 1]) - arrive)
+        same = _turn(_heading(g, path[k], walk[k + 1]) - arrive) == ref
+        here, pick, goal = path[k], walk[k + 1], path[-1]
+        detour = g.distance(here, pick) + g.distance(pick, goal) - g.distance(here, goal)
+        if k == 0:
+            return (CLASSES[3] if same else CLASSES[4]), detour
+        if ref == "straight":
+            return (CLASSES[5] if same else CLASSES[6]), detour
+        return (CLASSES[7] if same else CLASSES[8]), detour
+    raise AssertionError("unreachable")
