@@ -100,16 +100,12 @@ def test_vocab_maps_unknown_words_and_refuses_empty_text():
 
 
 def test_the_instruction_ceiling_parses_every_instruction_back_to_its_path(benchmark_dir):
-    """benchmarks/instruction_ceiling.py reads the mentions of every generated instruction back (it stops
-    if the reference path does not fit its own text), and a wrong first turn or goal object rules the
-    reference path out."""
-    import sys
-    from pathlib import Path
+    """ver_sim.episodes.ceiling (diagnostics/instruction_ceiling.py) reads the mentions of every generated
+    instruction back (it stops if the reference path does not fit its own text), and a wrong first turn or goal
+    object rules the reference path out."""
+    from ver_sim.episodes import ceiling as ic
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import instruction_ceiling as ic
-
-    out = ic.main(["--data", str(benchmark_dir), "--split", "train"])
+    out = ic.ceiling(benchmark_dir, "train")
     assert out["instructions"] > 0 and 0 < out["ceiling_sr"] <= 100 and out["consistent_goals_mean"] >= 1
     e = load_split(benchmark_dir, "r2r", "train")[0]
     house = ic.House(benchmark_dir, e.scan)

@@ -15,11 +15,11 @@ import json
 from math import comb
 from pathlib import Path
 
-from ver_sim import geometry
-from ver_sim.episodes.instructions import _turn
-from ver_sim.evaluation import load_results
-from ver_sim.graph import NavGraph
-from ver_sim.scene.connectivity import connectivity_path
+from . import geometry
+from .episodes.instructions import _turn
+from .evaluation import load_results
+from .graph import NavGraph
+from .scene.connectivity import connectivity_path
 
 
 def _need(path: Path, what: str) -> Path:
