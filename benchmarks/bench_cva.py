@@ -9,7 +9,7 @@
    paper's reason for deformable attention (§3.1). Forward + backward: the first call, then the
    median of --repeats more; memory as the resident peak above the process before the layer ran (all
    calls; glibc's retained heap included) and as the peak of live heap memory in one more call
-   (benchmarks/live_memory.py: what the layer holds, the CPU's max_memory_allocated). Each variant
+   (ver_model/profiling.py: what the layer holds, the CPU's max_memory_allocated). Each variant
    runs in a fresh process so that its peaks are its own.
 2. Forward time and peak memory of VERPerception for the tiny, small and paper configs on one
    viewpoint (batch 1), each in a fresh process.
@@ -18,12 +18,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 
 def _child(kind: str, views: int, feat: int, dim: int, size: int, repeats: int = 2) -> dict:
@@ -42,7 +40,7 @@ def _child(kind: str, views: int, feat: int, dim: int, size: int, repeats: int =
     E = torch.tensor(m["extrinsic_cv"], dtype=torch.float32)[None]
     t0 = time.perf_counter()
     if kind.split(":")[0] in ("cva", "dense"):
-        from live_memory import LivePeak, available
+        from ver_model.profiling import LivePeak, available
 
         kind, shape, *mode = kind.split(":")
         ref = cell_centres(tuple(int(x) for x in shape.split("x")), (-6, -6, -1.5), (6, 6, 2.0))
@@ -99,8 +97,7 @@ def _child(kind: str, views: int, feat: int, dim: int, size: int, repeats: int =
 
 def run(kind, *args, timeout=1800) -> dict:
     r = subprocess.run([sys.executable, __file__, "--child", kind, *map(str, args)], capture_output=True, text=True,
-                       timeout=timeout, env={**os.environ, "PYTHONPATH": os.pathsep.join(
-                           [str(Path(__file__).resolve().parent), os.environ.get("PYTHONPATH", "")])})
+                       timeout=timeout)
     if r.returncode != 0:
         return {"error": (r.stderr.strip().splitlines() or ["killed"])[-1][:200]}
     return json.loads(r.stdout.strip().splitlines()[-1])

@@ -21,8 +21,6 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 
 def steady(bench: Path, n: int, size: int, out: Path) -> None:
     from ver_sim.dataset import write_scan

@@ -17,15 +17,11 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import sys
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 import trimesh
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def afresh(scan, centre: np.ndarray) -> int:

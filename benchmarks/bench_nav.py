@@ -28,9 +28,7 @@ def prepare(root: Path, channels: int) -> None:
     import h5py
     import numpy as np
 
-    sys.path.insert(0, str(REPO / "scripts"))
-    import make_benchmark
-
+    from ver_cli import make_benchmark
     from ver_sim.env import VLNEnv
 
     if not (root / "splits.json").exists():
@@ -128,12 +126,19 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--no-volume-state", action="store_true", help="the agent without the volume-state MLT")
     ap.add_argument("--threads", type=int, default=0, help="torch threads per worker (0: torch's default)")
     ap.add_argument("--root", help="benchmark folder (default: a temporary one)")
+    ap.add_argument("--prepare-only", action="store_true",
+                    help="write the benchmark folder --root and its random features, then stop (gpu_checks.sh prepare)")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--mode", help=argparse.SUPPRESS)
     ap.add_argument("--batch", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
         print(json.dumps(worker(args)))
+        return []
+    if args.prepare_only:
+        if not args.root:
+            ap.error("--prepare-only needs --root")
+        prepare(Path(args.root), args.channels)
         return []
     tmp = None
     if not args.root:

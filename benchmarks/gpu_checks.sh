@@ -20,8 +20,7 @@ BENCH=out/gpu/bench
 if [ "$what" = prepare ]; then
   PY=${PY:-.venv/bin/python}
   mkdir -p out/gpu .whl
-  $PY -c "import sys; sys.path.insert(0, 'benchmarks'); import bench_nav, pathlib; \
-bench_nav.prepare(pathlib.Path('$BENCH'), 64)"
+  $PY benchmarks/bench_nav.py --prepare-only --root $BENCH --channels 64
   $PY -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
       --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 -d .whl \
       "gymnasium==$($PY -c 'import gymnasium; print(gymnasium.__version__)')" \
