@@ -14,7 +14,7 @@ MINUTES=${MINUTES:-58}
 # (c = 1.02) over the occupied classes, every second heading of the rig (6 x 3 views, the whole horizon), warm-up
 # and a cosine over the time limit. H2 itself trained on 36 of out/nav40p's 40 training houses (TRAIN_HOUSES=40
 # BENCH=out/nav40p ...), the other 4 held out for choices; its readout threshold was chosen there
-# (benchmarks/diag_threshold.py --save-best).
+# (scripts/fit_threshold.py --save-best).
 RECIPE=${RECIPE:-model.depth_input=true model.depth_cue=true model.backbone_stride=4 model.image_semantic=true model.surface_lift=true model.det_seeds=heatmap model.colour_skip=true model.occupancy_split=true loss.class_weights=enet loss.enet_c=1.02 model.heading_stride=2 train.warmup=20 train.schedule=cosine train.steps=100000}
 BENCH=${BENCH:-out/nav10}
 DATA=${DATA:-out/pdata10}

@@ -138,11 +138,8 @@ def test_the_split_occupancy_loss_trains_and_is_read_as_trained(tiny_dataset, tm
     from ver_model.config import load_config
     from ver_model.data import PerceptionDataset
     from ver_model.perception import VERPerception
+    from ver_model.threshold import sweep
     from ver_model.train.perception import evaluate
-
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from diag_threshold import sweep
 
     run = tmp_path / "run"
     r = _run("scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(run),
@@ -176,9 +173,9 @@ def test_the_split_occupancy_loss_trains_and_is_read_as_trained(tiny_dataset, tm
     assert r.returncode == 2 and "--occupied-above" in r.stderr and not (tmp_path / "ev2").exists()
     # the threshold chosen on held-out houses travels with a copy of the checkpoint: evaluation, the sweep's own
     # decision and the JSON read the model there; the checkpoint swept is not touched; a bad readout is named
-    from diag_threshold import main as diag_main, save_readout
-
+    from ver_cli.fit_threshold import main as diag_main
     from ver_model.perception import load_perception
+    from ver_model.threshold import save_readout
     from ver_model.train import checkpoint
 
     ck, best = run / "checkpoint.pt", tmp_path / "best.pt"
@@ -227,12 +224,10 @@ def test_the_split_occupancy_loss_trains_and_is_read_as_trained(tiny_dataset, tm
 
 
 def test_per_class_thresholds_call_each_class_where_its_cells_are():
-    """diag_threshold.fit_per_class on made-up cells: class 1's labelled cells sit at p_occ 0.4 and class 2's
+    """ver_model.threshold.fit_per_class on made-up cells: class 1's labelled cells sit at p_occ 0.4 and class 2's
     predicted cells at p_occ 0.4 are empty, so the best reading calls class 1 below 0.4 and class 2 above it; the
     cross-fit reads each half of the houses at the other half's fit."""
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from diag_threshold import _miou, fit_per_class, per_class_report
+    from ver_model.threshold import _miou, fit_per_class, per_class_report
 
     n = 40
     cls = np.tile(np.r_[np.ones(n // 2), np.full(n // 2, 2)].astype(np.uint8), (4, 1))
@@ -252,12 +247,11 @@ def test_per_class_thresholds_call_each_class_where_its_cells_are():
 
 
 def test_logit_adjustment_moves_the_class_not_the_occupancy():
-    """diag_threshold.adjusted_classes: a bias of -tau log pi turns a near tie towards the rarer class; which
+    """ver_model.threshold.adjusted_classes: a bias of -tau log pi turns a near tie towards the rarer class; which
     cells are occupied is the unbiased model's."""
     import torch
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from diag_threshold import adjusted_classes
+
+    from ver_model.threshold import adjusted_classes
 
     logits = torch.tensor([[0.0, 1.1, 1.0], [3.0, 1.1, 1.0]]).T[None, :, :, None]     # (1, K=3, 2 cells, 1)
     prior = torch.tensor([0.9, 0.1])                                                  # class 1 common, 2 rare
@@ -267,15 +261,12 @@ def test_logit_adjustment_moves_the_class_not_the_occupancy():
 
 
 def test_the_visibility_readout_finds_the_signal_under_the_single_threshold():
-    """diag_threshold.auroc is the share of (positive, negative) pairs ranked right (ties count half), and
+    """ver_model.threshold.auroc is the share of (positive, negative) pairs ranked right (ties count half), and
     visibility_report on made-up cells: the unobserved occupied cells sit at p_occ 0.3, their empty ones at 0.1,
     the observed ones at 0.8 and 0.35, so one P of 0.5 misses the unobserved walls and P_unobs 0.2 finds them, in
     sample and cross-fitted (P 0.2 on the observed cells would call their empty ones occupied); the AUROC is 1 in
     each state and below 1 over every cell, where the states' scales mix."""
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from diag_threshold import auroc, visibility_report
-
+    from ver_model.threshold import auroc, visibility_report
     from ver_sim.fusion import OBSERVED, OCCLUDED, OUTSIDE
 
     rng = np.random.default_rng(0)
@@ -297,7 +288,7 @@ def test_the_visibility_readout_finds_the_signal_under_the_single_threshold():
     assert rep["miou_unobserved_perfect"] == rep["miou_observed_alone"] == 100.0 and rep["miou_unobserved_alone"] == 0
     assert rep["miou_observed_perfect"] == pytest.approx(50.0)  # the observed cells were already right
     # part_needed: one class, 10 cells right and 10 called empty (IoU 50); alone, it reaches 75 at f = 0.5
-    from diag_threshold import part_needed
+    from ver_model.threshold import part_needed
     part, none = np.zeros((NUM_CLASSES, NUM_CLASSES)), np.zeros((NUM_CLASSES, NUM_CLASSES))
     part[1, 1] = part[1, 0] = 10
     assert part_needed(part, none, 75.0) == pytest.approx(75.0, abs=1e-6) and part_needed(part, none, 101.0) is None

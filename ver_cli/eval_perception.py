@@ -161,7 +161,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--occupied-above", type=float, default=None, metavar="P",
                     help="read the volume in two stages: occupied where p_occ = 1 - p_empty > P, then the most likely "
                          "occupied class (default: the model's own decision, for a split model the P its checkpoint "
-                         "carries, else 0.5; benchmarks/diag_threshold.py sweeps P and --save-best writes it)")
+                         "carries, else 0.5; scripts/fit_threshold.py sweeps P and --save-best writes it)")
     args = ap.parse_args(argv)
     if args.occupied_above is not None and not 0 < args.occupied_above < 1:
         ap.error(f"--occupied-above must lie strictly between 0 and 1, got {args.occupied_above}")

@@ -144,7 +144,7 @@ def occupancy_classes(logits: torch.Tensor, split: bool = False, occupied_above=
     ones elsewhere (the decision its two terms are trained for). `occupied_above` reads any model in two stages at
     that threshold of p_occ = 1 - p_empty (an evaluation choice: IoU rewards calling an uncertain cell occupied):
     one number for every cell, or K numbers (entry 0 unused), the threshold of the cell's most likely occupied
-    class (per-class thresholds, benchmarks/diag_threshold.py --per-class)."""
+    class (per-class thresholds, scripts/fit_threshold.py --per-class)."""
     if occupied_above is None:
         if not split:
             return logits.argmax(1)

@@ -31,7 +31,7 @@ class VERPerception(nn.Module):
         self.shapes = level_shapes(m)
         self.occ = OccupancyHead(m.dim, len(self.shapes))
         # where a split model calls a cell occupied (p_occ > this): 0.5, the decision it is trained for, unless its
-        # checkpoint carries a threshold chosen on held-out houses (benchmarks/diag_threshold.py --save-best)
+        # checkpoint carries a threshold chosen on held-out houses (scripts/fit_threshold.py --save-best)
         self.occupied_above = 0.5
         # one detection head and one layout head, shared by the levels they are supervised at
         if m.det_seeds not in ("learned", "occupancy", "oracle", "heatmap"):
@@ -233,6 +233,6 @@ def load_perception(path) -> VERPerception:
             raise checkpoint.CheckpointError(
                 f"{path}: field 'readout.occupied_above' must be a number in (0, 1), or a list of {NUM_CLASSES} "
                 f"such numbers (one per class), on a model trained with model.occupancy_split, got {readout!r}; "
-                "write it with benchmarks/diag_threshold.py --save-best")
+                "write it with scripts/fit_threshold.py --save-best")
         model.occupied_above = p
     return model.eval()
