@@ -1,7 +1,7 @@
 """Where the box head's boxes go wrong: for every ground-truth box, the query box that overlaps it best (whatever
 its score), and how far off its centre, sizes and yaw are. A diagnostic of issue 11's detection, not a metric.
 
-    python benchmarks/diag_boxes.py --ckpt RUN/checkpoint.pt --data out/pdata40p/hold4 [--limit 60]
+    python diagnostics/diag_boxes.py --ckpt RUN/checkpoint.pt --data out/pdata40p/hold4 [--limit 60]
 
 Prints, over the ground-truth boxes: the median IoU of the best query box and the share above 0.25; for that box the
 median centre error (m, horizontal and vertical), the median |log| size ratio of each side, the median yaw error
@@ -13,38 +13,13 @@ reference point the head started from (det_refs) and to the nearest final box ce
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from ver_model.data import PerceptionDataset, collate  # noqa: E402
-from ver_model.perception import load_perception  # noqa: E402
-from ver_sim.geometry import box3d_iou, points_in_boxes  # noqa: E402
-
-
-def box_errors(q: np.ndarray, gt: np.ndarray, refs: np.ndarray | None, q_cls: np.ndarray | None = None,
-               gt_cls: np.ndarray | None = None, ref_cls: np.ndarray | None = None) -> list[list[float]]:
-    """Per ground-truth box [G, 7], of the query box [Q, 7] that overlaps it best: [IoU, centre error xy (m), z (m),
-    |log size ratio| dx, dy, dz, yaw error (deg, modulo a half turn), distance to the nearest start point refs [R, 3]
-    (nan without), distance to the nearest query box centre, 1 if that query's top class q_cls [Q] is the box's
-    gt_cls [G] else 0 (nan without), 1 if the box holds a start point of its own class ref_cls [R] else 0 (nan
-    without)]."""
-    iou = box3d_iou(q, gt)                                              # (Q, G)
-    inside = points_in_boxes(refs, gt) if refs is not None and ref_cls is not None else None     # (R, G)
-    rows = []
-    for g, k in enumerate(iou.argmax(0)):
-        b, t = q[k], gt[g]
-        dyaw = np.abs((b[6] - t[6] + np.pi / 2) % np.pi - np.pi / 2)
-        rows.append([iou[k, g], np.linalg.norm(b[:2] - t[:2]), abs(b[2] - t[2]), *np.abs(np.log(b[3:6] / t[3:6])),
-                     np.degrees(dyaw), np.linalg.norm(refs - t[:3], axis=1).min() if refs is not None else np.nan,
-                     np.linalg.norm(q[:, :3] - t[:3], axis=1).min(),
-                     float(q_cls[k] == gt_cls[g]) if q_cls is not None else np.nan,
-                     float((inside[:, g] & (ref_cls == gt_cls[g])).any()) if inside is not None else np.nan])
-    return rows
+from ver_model.data import PerceptionDataset, collate
+from ver_model.diagnostics import box_errors
+from ver_model.perception import load_perception
 
 
 @torch.no_grad()

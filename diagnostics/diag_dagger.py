@@ -1,6 +1,6 @@
 """What DAgger's student rollouts teach: the teacher's labels along teacher-forced and student rollouts.
 
-    python benchmarks/diag_dagger.py --ckpt out/sweep40p/F0_r2r300/checkpoint.pt --data out/nav40p \
+    python diagnostics/diag_dagger.py --ckpt out/sweep40p/F0_r2r300/checkpoint.pt --data out/nav40p \
         --scans A,B,... [--batches 4] [--student sample]
 
 Rolls out the same random training episodes (the sweep's 36 houses by default: the first N-4 of the
@@ -16,45 +16,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-
-from ver_model.train.closed_loop import load_agent  # noqa: E402
-from ver_model.train.navigation import next_choice, resolve_device  # noqa: E402
-from ver_sim.env import VLNEnv  # noqa: E402
-from ver_sim.episodes.instructions import Vocab  # noqa: E402
-from ver_sim.vector_env import VectorVLNEnv  # noqa: E402
-
-KINDS = ("stop", "candidate", "far")
-
-
-def label_table(agent, venv, episodes: list[list[int]], feedback: str, generator: torch.Generator) -> dict:
-    """-> {kind: [(nll p_hat, nll p_g, agrees, p STOP)]} over the rollouts of these episode batches."""
-    rows: dict[str, list[tuple]] = {k: [] for k in KINDS}
-    with torch.no_grad():
-        for idx in episodes:
-            obs = agent.inputs(venv.reset(idx))
-            state = agent.start(obs)
-            for _ in range(venv.max_steps):
-                if not obs["active"].any():
-                    break
-                d = agent.step(state, obs)
-                teacher, cur = obs["teacher"], obs["current"]
-                for b in torch.nonzero(obs["active"] & (teacher >= 0)).flatten().tolist():
-                    t, c = int(teacher[b]), int(cur[b])
-                    local = bool(((d["slots"][b] == t) & d["valid"][b]).any())
-                    kind = "stop" if t == c else "candidate" if local else "far"
-                    pg = float(d["p_g"][b, t]) if d["p_g"] is not None else float("nan")
-                    rows[kind].append((-np.log(max(float(d["p_hat"][b, t]), 1e-8)), -np.log(max(pg, 1e-8)),
-                                       int(d["p_hat"][b].argmax()) == t, float(d["p_hat"][b, c])))
-                choice = next_choice(agent, d, obs, feedback, generator, end_at_goal=True)
-                obs = agent.inputs(venv.step(agent.to_env_actions(choice, cur)))
-    return rows
+from ver_model.diagnostics import KINDS, label_table
+from ver_model.train.closed_loop import load_agent
+from ver_model.train.navigation import resolve_device
+from ver_sim.env import VLNEnv
+from ver_sim.episodes.instructions import Vocab
+from ver_sim.vector_env import VectorVLNEnv
 
 
 def main(argv=None) -> dict:
@@ -69,7 +41,7 @@ def main(argv=None) -> dict:
     torch.set_num_threads(1)
     agent, words, _ = load_agent(args.ckpt, resolve_device("cpu"))
     agent.train()                                          # as in training (the preset has no dropout)
-    from train_nav import oracle_features
+    from ver_model.nav_setup import oracle_features
     from ver_sim.episodes import load_split
 
     scans = args.scans.split(",") if args.scans else json.loads((Path(args.data) / "splits.json").read_text())["train"][:-4]

@@ -1,6 +1,6 @@
 """Can the perception model fit a fixed batch? Losses, layouts and per-class IoU on the batch it trains on.
 
-    python benchmarks/fit_fixed_batch.py --data out/pdata40c/train [--items 10,500] [--steps 200] [--every 50]
+    python diagnostics/fit_fixed_batch.py --data out/pdata40c/train [--items 10,500] [--steps 200] [--every 50]
         [--config small] [key=value ...]      (e.g. model.depth_input=true model.box_head=dense)
 
 A capacity and optimisation check, not a result: the model trains on the same few viewpoints (AdamW at the
@@ -14,28 +14,14 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from ver_model.config import load_config  # noqa: E402
-from ver_model.data import PerceptionDataset, collate  # noqa: E402
-from ver_model.perception import VERPerception  # noqa: E402
-from ver_sim.categories import CLASS_NAMES, IGNORE  # noqa: E402
-
-
-def per_class_iou(logits: torch.Tensor, target: torch.Tensor) -> dict[str, float]:
-    """IoU (%) of the argmax for each class present in the target (IGNORE cells left out)."""
-    pred, valid = logits.argmax(1), target != IGNORE
-    out = {}
-    for k in range(1, logits.shape[1]):
-        gt = (target == k) & valid
-        if gt.any():
-            p = (pred == k) & valid
-            out[CLASS_NAMES[k]] = 100.0 * float((gt & p).sum()) / float((gt | p).sum())
-    return out
+from ver_model.config import load_config
+from ver_model.data import PerceptionDataset, collate
+from ver_model.diagnostics import per_class_iou
+from ver_model.perception import VERPerception
+from ver_sim.categories import CLASS_NAMES
 
 
 def report_boxes(out: dict, batch: dict) -> None:

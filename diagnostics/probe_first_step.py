@@ -1,6 +1,6 @@
 """Can the agent learn to read an instruction's first turn? A probe trained on the first decision only.
 
-    python benchmarks/probe_first_step.py --data out/nav40p --features oracle --updates 600 --every 150 \
+    python diagnostics/probe_first_step.py --data out/nav40p --features oracle --updates 600 --every 150 \
         [--held-out 4] [agent flags of train_nav.py, e.g. --dim 128 --text-layers 4]
 
 Teacher-forced replays (diag_nav.py --first-step) show the trained agents pick an edge outside the sector the
@@ -19,26 +19,19 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from diag_nav import first_step  # noqa: E402
-from train_nav import (ORACLES, add_agent_flags, agent_config, apply_preset, oracle_features,  # noqa: E402
-                       set_feature_norm)
-
-from ver_model.agent import VERAgent  # noqa: E402
-from ver_model.train.navigation import (LossConfig, OptimConfig, Stats, _step_losses, action_total,  # noqa: E402
-                                        lr_at, resolve_device)
-from ver_sim.env import VLNEnv  # noqa: E402
-from ver_sim.episodes import load_split  # noqa: E402
-from ver_sim.vector_env import VectorVLNEnv  # noqa: E402
+from ver_model.agent import VERAgent
+from ver_model.diagnostics import first_step
+from ver_model.nav_setup import ORACLES, add_agent_flags, agent_config, apply_preset, oracle_features, set_feature_norm
+from ver_model.train.navigation import LossConfig, OptimConfig, Stats, _step_losses, action_total, lr_at, resolve_device
+from ver_sim.env import VLNEnv
+from ver_sim.episodes import load_split
+from ver_sim.vector_env import VectorVLNEnv
 
 
 def main(argv=None) -> list[dict]:

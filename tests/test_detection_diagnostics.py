@@ -28,11 +28,7 @@ def test_boxes_seeded_counts_the_ground_truth_a_reference_point_lies_in():
 
 
 def test_diag_boxes_measures_the_best_query_box_of_each_ground_truth_box():
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from diag_boxes import box_errors
+    from ver_model.diagnostics import box_errors
 
     gt = np.array([[1.0, 2.0, 0.5, 2.0, 1.0, 1.0, 0.0]])
     # the best query: 0.3 m off in x and 0.1 m in z, twice as long, turned a half turn (the same box) plus 10 deg

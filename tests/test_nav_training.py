@@ -201,13 +201,9 @@ def test_a_navigation_checkpoint_round_trips_and_resumes(env, tmp_path):
 
 
 def test_dagger_diagnostic_labels_teacher_rollouts_stop_or_candidate(env):
-    """benchmarks/diag_dagger.py: along teacher-forced rollouts every label is a neighbour or STOP (one STOP per
+    """diagnostics/diag_dagger.py: along teacher-forced rollouts every label is a neighbour or STOP (one STOP per
     episode, at its end); a student that walks off the reference meets the expert's way back (far labels)."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from diag_dagger import label_table
+    from ver_model.diagnostics import label_table
 
     agent = tiny_agent(env).eval()
     venv = VectorVLNEnv(env, 4)

@@ -84,10 +84,7 @@ def test_deformable_head_refines_its_boxes_and_reads_the_volume():
 
 
 def test_fixed_batch_per_class_iou_by_hand():
-    import sys
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from fit_fixed_batch import per_class_iou
+    from ver_model.diagnostics import per_class_iou
 
     target = torch.tensor([[[0, 1, 1, 2, 255]]])                  # (B, Z, N): empty, wall x2, floor, ignored
     pred = torch.tensor([[[1, 1, 0, 2, 1]]])                      # one wall right, one missed, one false (ignored cell)
@@ -105,10 +102,7 @@ def test_checkpoints_from_before_the_box_head_option_load_with_the_dense_head(tm
     del d["model"]["box_head"]
     checkpoint.save(tmp_path / "old.pt", kind="perception", config=d, model=model.state_dict(), step=1)
     assert load_perception(tmp_path / "old.pt").cfg.model.box_head == "dense"
-    import sys
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-    from demo import stale_perception                   # make demo retrains such a model instead of failing
+    from ver_cli.demo import stale_perception           # make demo retrains such a model instead of failing
 
     assert "another model config (box_head" in stale_perception(tmp_path / "old.pt")
     now = load_config("tiny")

@@ -1,8 +1,6 @@
 """The expert the rollouts learn from, and how the agent reads its instructions: the reference-path teacher,
 a text encoder sized to the longest training instruction (R4R), the clause embedding, and the first-step
-diagnostic of benchmarks/diag_nav.py."""
-import sys
-
+diagnostic of diagnostics/diag_nav.py."""
 import numpy as np
 import pytest
 import torch
@@ -73,8 +71,7 @@ def test_the_text_encoder_is_sized_to_the_longest_instruction(benchmark_dir, fea
     long = dataclasses.replace(ep, instruction=" ".join([ep.instruction] * 8))
     env = VLNEnv(benchmark_dir, "r2r", "val_unseen", obs_mode="features", features=features, episodes=[long])
     assert env.max_tokens > 128
-    sys.path.insert(0, "scripts")
-    from train_nav import PRESETS, agent_config
+    from ver_model.nav_setup import PRESETS, agent_config
 
     import argparse
 
@@ -89,13 +86,10 @@ def test_the_text_encoder_is_sized_to_the_longest_instruction(benchmark_dir, fea
 
 
 def test_the_first_step_diagnostic_puts_every_reference_edge_in_its_named_sector(env, capsys):
-    """benchmarks/diag_nav.py --first-step: the sector the first words name (the generator's `_turn`, from
+    """diagnostics/diag_nav.py --first-step: the sector the first words name (the generator's `_turn`, from
     the episode's heading) holds the reference's first edge in every episode (it stops otherwise), and
     where that edge is alone in its sector, agreeing with the teacher and picking inside it are the same."""
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import diag_nav
+    from ver_model import diagnostics as diag_nav
 
     agent = tiny_agent(env)
     out = diag_nav.first_step(agent, VectorVLNEnv(env, 4), list(range(len(env.episodes))))
@@ -120,8 +114,7 @@ def test_the_clause_embedding_counts_the_clauses_and_travels_with_the_config(env
     ids = torch.tensor([[5, 2, 6, 7, 2, 8, 3, 9, 0], [2] * 9])
     assert clause_index(ids, torch.tensor([2, 3])).tolist() == [[0, 0, 1, 1, 1, 2, 2, 3, 3],
                                                                 [min(i, MAX_CLAUSES - 1) for i in range(9)]]
-    sys.path.insert(0, "scripts")
-    from train_nav import CLAUSE_WORDS, PRESETS, agent_config
+    from ver_model.nav_setup import CLAUSE_WORDS, PRESETS, agent_config
 
     args = argparse.Namespace(**{**PRESETS["small"], "clause_embedding": True}, neighbourhood=9, no_volume_state=False,
                               no_episodic_memory=False, zero_visual=False, bert=None)
@@ -142,18 +135,15 @@ def test_the_clause_embedding_counts_the_clauses_and_travels_with_the_config(env
 
 
 def test_the_r4r_segments_split_a_joined_reference_into_its_parts(benchmark_dir, features, capsys):
-    """benchmarks/diag_nav.py --r4r-segments: a joined reference first[:-1] + join + second[1:] is cut at the
+    """diagnostics/diag_nav.py --r4r-segments: a joined reference first[:-1] + join + second[1:] is cut at the
     first path's end and the second path's start (one decision counts once, a join without an edge counts as
     the first path's end); replayed on R4R val_unseen, every decision falls in one part, each episode has one
     first step and one STOP, and a record whose path is not the join of its two R2R paths is refused."""
     import dataclasses
-    from pathlib import Path
 
+    from ver_model import diagnostics as diag_nav
     from ver_sim.env import VLNEnv
     from ver_sim.episodes import load_split
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import diag_nav
 
     # first = a b c (end at 2); join c x y; second = y d e (start at 4); path a b c x y d e
     parts = [diag_nav.r4r_segment(t, 2, 4, 6) for t in range(7)]
