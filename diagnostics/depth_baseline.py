@@ -1,7 +1,7 @@
 """The geometric baseline of the perception table: the occupancy a depth sensor at the viewpoint gives.
 
-    python benchmarks/depth_baseline.py --data out/pdata40/val_unseen [--limit N] [--out baseline.json]
-    python benchmarks/depth_baseline.py --data out/pdata40p/hold4 --colour-fit out/pdata40p/train36 [--bins 32]
+    python diagnostics/depth_baseline.py --data out/pdata40/val_unseen [--limit N] [--out baseline.json]
+    python diagnostics/depth_baseline.py --data out/pdata40p/hold4 --colour-fit out/pdata40p/train36 [--bins 32]
 
 For every viewpoint of a rendered dataset (scripts/render_dataset.py), the ground-truth depth of its views
 is back-projected with their rendered classes and voxelised into each label grid with a majority vote
@@ -11,7 +11,7 @@ its IoU and mIoU stand beside the learned VER's in RESULTS: what perfect depth a
 inference of the unseen, would score; on every cell (amodal) and on the cells the views observe
 (ver_sim.fusion.visibility, computed from the views, so older datasets serve too).
 
---colour-fit: the classes come from the pixels' colours instead (benchmarks/diag_colour.py's rule, the majority class
+--colour-fit: the classes come from the pixels' colours instead (diagnostics/diag_colour.py's rule, the majority class
 of each RGB bin, fitted on another folder's views): an RGB-D pipeline with no 3D learning, which sees what the
 learned VER's RGB-D input holds. Every hit pixel gets a class, the surfaces the scene leaves unlabelled too, so
 nothing of the labels is read at the viewpoints scored.
@@ -19,14 +19,10 @@ nothing of the labels is read at the viewpoints scored.
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 LEVELS = {"4x15x15": "0.8 m", "8x30x30": "0.4 m", "16x60x60": "0.2 m"}
 
@@ -52,9 +48,9 @@ def main(argv=None) -> dict:
         raise DatasetError(f"{args.data}: no .h5 dataset files (render them with scripts/render_dataset.py)")
     rule = None
     if args.colour_fit is not None:
-        import diag_colour
+        from ver_model import baselines
 
-        rule = diag_colour.fit(diag_colour.views(args.colour_fit, args.every), args.bins)
+        rule = baselines.fit(baselines.views(args.colour_fit, args.every), args.bins)
     metrics = {k: OccupancyMetric() for k in LEVELS}
     seen = {k: OccupancyMetric() for k in LEVELS}          # observed cells only (computed from the views)
     n, t0 = 0, time.perf_counter()
@@ -64,7 +60,7 @@ def main(argv=None) -> dict:
                 g = f[vid]
                 views = {k: g[k][()] for k in ("depth", "semantic", "intrinsic_cv", "extrinsic_cv")}
                 if rule is not None:
-                    views["semantic"] = rule[diag_colour.bin_index(g["rgb"][()], args.bins)].astype(np.uint8)
+                    views["semantic"] = rule[baselines.bin_index(g["rgb"][()], args.bins)].astype(np.uint8)
                 pts, cls = view_points(views)
                 centre = np.asarray(g.attrs["position"], np.float64)
                 for key, m in metrics.items():

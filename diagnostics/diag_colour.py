@@ -4,7 +4,7 @@ not a model: where this classifier scores a class at 0 IoU, naming that class ne
 trained for a few hundred steps may not have learned yet; where it scores well, a 2D head below it has not even
 learned the colour.
 
-    python benchmarks/diag_colour.py --fit out/pdata40p/train36 --eval out/pdata40p/hold4 [--bins 16] [--every 4]
+    python diagnostics/diag_colour.py --fit out/pdata40p/train36 --eval out/pdata40p/hold4 [--bins 16] [--every 4]
 
 The classifier is the majority class of each RGB bin (bins per channel) over the fitting views' labelled pixels,
 which is the Bayes rule for the binned colour under the fitting set's frequencies; a bin never seen in fitting takes
@@ -14,65 +14,11 @@ eval_perception's 2D table (the same labelled pixels: 0 and 255 ignored).
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-import h5py
-import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from ver_model.train.perception import pixel_iou  # noqa: E402
-from ver_sim.categories import CLASS_NAMES, EMPTY, IGNORE, NUM_CLASSES  # noqa: E402
-
-
-def views(folder: Path, every: int):
-    """(rgb (V, H, W, 3) uint8, semantic (V, H, W) uint8) of every `every`-th viewpoint of every .h5 in folder."""
-    files = sorted(folder.glob("*.h5"))
-    if not files:
-        raise SystemExit(f"{folder}: no .h5 dataset files (render them with scripts/render_dataset.py)")
-    k = 0
-    for f in files:
-        with h5py.File(f, "r") as h:
-            for vid in h.keys():
-                k += 1
-                if (k - 1) % every:
-                    continue
-                g = h[vid]
-                if "semantic" not in g:
-                    raise SystemExit(f"{f}: viewpoint {vid} has no 'semantic' (render it again with "
-                                     "scripts/render_dataset.py)")
-                yield g["rgb"][()], g["semantic"][()]
-
-
-def bin_index(rgb: np.ndarray, bins: int) -> np.ndarray:
-    q = (rgb.astype(np.int64) * bins) // 256
-    return (q[..., 0] * bins + q[..., 1]) * bins + q[..., 2]
-
-
-def labelled(sem: np.ndarray) -> np.ndarray:
-    return (sem != EMPTY) & (sem != IGNORE)
-
-
-def fit(source, bins: int) -> np.ndarray:
-    """-> (bins^3,) the majority class of each colour bin."""
-    counts = np.zeros((bins ** 3, NUM_CLASSES), np.int64)
-    for rgb, sem in source:
-        m = labelled(sem)
-        counts += np.bincount(bin_index(rgb, bins)[m] * NUM_CLASSES + sem[m].astype(np.int64),
-                              minlength=bins ** 3 * NUM_CLASSES).reshape(bins ** 3, NUM_CLASSES)
-    rule = counts.argmax(1)
-    rule[counts.sum(1) == 0] = int(counts.sum(0).argmax())
-    return rule
-
-
-def confusion(rule: np.ndarray, source, bins: int) -> np.ndarray:
-    c = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
-    for rgb, sem in source:
-        m = labelled(sem)
-        c += np.bincount(sem[m].astype(np.int64) * NUM_CLASSES + rule[bin_index(rgb, bins)[m]],
-                         minlength=NUM_CLASSES ** 2).reshape(NUM_CLASSES, NUM_CLASSES)
-    return c
+from ver_model.baselines import confusion, fit, views
+from ver_model.train.perception import pixel_iou
+from ver_sim.categories import CLASS_NAMES
 
 
 def main(argv=None) -> None:

@@ -1,8 +1,5 @@
-"""model.colour_skip (every pixel's colour joins its cell's backbone feature) and benchmarks/diag_colour.py (how far
+"""model.colour_skip (every pixel's colour joins its cell's backbone feature) and diagnostics/diag_colour.py (how far
 a colour-only pixel rule goes in naming classes)."""
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
@@ -52,8 +49,7 @@ def test_the_config_builds_it_for_the_cnn_only():
 def test_the_colour_rule_is_the_majority_class_of_each_bin(tmp_path):
     import h5py
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import diag_colour
+    from ver_model import baselines as diag_colour
 
     red, green = (250, 10, 10), (10, 250, 10)
     rgb = np.zeros((1, 2, 3, 3), np.uint8)

@@ -111,7 +111,7 @@ def test_depth_baseline_scores_a_rendered_dataset(benchmark_dir, tmp_path):
                         "--split", "val_unseen", "--limit", "2", "--width", "64", "--height", "64"],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    r = subprocess.run([sys.executable, "benchmarks/depth_baseline.py", "--data", str(out), "--out", str(tmp_path / "b.json")],
+    r = subprocess.run([sys.executable, "diagnostics/depth_baseline.py", "--data", str(out), "--out", str(tmp_path / "b.json")],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     res = json.loads((tmp_path / "b.json").read_text())
@@ -120,7 +120,7 @@ def test_depth_baseline_scores_a_rendered_dataset(benchmark_dir, tmp_path):
         assert 5 < res[key]["iou"] < 100 and res[key]["miou"] > 0, res[key]
     # the classes from the pixels' colours (a rule fitted on these views): the same surfaces, so nearly the same
     # occupancy, but classes no better than the rendered ones
-    r = subprocess.run([sys.executable, "benchmarks/depth_baseline.py", "--data", str(out), "--out", str(tmp_path / "c.json"),
+    r = subprocess.run([sys.executable, "diagnostics/depth_baseline.py", "--data", str(out), "--out", str(tmp_path / "c.json"),
                         "--colour-fit", str(out), "--bins", "8", "--every", "1"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     col = json.loads((tmp_path / "c.json").read_text())
