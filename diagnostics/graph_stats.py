@@ -1,6 +1,6 @@
 """Navigation-graph statistics of procedural houses against the real Matterport3D graphs of ../shared/data/mp3d.
 
-    python benchmarks/graph_stats.py [--houses 20] [--seed 0] [--bench out/nav40] [--pass-through 0.1]
+    python diagnostics/graph_stats.py [--houses 20] [--seed 0] [--bench out/nav40] [--pass-through 0.1]
 
 Per source: viewpoints per scan, mean degree (and the lowest scan's), the share of pass-through edges (an edge
 walking within 0.1 m / 0.3 m of a viewpoint joined to both its ends), edge length, and, from R2R episode files, the
@@ -11,12 +11,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "mp3d"
 
 

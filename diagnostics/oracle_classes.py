@@ -1,6 +1,6 @@
 """What the one-hot oracle VER keeps of each class: the majority rule against the class shares (issue 10).
 
-    python benchmarks/oracle_classes.py --data out/nav40p --split train --last 4
+    python diagnostics/oracle_classes.py --data out/nav40p --split train --last 4
 
 Over every viewpoint of the chosen houses, on the agent's grid (4 x 15 x 15 cells of 0.8 m over the VER range),
 per class: the cells holding it in any sub-sample (share > 0: the oracle_share features), the cells whose
@@ -15,8 +15,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def main(argv=None) -> None:

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The paper's coarse-to-fine ablation (table_coarse2fine) with the small config on procedural houses:
 # deconvolution vs trilinear interpolation vs no coarse-to-fine, same data, same steps, then each
-# evaluated on val_unseen. Needs the dataset of `benchmarks/make_perception_data.sh`.
+# evaluated on val_unseen. Needs the dataset of `experiments/make_perception_data.sh`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}

@@ -4,7 +4,7 @@
 #      2 test procedural houses (seed 7), 34 R2R paths per train house
 #      (val_unseen: 17 per house = 306 instructions);
 #   2. the oracle VER (ground-truth occupancy, one-hot) of every viewpoint;
-#   3. the learned VER: FEATURES (default out/features10, exported by benchmarks/run_perception.sh);
+#   3. the learned VER: FEATURES (default out/features10, exported by experiments/run_perception.sh);
 #   4. agents, each trained for at most MINUTES on DATASETS (default r2r + reverie) train with TASKS (default SAP
 #      and OG; DATASETS=r2r TASKS=sap: an R2R agent, the paper's protocol), the small preset:
 #      oracle VER; learned VER; learned VER without volume state; learned VER without episodic memory

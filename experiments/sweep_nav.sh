@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # One arm of the navigation recipe sweep of issue 10 (benchmarks/RESULTS.md): pretraining only, oracle VER,
 # trained on the first N-4 training houses of BENCH, scored in closed loop on R2R of the 4 held-out training
-# houses (never val_unseen), then teacher-forced replays of 400 held-out episodes (benchmarks/diag_nav.py).
-#   BENCH=out/nav10 bash benchmarks/sweep_nav.sh A_sap --tasks sap --pretrain-steps 150
+# houses (never val_unseen), then teacher-forced replays of 400 held-out episodes (diagnostics/diag_nav.py).
+#   BENCH=out/nav10 bash experiments/sweep_nav.sh A_sap --tasks sap --pretrain-steps 150
 # The benchmark: scripts/make_benchmark.py --out out/nav10 --seed 7 --train-houses 16 --val-unseen-houses 6
 #   --test-houses 2 --paths-per-house 34 (out/nav40: --train-houses 40). One line per arm in SWEEP/summary.txt.
 set -euo pipefail
@@ -18,6 +18,6 @@ mkdir -p $SWEEP
     --out $SWEEP/$name --dataset r2r --steps 0 "$@" > $SWEEP/$name.log 2>&1
 $PY scripts/evaluate.py --data $BENCH --dataset r2r --split train --scans $H --agent ver \
     --ckpt $SWEEP/$name/checkpoint.pt --features $FEATURES --out $SWEEP/$name/eval >> $SWEEP/$name.log 2>&1
-$PY benchmarks/diag_nav.py --ckpt $SWEEP/$name/checkpoint.pt --data $BENCH --features $FEATURES --scans $H \
+$PY diagnostics/diag_nav.py --ckpt $SWEEP/$name/checkpoint.pt --data $BENCH --features $FEATURES --scans $H \
     --episodes 400 > $SWEEP/$name/diag.txt 2>/dev/null
 echo "$name $* :: $(tail -1 $SWEEP/$name/eval/metrics.md) :: $(cat $SWEEP/$name/diag.txt)" >> $SWEEP/summary.txt

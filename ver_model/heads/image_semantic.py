@@ -64,7 +64,7 @@ def pixel_confusion(logits: torch.Tensor, semantic: torch.Tensor) -> torch.Tenso
 def lift_image_classes(logits: torch.Tensor, batch: dict, specs) -> list:
     """The 2D head's classes of viewpoint 0 of a batch, voxelised by the views' depth: [Z,Y,X] uint8 per GridSpec
     (centred on the viewpoint), each cell holding depth points the majority of their predicted classes, the rest
-    EMPTY (ver_sim.fusion.surface_occupancy, as benchmarks/depth_baseline.py with the rendered classes). No 3D
+    EMPTY (ver_sim.fusion.surface_occupancy, as diagnostics/depth_baseline.py with the rendered classes). No 3D
     inference: what the 2D head names of the visible surfaces, for evaluation only (numpy, on the CPU).
 
     logits (B*V, 17, h, w); batch: depth (B, V, H, W), intrinsic_cv / extrinsic_cv (B, V, ...), position (B, 3)."""

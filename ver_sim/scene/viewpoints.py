@@ -8,7 +8,7 @@ grid path (string pulling); viewpoints closer than 1 m to another are dropped wh
 connected; last, an edge that walks within 0.1 m of a viewpoint joined to both its ends is dropped (its
 two hops remain: the graph stays connected). Without that rule 15% of the edges passed within 0.3 m of
 a common neighbour and 22% of the steps of shortest paths had a second way within 5 cm; the real
-scans: 6.1% and 4.6% (benchmarks/graph_stats.py). `visible` is the line of sight at camera height.
+scans: 6.1% and 4.6% (diagnostics/graph_stats.py). `visible` is the line of sight at camera height.
 """
 from __future__ import annotations
 
@@ -157,7 +157,7 @@ def pass_through(pos: np.ndarray, adj: np.ndarray, radius: float = PASS_THROUGH)
     """(N, N) bool: the edges (i, j) of `adj` whose straight walk passes within `radius` of a viewpoint k
     joined to both i and j (k projects inside the segment). Such an edge is the two hops i-k-j made
     one, with a length equal to theirs to within centimetres: a shortest path may take either, and
-    the Matterport3D graphs have almost none (benchmarks/graph_stats.py). pos (N, 2 or 3)."""
+    the Matterport3D graphs have almost none (diagnostics/graph_stats.py). pos (N, 2 or 3)."""
     n = len(pos)
     out = np.zeros((n, n), dtype=bool)
     for i, j in zip(*np.nonzero(np.triu(adj, 1))):
