@@ -104,7 +104,7 @@ def main(argv=None) -> None:
         rr = env_rate(args.data, "rgbd", None, args.episodes)
         print(f"env steps/s: features {fr:.1f}, rgbd {rr:.2f} (features / rgbd {fr / rr:.0f}x)")
     else:
-        print(f"env rates skipped: no {args.data}/R2R or {args.features} (run benchmarks/run_nav.sh first)")
+        print(f"env rates skipped: no {args.data}/R2R or {args.features} (run experiments/run_nav.sh first)")
 
 
 if __name__ == "__main__":
