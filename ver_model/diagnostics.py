@@ -1,87 +1,89 @@
-"""How well a navigation checkpoint fits: teacher-forced replays of a split's episodes.
+"""The torch-side functions of the diagnostics (diagnostics/*.py print their tables; the tests call these).
 
-    python benchmarks/diag_nav.py --ckpt out/runs/nav_full/checkpoint.pt --data out/nav10 \
-        --split train --features oracle [--episodes 200] [--scans A,B] [--by-branch]
-
-Walks each episode's reference path (the teacher's actions) and reports how often the fused
-action p_hat's argmax is the teacher's action, the mean STOP probability (p_hat at the current
-node) at the goal and elsewhere, and the learned fusion weight W_g (Eq. 9). With --by-branch: a table of
-how often the fused p_hat, the global p_g (Eq. 8) and the local p2d (Eq. 6) each pick the teacher's
-action, over all steps, at STOP, elsewhere and by step. With --r4r-segments (R4R): the fused agreement in each
-part of the joined reference (the first R2R path, its end, the join, the second path, the goal). With --first-step: the first decision of each
-episode only, grouped by how many of the start's edges lie in the sector its first words name ("turn
-left": the generator's `_turn` sectors), with how often the agent's pick lies in that sector: does the
-agent read the first turn, and where does it lose the first step?
+- per_class_iou (diagnostics/fit_fixed_batch.py): the per-class IoU of an occupancy argmax;
+- box_errors (diagnostics/diag_boxes.py): for every ground-truth box, the query box that overlaps it best and how
+  far off its centre, sizes and yaw are;
+- KINDS, label_table (diagnostics/diag_dagger.py): what DAgger's student rollouts teach (equ:finetune1): the
+  teacher's labels along teacher-forced and student rollouts, grouped by kind (STOP, a candidate, a far node);
+- teacher_steps, by_branch, R4R_SEGMENTS, r4r_segment, r4r_segments, first_step (diagnostics/diag_nav.py):
+  teacher-forced replays of a navigation checkpoint: the agreement of the fused p_hat, the global p_g (Eq. 8) and
+  the local p2d (Eq. 6) with the teacher, per part of a joined R4R reference, and at the first decision against the
+  sector the instruction's first words name.
 """
 from __future__ import annotations
 
-import argparse
-import sys
-from pathlib import Path
+import numpy as np
+import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+from ver_sim.categories import CLASS_NAMES, IGNORE
+from ver_sim.geometry import box3d_iou, points_in_boxes
 
-from ver_model.train.closed_loop import WEIGHTS, load_agent  # noqa: E402
-from ver_model.train.navigation import resolve_device, teacher_replay  # noqa: E402
-from ver_sim.env import VLNEnv  # noqa: E402
-from ver_sim.episodes.instructions import Vocab  # noqa: E402
-from ver_sim.vector_env import TEACHERS, VectorVLNEnv  # noqa: E402
+from .train.navigation import next_choice
 
 
-def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--ckpt", required=True)
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--features", required=True, help="a feature folder or 'oracle'")
-    ap.add_argument("--split", default="train")
-    ap.add_argument("--dataset", default="r2r")
-    ap.add_argument("--episodes", type=int, default=200)
-    ap.add_argument("--scans")
-    ap.add_argument("--batch", type=int, default=16)
-    ap.add_argument("--device", default="auto")
-    ap.add_argument("--teacher", choices=TEACHERS, default="path", help="the expert replayed (see train_nav.py)")
-    ap.add_argument("--by-branch", action="store_true", help="agreement of p_hat, p_g and p2d, at STOP, by step")
-    ap.add_argument("--first-step", action="store_true", help="the first decision by the edges in its named sector")
-    ap.add_argument("--r4r-segments", action="store_true",
-                    help="R4R: agreement in each part of the joined path (first path, its end, the join, second path)")
-    ap.add_argument("--weights", choices=WEIGHTS, default="auto", help="the checkpoint's weight EMA or trained weights")
-    args = ap.parse_args(argv)
-    agent, words, _ = load_agent(args.ckpt, resolve_device(args.device), weights=args.weights)
-    from ver_sim.episodes import load_split
+def per_class_iou(logits: torch.Tensor, target: torch.Tensor) -> dict[str, float]:
+    """IoU (%) of the argmax for each class present in the target (IGNORE cells left out)."""
+    pred, valid = logits.argmax(1), target != IGNORE
+    out = {}
+    for k in range(1, logits.shape[1]):
+        gt = (target == k) & valid
+        if gt.any():
+            p = (pred == k) & valid
+            out[CLASS_NAMES[k]] = 100.0 * float((gt & p).sum()) / float((gt | p).sum())
+    return out
 
-    eps = load_split(args.data, args.dataset, args.split)
-    if args.scans:
-        eps = [e for e in eps if e.scan in args.scans.split(",")]
-    feats = args.features
-    from train_nav import ORACLES, oracle_features
 
-    if feats in ORACLES:
-        feats = oracle_features(args.data, sorted({e.scan for e in eps}), tuple(agent.cfg.volume_shape), kind=feats)
-    env = VLNEnv(args.data, args.dataset, args.split, obs_mode="features", features=feats, episodes=eps,
-                 vocab=Vocab(list(words)) if words else None)
-    step = max(1, len(eps) // args.episodes)
-    episodes = list(range(0, len(eps), step))
-    venv = VectorVLNEnv(env, args.batch, pair_walks=agent.cfg.graph_attention, teacher=args.teacher,
-                        exclude_visited=agent.cfg.fusion != "revisit")
-    if args.first_step:
-        return first_step(agent, venv, episodes)
-    if args.by_branch:
-        return by_branch(agent, venv, episodes)
-    if args.r4r_segments:
-        if args.dataset != "r4r":
-            raise SystemExit("--r4r-segments replays R4R episodes: give --dataset r4r")
-        r2r = {e.path_id: e.path for e in load_split(args.data, "r2r", args.split)}
-        return r4r_segments(agent, venv, episodes, r2r)
-    res = teacher_replay(agent, venv, episodes)
-    print(" ".join(f"{k} {v:.3f}" for k, v in res.items()))
-    return res
+def box_errors(q: np.ndarray, gt: np.ndarray, refs: np.ndarray | None, q_cls: np.ndarray | None = None,
+               gt_cls: np.ndarray | None = None, ref_cls: np.ndarray | None = None) -> list[list[float]]:
+    """Per ground-truth box [G, 7], of the query box [Q, 7] that overlaps it best: [IoU, centre error xy (m), z (m),
+    |log size ratio| dx, dy, dz, yaw error (deg, modulo a half turn), distance to the nearest start point refs [R, 3]
+    (nan without), distance to the nearest query box centre, 1 if that query's top class q_cls [Q] is the box's
+    gt_cls [G] else 0 (nan without), 1 if the box holds a start point of its own class ref_cls [R] else 0 (nan
+    without)]."""
+    iou = box3d_iou(q, gt)                                              # (Q, G)
+    inside = points_in_boxes(refs, gt) if refs is not None and ref_cls is not None else None     # (R, G)
+    rows = []
+    for g, k in enumerate(iou.argmax(0)):
+        b, t = q[k], gt[g]
+        dyaw = np.abs((b[6] - t[6] + np.pi / 2) % np.pi - np.pi / 2)
+        rows.append([iou[k, g], np.linalg.norm(b[:2] - t[:2]), abs(b[2] - t[2]), *np.abs(np.log(b[3:6] / t[3:6])),
+                     np.degrees(dyaw), np.linalg.norm(refs - t[:3], axis=1).min() if refs is not None else np.nan,
+                     np.linalg.norm(q[:, :3] - t[:3], axis=1).min(),
+                     float(q_cls[k] == gt_cls[g]) if q_cls is not None else np.nan,
+                     float((inside[:, g] & (ref_cls == gt_cls[g])).any()) if inside is not None else np.nan])
+    return rows
+
+
+KINDS = ("stop", "candidate", "far")
+
+
+def label_table(agent, venv, episodes: list[list[int]], feedback: str, generator: torch.Generator) -> dict:
+    """-> {kind: [(nll p_hat, nll p_g, agrees, p STOP)]} over the rollouts of these episode batches."""
+    rows: dict[str, list[tuple]] = {k: [] for k in KINDS}
+    with torch.no_grad():
+        for idx in episodes:
+            obs = agent.inputs(venv.reset(idx))
+            state = agent.start(obs)
+            for _ in range(venv.max_steps):
+                if not obs["active"].any():
+                    break
+                d = agent.step(state, obs)
+                teacher, cur = obs["teacher"], obs["current"]
+                for b in torch.nonzero(obs["active"] & (teacher >= 0)).flatten().tolist():
+                    t, c = int(teacher[b]), int(cur[b])
+                    local = bool(((d["slots"][b] == t) & d["valid"][b]).any())
+                    kind = "stop" if t == c else "candidate" if local else "far"
+                    pg = float(d["p_g"][b, t]) if d["p_g"] is not None else float("nan")
+                    rows[kind].append((-np.log(max(float(d["p_hat"][b, t]), 1e-8)), -np.log(max(pg, 1e-8)),
+                                       int(d["p_hat"][b].argmax()) == t, float(d["p_hat"][b, c])))
+                choice = next_choice(agent, d, obs, feedback, generator, end_at_goal=True)
+                obs = agent.inputs(venv.step(agent.to_env_actions(choice, cur)))
+    return rows
 
 
 def teacher_steps(agent, venv, episodes: list[int]):
     """Teacher-forced replays, venv.num_envs episodes at a time, without gradients: yields (step t, obs, the
     agent's decision d, the rows that are active and have a teacher action)."""
-    import torch
-
     agent.eval()
     with torch.no_grad():
         for i in range(0, len(episodes), venv.num_envs):
@@ -187,10 +189,8 @@ def first_step(agent, venv, episodes: list[int], show: bool = True) -> dict:
     """The first decision of each episode against the sector its first words name: grouped by the number
     of the start's edges in that sector, the agreement with the teacher and the share of picks inside it
     (printed as a table with show)."""
-    import torch
-    from instruction_ceiling import first_turn
-
     from ver_sim import geometry
+    from ver_sim.episodes.ceiling import first_turn
     from ver_sim.episodes.instructions import _turn
 
     rows: dict[str, list[int]] = {}                  # group -> [decisions, agree, in sector, candidates]
@@ -226,7 +226,3 @@ def first_step(agent, venv, episodes: list[int], show: bool = True) -> dict:
         for key, g in sorted(rows.items()) + [("all", total)]:
             print(f"| {key} | {g[0]} | {100 * g[1] / g[0]:.1f} | {100 * g[2] / g[0]:.1f} | {g[3] / g[0]:.2f} |")
     return {k: {"decisions": g[0], "agreement": g[1] / g[0], "in_sector": g[2] / g[0]} for k, g in rows.items()}
-
-
-if __name__ == "__main__":
-    main()

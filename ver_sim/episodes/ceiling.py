@@ -1,39 +1,33 @@
-"""How far do the procedural R2R instructions determine their goal? The success ceiling of an ideal follower.
-
-    python benchmarks/instruction_ceiling.py --data out/nav40p --split val_unseen [--scans A,B] [--json OUT]
+"""How far do the procedural R2R instructions determine their goal? The success ceiling of an ideal follower
+(diagnostics/instruction_ceiling.py prints it).
 
 The instruction generator (ver_sim/episodes/instructions.py) says the first turn, the rooms entered,
 the turns that are not straight, some objects passed, and the goal's nearest object and room. It does
 not say how far to walk, and a turn names a 90-degree sector in which two or three edges can lie. For
-every instruction this script parses those mentions back from the text and lists the goals an
+every instruction `parse` reads those mentions back from the text and `ceiling` lists the goals an
 ideal follower could not tell apart from the true one: every viewpoint v of the house whose shortest
 path from the start fits the generator's rule for R2R paths (4-7 viewpoints, 5-20 m) and whose facts,
 computed exactly as the generator computes them (the same rooms, turns, landmarks and goal object, from
-the same start heading), could have produced the same text. An agent that knows every room and object
-perfectly and picks among those goals at random succeeds (ends within 3 m of the goal) with probability
-(consistent goals within 3 m) / (consistent goals): the mean of that is the ceiling of this table, an
+the same start heading), could have produced the same text (`consistent`). An agent that knows every room and
+object perfectly and picks among those goals at random succeeds (ends within 3 m of the goal) with probability
+(consistent goals within 3 m) / (consistent goals): the mean of that is the ceiling, an
 upper bound for an agent without a better prior than the path rule. The reference path is always
-consistent (the script checks it: a parser that misreads the text stops with the instruction).
+consistent (`ceiling` checks it: a parser that misreads the text stops with the instruction).
 """
 from __future__ import annotations
 
-import argparse
-import json
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from ver_sim import geometry  # noqa: E402
-from ver_sim.categories import CLASS_NAMES  # noqa: E402
-from ver_sim.episodes import load_split  # noqa: E402
-from ver_sim.episodes.instructions import (_ENTER, _EXIT, _PASS, _START, _STOP, _STOP_NO_OBJECT, _TURN,  # noqa: E402
-                                           OBJECT_WORDS, _turn, room_word, visible_objects)
-from ver_sim.labels import LabelMaker  # noqa: E402
-from ver_sim.scene.scan import Scan  # noqa: E402
+from .. import geometry
+from ..categories import CLASS_NAMES
+from ..labels import LabelMaker
+from ..scene.scan import Scan
+from . import load_split
+from .instructions import (_ENTER, _EXIT, _PASS, _START, _STOP, _STOP_NO_OBJECT, _TURN, OBJECT_WORDS, _turn, room_word,
+                           visible_objects)
 
 SUCCESS_M = 3.0
 
@@ -83,7 +77,7 @@ def parse(text: str) -> tuple[str, list[tuple[str, str]], str | None, str]:
 
 def first_turn(text: str) -> str:
     """The first turn an instruction names (straight, left, right or around), from its first clause alone
-    (so a shortened instruction, as probe_first_step.py --first-clause-only makes, reads too)."""
+    (so a shortened instruction, as diagnostics/probe_first_step.py --first-clause-only makes, reads too)."""
     try:
         return parse(text)[0]
     except ValueError:
@@ -163,20 +157,17 @@ def consistent(facts, first: str, events: list, goal_obj: str | None, goal_room:
     return i == len(events)
 
 
-def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--split", default="val_unseen")
-    ap.add_argument("--scans", help="comma-separated scans (default: every scan of the split)")
-    ap.add_argument("--json", help="write the figures here too")
-    args = ap.parse_args(argv)
-    data = Path(args.data)
-    eps = load_split(data, "r2r", args.split)
-    if args.scans:
-        keep = set(args.scans.split(","))
+def ceiling(data, split: str = "val_unseen", scans: str | None = None) -> dict:
+    """The ceiling of the R2R episodes of `split` (of the comma-separated `scans` only, if given) of the benchmark
+    `data`, with the share of goals determined, the consistent goals per instruction, and how far the first turn
+    alone names the first edge."""
+    data = Path(data)
+    eps = load_split(data, "r2r", split)
+    if scans:
+        keep = set(scans.split(","))
         eps = [e for e in eps if e.scan in keep]
     if not eps:
-        raise SystemExit(f"no R2R episodes in {data} split {args.split!r}" + (f" for scans {args.scans}" if args.scans else ""))
+        raise SystemExit(f"no R2R episodes in {data} split {split!r}" + (f" for scans {scans}" if scans else ""))
     houses: dict[str, House] = {}
     ceil, ceil_nr, n_goals, unique, first_unique, sector_alone = [], [], [], 0, 0, 0
     for e in eps:
@@ -202,23 +193,10 @@ def main(argv=None) -> dict:
         in_sector = [nb for nb in h.g.graph.neighbors(e.path[0])
                      if _turn(float(geometry.direction_to_heading(h.pos[nb] - start)) - e.heading) == first]
         sector_alone += in_sector == [e.path[1]]
-    out = {"data": str(data), "split": args.split, "instructions": len(eps), "scans": len(houses),
+    out = {"data": str(data), "split": split, "instructions": len(eps), "scans": len(houses),
            "ceiling_sr": 100 * float(np.mean(ceil)), "ceiling_sr_room_names_unknown": 100 * float(np.mean(ceil_nr)),
            "determined": 100 * unique / len(eps),
            "consistent_goals_mean": float(np.mean(n_goals)), "consistent_goals_median": float(np.median(n_goals)),
            "first_step_determined_by_turn": 100 * first_unique / len(eps),
            "first_edge_alone_in_its_sector": 100 * sector_alone / len(eps)}
-    print("| split | instructions | ceiling SR | the same, room names unknown | goal determined | consistent goals, "
-          "mean / median | first edge named by its turn | first edge alone in its sector |")
-    print("|---|---|---|---|---|---|---|---|")
-    print(f"| {args.split} | {len(eps)} | {out['ceiling_sr']:.1f} | {out['ceiling_sr_room_names_unknown']:.1f} | "
-          f"{out['determined']:.1f}% | "
-          f"{out['consistent_goals_mean']:.2f} / {out['consistent_goals_median']:.0f} | {out['first_step_determined_by_turn']:.1f}% | "
-          f"{out['first_edge_alone_in_its_sector']:.1f}% |")
-    if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1))
     return out
-
-
-if __name__ == "__main__":
-    main()
