@@ -356,6 +356,7 @@ def _scripts(bench, tmp):
         ("train_perception.py", ["--data", str(tmp / "nowhere"), "--out", str(tmp / "p")], "nowhere"),
         ("train_perception.py", ["--data", str(tmp), "--out", str(tmp / "p"), "--config", str(bad_config)], "model.dim"),
         ("eval_perception.py", ["--ckpt", str(tmp / "none.pt"), "--data", str(tmp), "--out", str(tmp / "q")], "none.pt"),
+        ("fit_threshold.py", ["--ckpt", str(tmp / "none.pt"), "--data", str(tmp)], "none.pt"),
         ("render_dataset.py", ["--data", str(bench), "--out", str(tmp / "r"), "--elevations", "up,down"], "--elevations"),
         ("viewer.py", ["--data", str(tmp / "nowhere")], "nowhere"),
     ]

@@ -247,7 +247,7 @@ def generate_house(seed: int, index: int = 0, max_tries: int = 30) -> Procedural
         cam_z = float(np.round(rng.uniform(1.42, 1.5), 3))
         maps = Maps(plan, objects, cam_z)
         try:
-            for spacing in (1.3, 1.4, 1.55, 1.8, 2.05):      # Poisson-disc radius: real-graph degree (graph_stats.py)
+            for spacing in (1.3, 1.4, 1.55, 1.8, 2.05):      # Poisson-disc radius: real-graph degree (diagnostics/graph_stats.py)
                 xy, vrooms = _viewpoints(rng, plan, maps, spacing)
                 if 20 <= len(xy) <= 60:
                     break
@@ -262,7 +262,7 @@ def generate_house(seed: int, index: int = 0, max_tries: int = 30) -> Procedural
             unob, vis = _edges(maps, xy)
         if _connected(unob):
             xy, vrooms, unob, vis = _thin(plan, maps, xy, vrooms, unob, vis, n_fixed=len(plan.doors()))
-        if _connected(unob):              # an edge through a common neighbour: its two hops made one (graph_stats.py)
+        if _connected(unob):              # an edge through a common neighbour: its two hops made one (diagnostics/graph_stats.py)
             unob = unob & ~pass_through(xy, unob)
         if not _connected(unob) or not 20 <= len(xy) <= 60:
             last = "navigation graph not connected"

@@ -19,7 +19,7 @@ from .layout import Plan
 
 AGENT_RADIUS = 0.3
 MAX_EDGE = 3.5
-PASS_THROUGH = 0.1                      # an edge passing this close to a common neighbour is dropped (graph_stats.py)
+PASS_THROUGH = 0.1                      # an edge passing this close to a common neighbour is dropped (diagnostics/graph_stats.py)
 MAP_RES = 0.05
 
 
