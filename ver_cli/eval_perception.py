@@ -17,7 +17,6 @@ from pathlib import Path
 import h5py
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from ver_model.data import PerceptionDataset, collate
 from ver_model.perception import load_perception
@@ -25,6 +24,7 @@ from ver_model.train import checkpoint
 from ver_model.train.perception import evaluate
 from ver_sim.dataset import DatasetError
 from ver_sim.io import atomic_path, atomic_write_json, atomic_write_text
+from ver_sim.progress import progress
 
 
 def _per_class(ious) -> str:
@@ -134,7 +134,7 @@ def export_features(model, dataset, out: Path, level: int, device=None) -> dict:
         with atomic_path(out / f.name) as tmp:
             with h5py.File(tmp, "w") as h:
                 h.attrs["level"] = level
-                for i in tqdm(idx, desc=f"features {f.stem}", unit="vp"):
+                for i in progress(idx, desc=f"features {f.stem}", unit="vp"):
                     b = to_device(collate([dataset[i]]), dev)
                     vol = model.encode(b["rgb"], b["intrinsic_cv"], b["extrinsic_cv"], b["position"], max_level=level,
                                        depth=b.get("depth"))[level][0]

@@ -20,12 +20,12 @@ import json
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from ver_sim.episodes.generate import object_bboxes, r2r_records, r4r_records, reverie_records, sample_paths
 from ver_sim.episodes.instructions import Vocab
 from ver_sim.io import atomic_write_json
 from ver_sim.labels import LabelMaker
+from ver_sim.progress import progress
 from ver_sim.scene.procedural import generate_house, update_scans_txt, write_house_files
 from ver_sim.scene.scan import Scan
 
@@ -64,7 +64,7 @@ def main(argv=None) -> dict:
     graphs = {}
     next_id = {"r2r": 0}
     houses = _build_houses(args.seed, index, out, args.workers)
-    for i, (scan_id, house_bboxes) in enumerate(tqdm(houses, total=index, desc="benchmark houses", unit="house")):
+    for i, (scan_id, house_bboxes) in enumerate(progress(houses, total=index, desc="benchmark houses", unit="house")):
         scan = Scan.load(out, scan_id)
         graphs[scan.id] = scan.graph
         grid = LabelMaker(scan, cache_dir=out / "cache").grid      # written by _build_house: read from the cache

@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from tqdm import tqdm
 
+from ver_sim.progress import progress
 from ver_sim.scene.procedural import generate_house, update_scans_txt, write_house_files
 
 
@@ -27,7 +27,7 @@ def main(argv=None) -> list[str]:
         ap.error("--houses must be at least 1")
     t0 = time.time()
     scans = []
-    for i in tqdm(range(args.first, args.first + args.houses), desc="houses", unit="house"):
+    for i in progress(range(args.first, args.first + args.houses), desc="houses", unit="house"):
         h = generate_house(args.seed, i)
         write_house_files(h, args.out)
         scans.append(h.scan)

@@ -26,12 +26,12 @@ import threading
 import time
 from pathlib import Path
 
-from tqdm import tqdm
 
 from ver_sim.dataset import DatasetError, is_complete, request, request_mismatch, verify_file, write_scan
 from ver_sim.episodes import dataset_file, load_r2r
 from ver_sim.geometry import DEFAULT_LABEL_GRIDS
 from ver_sim.io import sweep_stale, temporaries
+from ver_sim.progress import progress
 from ver_sim.scene.errors import InputError
 from ver_sim.render import CameraRig
 
@@ -249,7 +249,7 @@ def main(argv=None) -> int:
     t0 = time.time()
     signal.signal(signal.SIGTERM, _exit_on_signal)
     try:
-        with tqdm(total=total, desc="viewpoints", unit="vp") as bar:
+        with progress(total=total, desc="viewpoints", unit="vp") as bar:
             if args.workers <= 1:
                 for job in jobs:
                     _render_one(job, progress=bar.update)

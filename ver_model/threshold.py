@@ -24,10 +24,10 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from ver_sim.categories import IGNORE, NUM_CLASSES
 from ver_sim.fusion import OBSERVED, OCCLUDED, OUTSIDE
+from ver_sim.progress import progress
 
 from .data import collate, label_counts, to_device
 from .losses import occupancy_classes
@@ -67,7 +67,7 @@ def sweep(model, dataset, thresholds, limit=None, device="cpu", keep_level=None,
     n = len(dataset) if limit is None else min(limit, len(dataset))
     kept = {"p_empty": [], "cls": [], "gt": [], "vis": [], "file": [str(dataset.items[i][0]) for i in range(n)]}
     with torch.no_grad():
-        for i in tqdm(range(n), desc="threshold sweep", unit="vp"):
+        for i in progress(range(n), desc="threshold sweep", unit="vp"):
             b = to_device(collate([dataset[i]]), dev)
             out = model(b)
             for lvl in range(len(keys)):

@@ -10,13 +10,13 @@ import json
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from . import geometry
 from .episodes import Episode, goal_viewpoints
 from .graph import NavGraph
 from .io import atomic_write_json, atomic_write_text
 from .metrics import score_r2r, score_reverie, summarize
+from .progress import progress
 from .scene.errors import SceneFormatError
 
 R2R_KEYS = ("tl", "ne", "osr", "sr", "spl", "ndtw", "sdtw", "cls")
@@ -186,7 +186,7 @@ def run_closed_loop(env, agent, limit: int | None = None, desc: str = "episodes"
     """Run `agent` over the env's episodes in order; returns results in the R2R results format."""
     n = len(env.episodes) if limit is None else min(limit, len(env.episodes))
     results = []
-    for i in tqdm(range(n), desc=desc, unit="ep"):
+    for i in progress(range(n), desc=desc, unit="ep"):
         obs, info = env.reset(options={"episode": i})
         agent.reset(obs, info)
         while True:

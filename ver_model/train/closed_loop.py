@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from ver_sim.evaluation import trajectory_entries
+from ver_sim.progress import progress
 
 from .navigation import autocast
 
@@ -62,7 +62,7 @@ class ClosedLoopVER:
         pred_obj: list[str | None] = [None] * B
         finish = np.zeros(B, bool)      # "duet": a STOP went back to an earlier node; the episode stops there next
         results: dict[int, dict] = {}
-        bar = tqdm(total=n, desc=desc, unit="ep")
+        bar = progress(total=n, desc=desc, unit="ep")
         for i in range(B):
             self._trace_start(i)
         while venv.active.any():

@@ -28,7 +28,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
+
+from ver_sim.progress import progress
 
 from ..state import centernet_focal, gaussian_heatmap
 from . import checkpoint
@@ -302,7 +303,7 @@ def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dag
         raise ValueError(f"no pretraining task applies to datasets {names} (tasks {tasks})")
     meta = {**(config or {}), "loss": asdict(loss_cfg), "optim": asdict(oc)}
     log_f = open(out / "log.jsonl", "a") if rank == 0 else None
-    bar = tqdm(total=steps, initial=step, desc=stage, unit="step", disable=rank != 0)
+    bar = progress(total=steps, initial=step, desc=stage, unit="step", disable=rank != 0)
     t0 = time.time()
     agent.train()
     last = {}

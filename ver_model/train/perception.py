@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, DistributedSampler
-from tqdm import tqdm
 
 from ver_sim.categories import CLASS_NAMES, EMPTY, IGNORE
 from ver_sim.fusion import OBSERVED
 from ver_sim.dataset import DatasetError
 from ver_sim.geometry import GridSpec
+from ver_sim.progress import progress
 
 from ..data import PerceptionDataset, collate, label_counts, to_device
 from ..heads.image_semantic import lift_image_classes, pixel_confusion
@@ -90,7 +90,7 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, device: s
             f"world size {world}, device {dev}")
     log_f = open(out / "log.jsonl", "a") if rank == 0 else None
     t_start = time.time()
-    bar = tqdm(total=tc.steps, initial=step, desc="train", unit="step", disable=rank != 0)
+    bar = progress(total=tc.steps, initial=step, desc="train", unit="step", disable=rank != 0)
     epoch = step * tc.batch_size * world // max(len(dataset), 1)
     model.train()
     last = {}
@@ -226,7 +226,7 @@ def evaluate(model: VERPerception, dataset: PerceptionDataset, limit: int | None
     lift_fused = [OccupancyMetric() for _ in range(n_levels)]
     lifted_count = 0
     specs = [GridSpec(tuple(model.cfg.model.lo), tuple(model.cfg.model.hi), tuple(shape)) for shape in model.shapes]
-    for i in tqdm(range(n), desc="evaluate (images zeroed)" if zero_images else "evaluate", unit="vp"):
+    for i in progress(range(n), desc="evaluate (images zeroed)" if zero_images else "evaluate", unit="vp"):
         b = to_device(collate([dataset[i]]), dev, zero_images)
         with autocast(dev, amp):
             out = model(b)
