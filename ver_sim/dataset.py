@@ -95,6 +95,15 @@ def _short(v) -> str:
     return v[:12] if isinstance(v, str) and len(v) == 64 else json.dumps(v)
 
 
+def recorded_rig(f: h5py.File) -> dict | None:
+    """The camera rig (CameraRig's fields) a rendered dataset file records in its `config`, or None."""
+    try:
+        rig = json.loads(f.attrs["config"])["rig"]
+    except (KeyError, TypeError, ValueError):
+        return None
+    return rig if isinstance(rig, dict) else None
+
+
 def write_scan(scan, renderer, label_maker, grids: tuple[GridSpec, ...], out: str | Path,
                viewpoints: list[str] | None = None, progress=None) -> Path:
     """Render and label every viewpoint of a scan into `<out>/<scan>.h5` (atomically)."""
@@ -286,3 +295,92 @@ class FeatureCache:
         arr.setflags(write=False)
         self._memo[(scan, vid)] = arr
         return arr
+
+
+def _plain_attr(v):
+    """An HDF5 attribute as JSON: arrays as lists, numpy scalars as numbers, bytes as text."""
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, bytes):
+        return v.decode("utf-8", "replace")
+    return v
+
+
+def feature_files(path: str | Path) -> list[Path]:
+    """The files of a feature cache: `<dir>/*.h5`, or the one .h5 file."""
+    path = Path(path)
+    return sorted(path.glob("*.h5")) if path.is_dir() else [path]
+
+
+def feature_file_record(path: str | Path) -> dict:
+    """What one feature file records of its making, read from its attributes and its arrays' shapes alone (no array
+    is read): {"file", "viewpoints", "shape" (C, Z, Y, X) of its first array, "attrs"}. An export
+    (scripts/eval_perception.py --export-features) records kind "perception", perception_digest and perception_ckpt
+    (ver_model.provenance), level, feature_shape, grid_lo, grid_hi; the oracle (ver_sim.oracle) oracle_version, shape
+    (the grid), rooms, encoding; files made before these fields were recorded (exports before 2027-01) hold only
+    `level`, or nothing."""
+    path = Path(path)
+    with open_h5(path, "feature file") as f:
+        attrs = {k: _plain_attr(v) for k, v in sorted(f.attrs.items())}
+        first, n = None, 0
+        for k in f.keys():
+            obj = f[k]
+            if isinstance(obj, h5py.Group):                 # one file of <scan>/<viewpoint> datasets
+                n += len(obj)
+                if first is None and len(obj):
+                    first = obj[next(iter(obj.keys()))].shape
+            else:
+                n += 1
+                if first is None:
+                    first = obj.shape
+    return {"file": path.name, "viewpoints": n, "shape": None if first is None else list(first), "attrs": attrs}
+
+
+def source_of(rec: dict) -> dict:
+    """The source one feature file records: {"kind": "perception" (with perception_digest, perception_ckpt and level
+    where recorded), "oracle", "oracle_share", "oracle+rooms", or None (unknown)}."""
+    a = rec["attrs"]
+    if "oracle_version" in a:
+        kind = "oracle_share" if a.get("encoding") == "share" else ("oracle+rooms" if a.get("rooms") else "oracle")
+        return {"kind": kind, "oracle_version": a["oracle_version"]}
+    if a.get("kind") == "perception" or "level" in a:      # an export; before 2027-01 its level alone
+        return {"kind": "perception", "perception_digest": a.get("perception_digest"),
+                "perception_ckpt": a.get("perception_ckpt"), "level": a.get("level")}
+    return {"kind": None}
+
+
+def feature_source(path: str | Path) -> dict:
+    """What made a feature cache, from its files' attributes (cheap: no array is read, so every run may call it):
+    the source the files share (`source_of`: kind, and for an export the perception checkpoint's digest and path and
+    the level), `shape` (C, Z, Y, X) of the first file's arrays, `files`, `viewpoints`, and `digest`: the sha256 of
+    every file's name, viewpoint count, array shape and attributes (an export's carry its checkpoint's digest), the
+    identity of the feature set. It does not cover the arrays' values: a file rewritten by the same checkpoint at the
+    same level keeps the digest. Files of two sources in one folder (one folder written by two checkpoints, or at two
+    levels) are a DatasetError that names both; a file that records no digest counts as unknown beside the others."""
+    path = Path(path)
+    files = feature_files(path)
+    if not files:
+        raise DatasetError(f"{path}: no .h5 feature files")
+    recs = [feature_file_record(p) for p in files]
+    src, first = {"kind": None}, None
+    for rec in recs:
+        s = source_of(rec)
+        if s["kind"] is None:
+            continue
+        if first is None:
+            src, first = dict(s), rec
+            continue
+        for k, v in s.items():
+            if v is None or k == "perception_ckpt":
+                continue
+            if src.get(k) is None:
+                src[k] = v
+            elif src[k] != v:
+                raise DatasetError(f"{path}: its feature files come from different sources ({first['file']}: {k} "
+                                   f"{_short(src[k])}, {rec['file']}: {k} {_short(v)}): export each checkpoint and "
+                                   "level into a folder of its own")
+    digest = hashlib.sha256(json.dumps(recs, sort_keys=True).encode()).hexdigest()
+    return {**src, "shape": recs[0]["shape"], "files": len(recs), "viewpoints": sum(r["viewpoints"] for r in recs),
+            "digest": digest}
