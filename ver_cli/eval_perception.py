@@ -6,7 +6,9 @@
            zeroed, in the same table (does the model read its images?)
     python scripts/eval_perception.py --ckpt C --data DATASET --out FEATURES --export-features [--level 0]
         -> FEATURES/<scan>.h5 with one VER (C, Z, Y, X) per viewpoint (the env's `features` mode reads it),
-           and the share of their variance that differs between viewpoints
+           and the share of their variance that differs between viewpoints; every file (and export.json) records
+           the checkpoint's weight digest and path, the level, channels and grid (ver_model.provenance), and an
+           export into a folder of another checkpoint's or level's features is refused
 """
 from __future__ import annotations
 
@@ -119,8 +121,9 @@ def table(results: dict[str, dict]) -> str:
 
 
 @torch.no_grad()
-def export_features(model, dataset, out: Path, level: int, device=None) -> dict:
-    """FEATURES/<scan>.h5, one (C, Z, Y, X) VER per viewpoint; -> count and the viewpoint variance share."""
+def export_features(model, dataset, out: Path, level: int, device=None, attrs: dict | None = None) -> dict:
+    """FEATURES/<scan>.h5, one (C, Z, Y, X) VER per viewpoint, with `attrs` (ver_model.provenance.export_attrs: the
+    checkpoint's digest, the level, grid and channels) on every file; -> count and the viewpoint variance share."""
     from ver_model.data import to_device
     from ver_model.perception_metrics import viewpoint_variance_share
 
@@ -134,6 +137,8 @@ def export_features(model, dataset, out: Path, level: int, device=None) -> dict:
         with atomic_path(out / f.name) as tmp:
             with h5py.File(tmp, "w") as h:
                 h.attrs["level"] = level
+                for k, v in (attrs or {}).items():
+                    h.attrs[k] = v
                 for i in tqdm(idx, desc=f"features {f.stem}", unit="vp"):
                     b = to_device(collate([dataset[i]]), dev)
                     vol = model.encode(b["rgb"], b["intrinsic_cv"], b["extrinsic_cv"], b["position"], max_level=level,
@@ -176,8 +181,12 @@ def main(argv=None) -> dict:
         raise SystemExit(2)
     out = Path(args.out)
     if args.export_features:
-        res = export_features(model, dataset, out, args.level, dev)
-        atomic_write_json(out / "export.json", {**res, "ckpt": str(args.ckpt), "level": args.level})
+        from ver_model.provenance import check_export_folder, export_attrs
+
+        attrs = export_attrs(model, args.ckpt, args.level)
+        check_export_folder(out, attrs["perception_digest"], args.level, args.ckpt)
+        res = export_features(model, dataset, out, args.level, dev, attrs)
+        atomic_write_json(out / "export.json", {**res, **attrs, "ckpt": str(args.ckpt), "level": args.level})
         print(f"exported {res['exported']} VER features (level {args.level}) to {out}; "
               f"{100 * res['viewpoint_variance_share']:.1f}% of their variance differs between viewpoints")
         return res
