@@ -107,6 +107,10 @@ def _run(args) -> dict:
     if features in ORACLES:
         features = oracle_features(args.data, sorted({e.scan for e in eps}), tuple(ver[0].cfg.volume_shape),
                                    kind=features)
+    if ver is not None and features:        # the features the agent was trained on (their source and shape)
+        from ver_model.nav_setup import check_ver_source, ver_source
+
+        check_ver_source(args.ckpt, ver[2], ver[0].cfg, ver_source(features))
     mode = ("features" if features else "rgbd") if "ver" in args.agent else "graph"
     from ver_sim.render import CameraRig
 
@@ -143,7 +147,7 @@ def _run(args) -> dict:
 
 
 def _ver_agent(args):
-    """(agent on its device, the checkpoint's vocabulary words); a --vocab that differs is an error."""
+    """(agent on its device, the checkpoint's vocabulary words, the checkpoint); a --vocab that differs is an error."""
     from ver_model.train.closed_loop import load_agent
     from ver_model.train.navigation import resolve_device
 
@@ -163,8 +167,14 @@ def _ver_agent(args):
     if args.perception:
         from ver_model.perception import load_perception
 
-        agent.attach_encoder(load_perception(args.perception), args.level)
-    return agent, words
+        perception = load_perception(args.perception)
+        if not args.features:               # live mode: the perception checkpoint it was trained with
+            from ver_model.nav_setup import check_ver_source, ver_source
+
+            check_ver_source(args.ckpt, ck, agent.cfg, ver_source(None, perception, args.perception, args.level,
+                                                                   args.view_size))
+        agent.attach_encoder(perception, args.level)
+    return agent, words, ck
 
 
 def cli() -> None:

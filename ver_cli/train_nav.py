@@ -35,7 +35,7 @@ import torch
 
 from ver_model.agent import VERAgent
 from ver_model.nav_setup import (ORACLES, add_agent_flags, agent_config, apply_preset, init_weights,
-                                 oracle_features, set_feature_norm, split_scans)
+                                 oracle_features, set_feature_norm, split_scans, ver_source)
 from ver_model.train import checkpoint
 from ver_model.train.device import end_distributed_run
 from ver_model.train.navigation import LossConfig, OptimConfig, resolve_device, train_nav
@@ -123,6 +123,7 @@ def _run(args) -> dict:
     if features in ORACLES:
         features = oracle_features(args.data, split_scans(args.data, args.dataset, args.split, scans), kind=features)
     mode = "features" if features else "rgbd"
+    source = ver_source(features or None, perception, args.perception, args.level, args.view_size)
     from ver_sim.episodes import load_split
     from ver_sim.render import CameraRig
 
@@ -147,10 +148,10 @@ def _run(args) -> dict:
     if mode == "features":
         set_feature_norm(agent, first, sorted({e.scan for env in envs.values() for e in env.episodes}), args.feature_norm)
     if init is not None:     # after the feature norm: the weights were trained with the checkpoint's own
-        init_weights(agent, init, args.init, list(first.vocab.words), str(args.features))
+        init_weights(agent, init, args.init, list(first.vocab.words), str(args.features), source)
     out = Path(args.out)
     meta = {"agent": dataclasses.asdict(cfg), "args": vars(args), "vocab": list(first.vocab.words),
-            "features": str(args.features)}
+            "features": str(args.features), "feature_source": source}
     loss = LossConfig(focal_weight=args.focal_weight, sigma=args.sigma, tf_weight=args.tf_weight, student=args.student)
     res = {}
     exclude_visited = cfg.fusion != "revisit"    # the goal-directed expert may name a visited node where it is legal

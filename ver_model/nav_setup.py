@@ -108,10 +108,50 @@ def set_feature_norm(agent: VERAgent, env: VLNEnv, scans: list[str], how: str) -
         agent.set_feature_stats(*feature_stats(env._features, vps, scale="cell" if how == "cell_std" else "channel"))
 
 
-def init_weights(agent: VERAgent, ck: dict, path: str, vocab: list[str], features: str) -> None:
+def ver_source(features=None, perception=None, perception_path=None, level: int = 0,
+               view_size: int | None = None) -> dict:
+    """What the agent's VER comes from, as a navigation checkpoint records it (config.feature_source) and every use
+    compares it (ver_model.provenance): a feature cache's source (ver_sim.dataset.feature_source: the perception
+    checkpoint's digest and level its files record, or the oracle's kind; shape, the files' digest), or in live mode
+    (no features) the perception checkpoint's digest, level and shape; live views of `view_size` pixels must be those
+    the perception model was trained on, where its checkpoint records their rig."""
+    from ver_model.provenance import check_rig, live_source
+    from ver_sim.dataset import feature_source
+
+    if features is None:
+        if view_size is not None:
+            check_rig(perception_path, perception, {"width": view_size, "height": view_size},
+                      f"--view-size {view_size}", "give the --view-size it was trained on")
+        return live_source(perception, perception_path, level)
+    return feature_source(features)
+
+
+def check_ver_source(path, ck: dict, agent_cfg, source: dict, what: str = "evaluated on") -> None:
+    """Refuse features (or a live perception model) other than those navigation checkpoint `path` was trained on:
+    another perception checkpoint or level, another oracle kind (by what made them, not by folder: features of other
+    scans exported by the same checkpoint are the same source), or another (C, Z, Y, X) than the agent reads."""
+    from ver_model.provenance import check_shape, check_source
+
+    rec = ck["config"].get("feature_source")
+    ckpt = rec.get("perception_ckpt") if rec else None
+    hint = f" (those of {ckpt}: --perception it, or its eval_perception.py --export-features)" if ckpt else ""
+    check_source(path, rec, source, what, f"give the features it was trained on{hint}, or an agent trained on these")
+    check_shape(path, agent_cfg, source.get("shape"), what)
+
+
+def init_weights(agent: VERAgent, ck: dict, path: str, vocab: list[str], features: str,
+                 source: dict | None = None) -> None:
     """--init: load a navigation checkpoint's weights (feature standardisation included) into `agent`. Its agent
     config must equal the agent's but for max_text_len; positions the checkpoint lacks keep their fresh init. A
-    field the checkpoint predates counts as its default (as `load_agent` reads it: new fields default to off)."""
+    field the checkpoint predates counts as its default (as `load_agent` reads it: new fields default to off).
+    `source` (ver_source): the VER the agent reads, compared with the checkpoint's record first."""
+    if source is not None:
+        try:
+            ck_cfg = AgentConfig(**(ck["config"].get("agent") or {}))
+        except (TypeError, ValueError):
+            ck_cfg = None                    # named below
+        if ck_cfg is not None:
+            check_ver_source(path, ck, ck_cfg, source, "--init with")
     try:
         have = dataclasses.asdict(AgentConfig(**(ck["config"].get("agent") or {})))
     except (TypeError, ValueError) as e:

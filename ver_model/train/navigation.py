@@ -263,7 +263,8 @@ def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dag
     REVERIE); stage 'dagger': 0.25 L_tf + L_sf + L_OG per mini-batch (equ:finetune1; `loss_cfg.tf_weight`
     and `loss_cfg.student` depart from it). venvs:
     {dataset: VectorVLNEnv}; a mini-batch is num_envs episodes of one dataset, cycling through them.
-    Resumes from OUT/checkpoint.pt. Under torchrun every rank draws its own episodes and the gradients
+    Resumes from OUT/checkpoint.pt, where its config (agent, vocab, features, feature_source) is `config`'s
+    (ver_model.provenance.check_resume). Under torchrun every rank draws its own episodes and the gradients
     are averaged (gloo on CPU, nccl on CUDA)."""
     device = agent.device
     rank, world = init_distributed("nccl" if device.type == "cuda" else "gloo")
@@ -280,6 +281,10 @@ def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dag
     ema_state = None
     if ck_path.exists():
         ck = checkpoint.load(ck_path, "navigation")
+        if config is not None:              # the same agent, vocabulary and VER source, or a clear error
+            from ..provenance import check_resume
+
+            check_resume(ck_path, ck["config"], config)
         agent.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         step = ck["step"]
