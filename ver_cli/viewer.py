@@ -52,7 +52,7 @@ def main(argv=None):
     if args.ckpt:
         from ver_model.overlay import PerceptionOverlay
 
-        predictor = PerceptionOverlay.load(args.ckpt)
+        predictor = PerceptionOverlay.load(args.ckpt, Path(args.views) / f"{scan}.h5" if args.views else None)
     viewer = SceneViewer(server, data, scan, views=args.views, predictor=predictor, episodes=args.episodes,
                          dataset=args.dataset, split=args.split)
     first = args.viewpoint or (viewer.episodes[0]["reference"][0] if viewer.episodes else sorted(viewer.positions)[0])

@@ -10,7 +10,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ver_sim.categories import OBJECT_CLASSES
-from ver_sim.dataset import DatasetError, open_h5
+from ver_sim.dataset import DatasetError, open_h5, recorded_rig
 
 from .encoder import level_shapes
 
@@ -34,10 +34,12 @@ class PerceptionDataset(Dataset):
         self.items = []
         stride = int(getattr(model_cfg, "heading_stride", 1))
         self.views = None
+        rigs = []                                      # the rig of every file (None: not recorded)
         for f in files:
             with open_h5(f) as h:
                 if not h.attrs.get("complete", False):
                     raise DatasetError(f"{f}: incomplete (no completion mark): rerun scripts/render_dataset.py")
+                rigs.append(recorded_rig(h))
                 if stride > 1:
                     rig = json.loads(h.attrs["config"])["rig"]
                     n_h, n_e = int(rig["headings"]), len(rig["elevations"])
@@ -60,6 +62,9 @@ class PerceptionDataset(Dataset):
             self.items += [(f, v) for v in vids]
         if limit:
             self.items = self.items[:limit]
+        # the rig the files were rendered with, where they all record the same one (a perception checkpoint carries
+        # it: the viewer and live mode compare their views with it); else None
+        self.rig = rigs[0] if rigs and rigs[0] is not None and all(r == rigs[0] for r in rigs) else None
         self._open: dict[Path, h5py.File] = {}
 
     def __len__(self):

@@ -5,6 +5,8 @@ hands it a `PerceptionOverlay`, a callable from the rendered views of a viewpoin
 layout at one level of the volume."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 
@@ -28,8 +30,21 @@ class PerceptionOverlay:
         self.shapes = [tuple(s) for s in level_shapes(model.cfg.model)]
 
     @classmethod
-    def load(cls, path) -> PerceptionOverlay:
-        return cls(load_perception(path))
+    def load(cls, path, views=None) -> PerceptionOverlay:
+        """The model of perception checkpoint `path`; `views`, a rendered <scan>.h5 it will read, must have been
+        rendered with the rig the model was trained on where the checkpoint records it."""
+        model = load_perception(path)
+        if views is not None and Path(views).exists():
+            from ver_sim.dataset import open_h5, recorded_rig
+
+            from .provenance import check_rig
+
+            with open_h5(views) as f:
+                rig = recorded_rig(f)
+            check_rig(path, model, rig, f"the views of {views}", "give --views rendered with its rig "
+                      "(scripts/render_dataset.py --width --height --headings --elevations) or the checkpoint "
+                      "trained on these")
+        return cls(model)
 
     def __call__(self, views: dict, position: np.ndarray, spec: GridSpec) -> dict | None:
         if tuple(spec.shape) not in self.shapes:

@@ -33,6 +33,7 @@ class VERPerception(nn.Module):
         # where a split model calls a cell occupied (p_occ > this): 0.5, the decision it is trained for, unless its
         # checkpoint carries a threshold chosen on held-out houses (scripts/fit_threshold.py --save-best)
         self.occupied_above = 0.5
+        self.train_data = None       # load_perception: what the checkpoint records of its training data (its rig)
         # one detection head and one layout head, shared by the levels they are supervised at
         if m.det_seeds not in ("learned", "occupancy", "oracle", "heatmap"):
             raise ValueError(f"model.det_seeds must be learned, occupancy, oracle or heatmap, got {m.det_seeds!r}")
@@ -235,4 +236,6 @@ def load_perception(path) -> VERPerception:
                 f"such numbers (one per class), on a model trained with model.occupancy_split, got {readout!r}; "
                 "write it with scripts/fit_threshold.py --save-best")
         model.occupied_above = p
+    data = ck.get("data")        # what it was trained on (train_perception.py since 2027-01): path, files, rig
+    model.train_data = data if isinstance(data, dict) else None
     return model.eval()

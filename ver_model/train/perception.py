@@ -51,6 +51,10 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, device: s
                 raise DatasetError(f"{f}: no visibility masks for the grids {missing}: loss.unobserved_weight needs "
                                    "them (render the data again with scripts/render_dataset.py, which writes them for "
                                    "grids of up to 16x60x60 cells, or leave loss.unobserved_weight at 1)")
+    # what the checkpoint records of its data: the folder, its files and viewpoints, and the rig its views were
+    # rendered with (None where the files do not agree on one); the viewer and live mode compare their views with it
+    inputs = {"path": str(data), "files": len({f for f, _ in dataset.items}), "viewpoints": len(dataset),
+              "rig": dataset.rig}
     model = VERPerception(cfg)
     if cfg.loss.class_weights in ("frequency", "enet"):
         counts = label_counts(dataset)
@@ -124,7 +128,7 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, device: s
                     log_f.flush()
                 if step % tc.ckpt_every == 0 or step == tc.steps:
                     checkpoint.save(ck_path, kind="perception", config=cfg.to_dict(), model=model.state_dict(),
-                                    optimizer=opt.state_dict(), step=step)
+                                    optimizer=opt.state_dict(), step=step, data=inputs)
             over = tc.time_limit_min and (time.time() - t_start) > 60 * tc.time_limit_min
             if step >= tc.steps or over:
                 break
@@ -136,7 +140,7 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, device: s
     bar.close()
     if rank == 0:
         checkpoint.save(ck_path, kind="perception", config=cfg.to_dict(), model=model.state_dict(),
-                        optimizer=opt.state_dict(), step=step)
+                        optimizer=opt.state_dict(), step=step, data=inputs)
         log_f.close()
         loss_curve_png(out / "log.jsonl", out / "loss_curve.png")
         log(f"[train] step {step}: checkpoint {ck_path}, log {out / 'log.jsonl'}, curve {out / 'loss_curve.png'}")
