@@ -29,7 +29,7 @@ def load(path: str | Path, kind: str | None = None, model_config: dict | None = 
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # truncated zip, pickle refused, ...
         raise CheckpointError(f"{path}: cannot be read ({type(e).__name__}: {e}); it may be truncated: "
-                              "delete it and train again (training resumes from the last good checkpoint)") from None
+                              f"delete it and train again ({_restart(path)})") from None
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a VER-Sim checkpoint (format {ck.get('format') if isinstance(ck, dict) else type(ck)})")
     if kind and ck.get("kind") != kind:
@@ -50,6 +50,17 @@ def load(path: str | Path, kind: str | None = None, model_config: dict | None = 
             raise CheckpointError(f"{path}: made with another model config ({items}); pass the config it was "
                                   f"trained with (--config {ck['config'].get('name')}) or train a new one")
     return ck
+
+
+def _restart(path: Path) -> str:
+    """What training does once a damaged checkpoint is deleted: a run keeps only its latest checkpoint
+    (OUT/checkpoint.pt, replaced atomically), so it starts over; train_nav.py's DAgger stage starts from the
+    pretraining checkpoint OUT/pretrain/checkpoint.pt where one exists."""
+    pre = path.parent / "pretrain" / "checkpoint.pt"
+    if path.name == "checkpoint.pt" and pre.exists():
+        return (f"only the latest checkpoint is kept: train_nav.py, given the same --pretrain-steps, starts DAgger "
+                f"again from the pretrained weights of {pre}")
+    return "only the latest checkpoint is kept: training starts again from scratch"
 
 
 def _norm(v):
