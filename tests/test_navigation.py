@@ -334,6 +334,27 @@ def test_train_and_evaluate_scripts(benchmark_dir, tmp_path):
     assert r.returncode == 2 and "differ" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_dagger_after_a_pretraining_only_run_starts_from_its_weights(benchmark_dir, tmp_path):
+    """A pretraining-only run writes OUT/checkpoint.pt with the pretrained weights and no optimiser; DAgger into the
+    same --out later starts from those weights with a fresh optimiser (it once failed with KeyError 'optimizer')."""
+    from ver_model.train import checkpoint
+
+    common = [sys.executable, "scripts/train_nav.py", "--data", str(benchmark_dir), "--split", "val_unseen",
+              "--features", "oracle", "--out", str(tmp_path / "nav"), "--batch", "2", "--pretrain-batch", "2",
+              "--dim", "16", "--device", "cpu", "--pretrain-steps", "1"]
+    r = subprocess.run([*common, "--steps", "0"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    pre = checkpoint.load(tmp_path / "nav" / "checkpoint.pt", "navigation")
+    assert pre["step"] == 0 and "optimizer" not in pre
+    r = subprocess.run([*common, "--steps", "1", "--lr", "1e-9"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "starts from the weights of" in r.stdout + r.stderr
+    ck = checkpoint.load(tmp_path / "nav" / "checkpoint.pt", "navigation")
+    assert ck["step"] == 1 and "optimizer" in ck
+    moved = max((ck["model"][k].float() - v.float()).abs().max().item() for k, v in pre["model"].items())
+    assert moved < 1e-3                       # one step at lr 1e-9 from the pretrained weights, not a fresh init
+
+
 def test_the_revisit_fusion_trains_with_the_path_teacher_and_evaluates(benchmark_dir, tmp_path):
     """`train_nav.py --fusion revisit` takes the path teacher unless told otherwise (the reference itself is then a
     legal label) and records both in the checkpoint; evaluate.py runs the agent it wrote."""

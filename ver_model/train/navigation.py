@@ -287,10 +287,14 @@ def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dag
 
             check_resume(ck_path, ck["config"], config)
         agent.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        step = ck["step"]
-        ema_state = ck.get("model_ema")
-        log(f"[train_nav] resumed {stage} from {ck_path} at step {step}")
+        if "optimizer" in ck:
+            opt.load_state_dict(ck["optimizer"])
+            step = ck["step"]
+            ema_state = ck.get("model_ema")
+            log(f"[train_nav] resumed {stage} from {ck_path} at step {step}")
+        else:     # a pretraining-only run's result (its weights at step 0): this stage starts from them, with a fresh
+            # optimiser and weight EMA, as it does straight after pretraining in one run
+            log(f"[train_nav] {stage} starts from the weights of {ck_path} (a pretraining-only run's)")
     ema = WeightEMA(agent, oc.ema, ema_state) if oc.ema else None
 
     def save() -> None:
