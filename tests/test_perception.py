@@ -372,3 +372,27 @@ def test_viewpoint_variance_share():
     assert viewpoint_variance_share(const) == pytest.approx(0.0, abs=1e-12)      # a per-cell constant
     noise = rng.normal(size=(2000, 4, 2, 3, 3))
     assert viewpoint_variance_share(noise) == pytest.approx(1.0, abs=0.02)        # nothing per cell
+
+
+def test_a_heading_stride_reads_the_same_views_in_the_dataset_the_viewer_and_live_mode():
+    """model.heading_stride = 2: the dataset and the viewer's overlay read views e * 12 + 0, 2, ..., 10 of a 36-view
+    rendering (heading_views); live mode renders 6 headings, which are those views' angles, heading and elevation."""
+    import numpy as np
+
+    from ver_model.config import load_config
+    from ver_model.data import heading_views
+    from ver_model.nav_setup import live_rig
+    from ver_model.perception import VERPerception
+    from ver_sim.render import CameraRig
+
+    assert heading_views(12, 3, 2) == [0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30, 32, 34]
+    assert heading_views(12, 3, 1) == list(range(36))
+    model = VERPerception(load_config("tiny", ["model.heading_stride=2"]))
+    rig = live_rig(model, 48)
+    assert (rig.headings, rig.n_views, rig.width, rig.height) == (6, 18, 48, 48)
+    full_h, full_e = CameraRig().angles()
+    live_h, live_e = rig.angles()
+    pick = heading_views(12, 3, 2)
+    np.testing.assert_allclose(np.asarray(live_h), np.asarray(full_h)[pick], atol=1e-9)
+    np.testing.assert_allclose(np.asarray(live_e), np.asarray(full_e)[pick], atol=1e-9)
+    assert live_rig(None, 96).n_views == 36 and live_rig(VERPerception(load_config("tiny")), 96).n_views == 36

@@ -186,3 +186,41 @@ def test_a_perception_overlay_is_drawn_beside_the_ground_truth(benchmark_dir, tr
         v.close()
     finally:
         server.stop()
+
+
+def test_the_overlay_reads_the_headings_its_model_was_trained_on(benchmark_dir, tmp_path):
+    """A checkpoint trained with model.heading_stride=2 on 4-heading views: the overlay loaded for those views feeds
+    the model views 0 and 2 of the 4, as the dataset did in training; the prediction equals the model's own on them."""
+    import sys
+
+    import numpy as np
+
+    from ver_model.overlay import PerceptionOverlay
+    from ver_sim import geometry
+    from ver_sim.dataset import read_viewpoint
+
+    views = tmp_path / "views"
+    r = subprocess.run([sys.executable, "scripts/render_dataset.py", "--data", str(benchmark_dir), "--split",
+                        "val_unseen", "--out", str(views), "--limit", "1", "--width", "32", "--height", "32",
+                        "--headings", "4", "--elevations=0"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = subprocess.run([sys.executable, "scripts/train_perception.py", "--config", "tiny", "--data", str(views),
+                        "--out", str(tmp_path / "run"), "train.steps=1", "model.heading_stride=2"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    (h5,) = views.glob("*.h5")
+    overlay = PerceptionOverlay.load(tmp_path / "run" / "checkpoint.pt", views=h5)
+    assert overlay.views == [0, 2]
+    import h5py
+
+    with h5py.File(h5) as f:
+        vid = next(k for k in sorted(f) if isinstance(f[k], h5py.Group))
+    v = read_viewpoint(h5, vid, ("rgb", "intrinsic_cv", "extrinsic_cv"))
+    pos = np.zeros(3, np.float32)
+    spec = next(s for s in geometry.VER_LEVELS if tuple(s.shape) in overlay.shapes)
+    got = overlay(v, pos, spec)
+    plain = PerceptionOverlay(overlay.model)                       # no selection: fed exactly what it is given
+    want = plain({k: a[[0, 2]] for k, a in v.items()}, pos, spec)
+    np.testing.assert_array_equal(got["occupancy"], want["occupancy"])
+    np.testing.assert_allclose(got["layout"], want["layout"], rtol=1e-6)
+    assert len(v["rgb"]) == 4

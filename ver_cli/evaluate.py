@@ -112,10 +112,11 @@ def _run(args) -> dict:
 
         check_ver_source(args.ckpt, ver[2], ver[0].cfg, ver_source(features))
     mode = ("features" if features else "rgbd") if "ver" in args.agent else "graph"
-    from ver_sim.render import CameraRig
+    from ver_model.nav_setup import live_rig
 
+    live = ver[0].__dict__.get("encoder") if ver is not None and not features else None   # live mode's perception
     env = VLNEnv(args.data, args.dataset, args.split, obs_mode=mode, features=features, vocab=vocab,
-                 rig=CameraRig(width=args.view_size, height=args.view_size), episodes=eps)
+                 rig=live_rig(live, args.view_size), episodes=eps)
     bboxes = env.bboxes
     rows, all_scores = {}, {}
     for name in args.agent:

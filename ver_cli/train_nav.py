@@ -34,7 +34,7 @@ from pathlib import Path
 import torch
 
 from ver_model.agent import VERAgent
-from ver_model.nav_setup import (ORACLES, add_agent_flags, agent_config, apply_preset, init_weights,
+from ver_model.nav_setup import (ORACLES, add_agent_flags, agent_config, apply_preset, init_weights, live_rig,
                                  oracle_features, set_feature_norm, split_scans, ver_source)
 from ver_model.train import checkpoint
 from ver_model.train.device import end_distributed_run
@@ -125,9 +125,8 @@ def _run(args) -> dict:
     mode = "features" if features else "rgbd"
     source = ver_source(features or None, perception, args.perception, args.level, args.view_size)
     from ver_sim.episodes import load_split
-    from ver_sim.render import CameraRig
 
-    rig = CameraRig(width=args.view_size, height=args.view_size)
+    rig = live_rig(perception, args.view_size)
     envs = {}
     for d in args.dataset:
         eps = load_split(args.data, d, args.split)

@@ -64,7 +64,8 @@ class ModelConfig:
                                                  # and read as such: empty where p_occ <= 0.5 (a departure: the paper
                                                  # has one focal loss over K classes; losses.split_occupancy_focal)
     heading_stride: int = 1                      # read every k-th heading of the rendered rig (2: 6 of 12 headings,
-                                                 # 18 of 36 views; live mode renders CameraRig(headings=12 // k))
+                                                 # 18 of 36 views; live mode renders those alone: nav_setup.live_rig;
+                                                 # the viewer's overlay picks them: data.heading_views)
     det_all_levels: bool = True                  # paper: detection and layout supervised at every level,
                                                  # evaluated at the finest; False: at `det_level` only
     det_level: int = 1                           # the one level when det_all_levels is False

@@ -19,6 +19,13 @@ def occupancy_keys(model_cfg) -> list[str]:
     return [f"{z}x{y}x{x}" for z, y, x in level_shapes(model_cfg)]
 
 
+def heading_views(headings: int, elevations: int, stride: int) -> list[int]:
+    """The views a model with model.heading_stride = `stride` reads of a rig of `headings` x `elevations` views
+    (view index e * headings + k, ver_sim/geometry.py): every stride-th heading at every elevation. The dataset,
+    the viewer's overlay and live mode (which renders those headings alone) take the same ones."""
+    return [e * headings + k for e in range(elevations) for k in range(0, headings, stride)]
+
+
 class PerceptionDataset(Dataset):
     """Every viewpoint of every complete `<scan>.h5` in a folder (or a list of files)."""
 
@@ -45,7 +52,7 @@ class PerceptionDataset(Dataset):
                     n_h, n_e = int(rig["headings"]), len(rig["elevations"])
                     if n_h % stride:
                         raise DatasetError(f"{f}: model.heading_stride {stride} does not divide the rig's {n_h} headings")
-                    views = [e * n_h + k for e in range(n_e) for k in range(0, n_h, stride)]
+                    views = heading_views(n_h, n_e, stride)
                     if self.views is not None and views != self.views:
                         raise DatasetError(f"{f}: its rig differs from the other files' ({rig})")
                     self.views = views

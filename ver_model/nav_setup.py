@@ -126,6 +126,19 @@ def ver_source(features=None, perception=None, perception_path=None, level: int 
     return feature_source(features)
 
 
+def live_rig(perception, view_size: int):
+    """The views live mode renders at every step: the simulator's 12 headings x 3 elevations at `view_size` pixels,
+    or, for a perception model that reads every k-th heading (model.heading_stride), those headings alone: 12 // k
+    of them from heading 0, the views its dataset reads of a 36-view rendering (ver_model.data.heading_views)."""
+    from ver_sim.render import CameraRig
+
+    stride = int(perception.cfg.model.heading_stride) if perception is not None else 1
+    if 12 % stride:
+        raise InputError(f"model.heading_stride {stride} of the perception model does not divide the 12 headings live "
+                         "mode renders: use a checkpoint trained with a stride of 1, 2, 3, 4, 6 or 12")
+    return CameraRig(headings=12 // stride, width=view_size, height=view_size)
+
+
 def check_ver_source(path, ck: dict, agent_cfg, source: dict, what: str = "evaluated on") -> None:
     """Refuse features (or a live perception model) other than those navigation checkpoint `path` was trained on:
     another perception checkpoint or level, another oracle kind (by what made them, not by folder: features of other

@@ -12,7 +12,9 @@ import torch
 
 from ver_sim.categories import OBJECT_CLASSES
 from ver_sim.geometry import GridSpec
+from ver_sim.scene.errors import InputError
 
+from .data import heading_views
 from .encoder import level_shapes
 from .perception import VERPerception, load_perception
 from .train.perception import decode_detections
@@ -25,8 +27,9 @@ class PerceptionOverlay:
     (Z, Y, X) uint8 classes, boxes (N, 7) with score >= `min_score` and their classes, layout (7,), all in the
     volume frame."""
 
-    def __init__(self, model: VERPerception, min_score: float = 0.3):
-        self.model, self.min_score = model.eval(), min_score
+    def __init__(self, model: VERPerception, min_score: float = 0.3, views: list[int] | None = None):
+        """views: the indices of the views the model reads (its model.heading_stride; None: all of them)."""
+        self.model, self.min_score, self.views = model.eval(), min_score, views
         self.shapes = [tuple(s) for s in level_shapes(model.cfg.model)]
 
     @classmethod
@@ -34,6 +37,7 @@ class PerceptionOverlay:
         """The model of perception checkpoint `path`; `views`, a rendered <scan>.h5 it will read, must have been
         rendered with the rig the model was trained on where the checkpoint records it."""
         model = load_perception(path)
+        stride, picked = int(model.cfg.model.heading_stride), None
         if views is not None and Path(views).exists():
             from ver_sim.dataset import open_h5, recorded_rig
 
@@ -44,11 +48,21 @@ class PerceptionOverlay:
             check_rig(path, model, rig, f"the views of {views}", "give --views rendered with its rig "
                       "(scripts/render_dataset.py --width --height --headings --elevations) or the checkpoint "
                       "trained on these")
-        return cls(model)
+            if stride > 1:
+                if rig is None:
+                    raise InputError(f"{views}: records no camera rig, and {path} reads every {stride}-th heading "
+                                     "(model.heading_stride): render the views again with scripts/render_dataset.py")
+                if int(rig["headings"]) % stride:
+                    raise InputError(f"{views}: its {rig['headings']} headings are not a multiple of {path}'s "
+                                     f"model.heading_stride {stride}: render views with a multiple of it")
+                picked = heading_views(int(rig["headings"]), len(rig["elevations"]), stride)
+        return cls(model, views=picked)
 
     def __call__(self, views: dict, position: np.ndarray, spec: GridSpec) -> dict | None:
         if tuple(spec.shape) not in self.shapes:
             return None
+        if self.views is not None:
+            views = {k: np.asarray(views[k])[self.views] for k in ("rgb", "intrinsic_cv", "extrinsic_cv")}
         batch = {"rgb": torch.from_numpy(np.asarray(views["rgb"]))[None],
                  "intrinsic_cv": torch.from_numpy(np.asarray(views["intrinsic_cv"], np.float32))[None],
                  "extrinsic_cv": torch.from_numpy(np.asarray(views["extrinsic_cv"], np.float32))[None],
