@@ -33,6 +33,7 @@ from PIL import Image
 
 from ver_cli import eval_perception, evaluate, make_benchmark, render_dataset, train_perception
 from ver_sim.labels import LabelMaker
+from ver_sim.outputs import add_overwrite_flag, claim, command
 from ver_sim.render import CameraRig, Renderer, panorama
 from ver_sim.scene.scan import Scan
 from ver_sim.scene.textured import find_textured_mesh
@@ -94,9 +95,11 @@ def train_side_by_side(runs: dict, bench: Path, args) -> None:
         raise SystemExit("demo.py: navigation training failed: " + "\n".join(failed))
 
 
+@command
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="out/demo")
+    add_overwrite_flag(ap)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--train-houses", type=int, default=8, help="procedural training houses")
     ap.add_argument("--paths-per-house", type=int, default=48,
@@ -110,7 +113,7 @@ def main(argv=None) -> None:
     ap.add_argument("--device", default="auto")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    claim(out, "demo", args.overwrite)
     bench = out / "benchmark"
     t0 = time.time()
 

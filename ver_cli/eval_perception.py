@@ -25,6 +25,7 @@ from ver_model.train import checkpoint
 from ver_model.train.perception import evaluate
 from ver_sim.dataset import DatasetError
 from ver_sim.io import atomic_path, atomic_write_json, atomic_write_text
+from ver_sim.outputs import add_overwrite_flag, claim, command
 
 
 def _per_class(ious) -> str:
@@ -146,11 +147,13 @@ def export_features(model, dataset, out: Path, level: int, device=None) -> dict:
     return {"exported": n, "viewpoint_variance_share": viewpoint_variance_share(np.stack(sample))}
 
 
+@command
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ckpt", required=True)
     ap.add_argument("--data", required=True)
     ap.add_argument("--out", required=True)
+    add_overwrite_flag(ap)
     ap.add_argument("--limit", type=int)
     ap.add_argument("--name", default=None, help="the row name in the table (default: the config name)")
     ap.add_argument("--export-features", action="store_true")
@@ -175,6 +178,8 @@ def main(argv=None) -> dict:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2)
     out = Path(args.out)
+    claim(out, "features" if args.export_features else "perception evaluation", args.overwrite,
+          lock=args.export_features)
     if args.export_features:
         res = export_features(model, dataset, out, args.level, dev)
         atomic_write_json(out / "export.json", {**res, "ckpt": str(args.ckpt), "level": args.level})

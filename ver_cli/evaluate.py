@@ -18,15 +18,18 @@ from ver_sim.evaluation import (RandomAgent, ShortestPathAgent, load_results, ma
                                 score_results, write_outputs)
 from ver_sim.graph import NavGraph
 from ver_sim.io import atomic_write_text
+from ver_sim.outputs import add_overwrite_flag, claim, command
 from ver_sim.scene.errors import InputError, SceneFormatError
 from ver_model.train.checkpoint import CheckpointError
 from ver_model.train.closed_loop import END_RULES, WEIGHTS
 
 
+@command
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dataset", default="r2r", choices=["r2r", "reverie", "r4r"])
     ap.add_argument("--out", required=True, help="folder for the trajectories, metrics JSON and markdown table")
+    add_overwrite_flag(ap)
     ap.add_argument("--data", help="benchmark root (v1/scans, connectivity, R2R/...): closed-loop mode")
     ap.add_argument("--split", default="val_unseen")
     ap.add_argument("--agent", nargs="+", default=["random", "shortest"], choices=["random", "shortest", "ver"])
@@ -72,6 +75,7 @@ def main(argv=None) -> dict:
 
 def _run(args) -> dict:
     out = Path(args.out)
+    claim(out, "evaluation", args.overwrite)
     if args.trajectories:
         if not (args.episodes and args.connectivity):
             raise InputError("scoring mode needs --episodes and --connectivity")

@@ -43,8 +43,10 @@ from ver_model.threshold import class_priors, per_class_report, save_readout, sw
 from ver_model.train import checkpoint
 from ver_sim.categories import CLASS_NAMES
 from ver_sim.io import atomic_write_json
+from ver_sim.outputs import add_overwrite_flag, check_file, command
 
 
+@command
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ckpt", required=True)
@@ -53,6 +55,7 @@ def main(argv=None):
     ap.add_argument("--limit", type=int)
     ap.add_argument("--out", help="write the sweep as JSON")
     ap.add_argument("--save-best", metavar="CKPT", help="write a copy of the checkpoint that carries the best P")
+    add_overwrite_flag(ap, "--out and --save-best")
     ap.add_argument("--level", type=int, default=None, help="the level --save-best chooses at (default: the middle)")
     ap.add_argument("--per-class", action="store_true", help="fit one threshold per class at --level (see above)")
     ap.add_argument("--by-visibility", action="store_true",
@@ -68,6 +71,9 @@ def main(argv=None):
         ap.error(f"--thresholds must lie strictly between 0 and 1, got {args.thresholds}")
     if args.save_best and Path(args.save_best).resolve() == Path(args.ckpt).resolve():
         ap.error("--save-best must name a new file, not the checkpoint read (training resumes from that one)")
+    for path, kind in ((args.out, "threshold sweep"), (args.save_best, "perception checkpoint")):
+        if path:
+            check_file(path, kind, args.overwrite)
     try:
         model = load_perception(args.ckpt)
     except checkpoint.CheckpointError as e:

@@ -17,15 +17,18 @@ import time
 import numpy as np
 
 from ver_sim.io import atomic_write_bytes
+from ver_sim.outputs import add_overwrite_flag, check_file, command
 from ver_sim.scene.errors import InputError
 
 
+@command
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, help="benchmark or Matterport3D root (v1/scans, connectivity)")
     ap.add_argument("--scan", required=True)
     ap.add_argument("--viewpoint", action="append", help="a viewpoint id (repeatable; default: every viewpoint)")
     ap.add_argument("--out", required=True, help="the fused mesh, .ply")
+    add_overwrite_flag(ap)
     ap.add_argument("--voxel", type=float, default=0.02, help="TSDF voxel size, metres")
     ap.add_argument("--max-depth", type=float, default=10.0)
     ap.add_argument("--headings", type=int, default=12)
@@ -46,6 +49,7 @@ def main(argv=None) -> dict:
         raise InputError(f"--elevations {args.elevations!r}: give degrees separated by commas, e.g. -30,0,30") from None
     if not args.out.endswith(".ply"):
         raise InputError(f"--out {args.out}: the fused mesh is written as PLY; name it <something>.ply")
+    check_file(args.out, "fused mesh", args.overwrite)
     scan = Scan.load(args.data, args.scan)
     vids = args.viewpoint or scan.graph.viewpoints
     for v in vids:

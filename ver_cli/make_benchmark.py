@@ -26,13 +26,16 @@ from ver_sim.episodes.generate import object_bboxes, r2r_records, r4r_records, r
 from ver_sim.episodes.instructions import Vocab
 from ver_sim.io import atomic_write_json
 from ver_sim.labels import LabelMaker
+from ver_sim.outputs import add_overwrite_flag, claim, command
 from ver_sim.scene.procedural import generate_house, update_scans_txt, write_house_files
 from ver_sim.scene.scan import Scan
 
 
+@command
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True)
+    add_overwrite_flag(ap)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--train-houses", type=int, default=8)
     ap.add_argument("--val-unseen-houses", type=int, default=2)
@@ -63,6 +66,7 @@ def main(argv=None) -> dict:
     bboxes: dict[str, dict] = {}
     graphs = {}
     next_id = {"r2r": 0}
+    claim(out, "benchmark", args.overwrite)
     houses = _build_houses(args.seed, index, out, args.workers)
     for i, (scan_id, house_bboxes) in enumerate(tqdm(houses, total=index, desc="benchmark houses", unit="house")):
         scan = Scan.load(out, scan_id)

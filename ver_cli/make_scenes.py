@@ -13,18 +13,22 @@ import time
 
 from tqdm import tqdm
 
+from ver_sim.outputs import add_overwrite_flag, claim, command
 from ver_sim.scene.procedural import generate_house, update_scans_txt, write_house_files
 
 
+@command
 def main(argv=None) -> list[str]:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True, help="root folder (gets v1/scans/ and connectivity/)")
     ap.add_argument("--houses", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--first", type=int, default=0, help="index of the first house (houses are numbered per seed)")
+    add_overwrite_flag(ap)
     args = ap.parse_args(argv)
     if args.houses < 1:
         ap.error("--houses must be at least 1")
+    claim(args.out, "scenes", args.overwrite)
     t0 = time.time()
     scans = []
     for i in tqdm(range(args.first, args.first + args.houses), desc="houses", unit="house"):

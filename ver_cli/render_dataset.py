@@ -32,6 +32,7 @@ from ver_sim.dataset import DatasetError, is_complete, request, request_mismatch
 from ver_sim.episodes import dataset_file, load_r2r
 from ver_sim.geometry import DEFAULT_LABEL_GRIDS
 from ver_sim.io import sweep_stale, temporaries
+from ver_sim.outputs import check_file, claim, command
 from ver_sim.scene.errors import InputError
 from ver_sim.render import CameraRig
 
@@ -152,6 +153,8 @@ def plan(data: Path, scans: list[str], out: Path, rig: CameraRig, limit: int | N
                 raise DatasetError(f"{mesh_dir(data, s)}: scan {s} has no textured mesh; copy its matterport_mesh "
                                    "folder there, or render with --mesh segmentation")
         path = out / f"{s}.h5"
+        if path.exists() and not is_complete(path):      # an incomplete dataset file, or a file of another kind
+            check_file(path, "dataset file", overwrite)
         if is_complete(path):
             want = request(s, pictures_digest(scene_digest(data, s), textured), rig, DEFAULT_LABEL_GRIDS, vids,
                            label_method, mesh)
@@ -189,6 +192,7 @@ def _verify(out: Path) -> int:
     return 1 if bad else 0
 
 
+@command
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", help="benchmark root (v1/scans, connectivity, splits.json or R2R/)")
@@ -209,7 +213,8 @@ def main(argv=None) -> int:
                     help="colour pictures of the segmentation PLY's vertex colours (default) or of the scan's "
                          "textured matterport_mesh/; depth and classes always of the segmentation mesh")
     ap.add_argument("--overwrite", action="store_true",
-                    help="re-render files made with other settings or from other scene files (default: refuse)")
+                    help="re-render files made with other settings or from other scene files, and write over files "
+                         "or a folder of another kind (default: refuse)")
     ap.add_argument("--verify", action="store_true", help="check every file in --out and name the bad ones")
     argv = list(sys.argv[1:] if argv is None else argv)
     for i, a in enumerate(argv[:-1]):        # `--elevations -30,0,30`: argparse would read -30,0,30 as a flag
@@ -230,6 +235,7 @@ def main(argv=None) -> int:
     rig = CameraRig(args.headings, elevations, args.width, args.height, args.vfov)
     rank, world = parse_shard(args.shard)
     scans = split_scans(data, args.split)[rank::world]
+    claim(out, "dataset", args.overwrite, lock=True, shard=(rank, world))      # shards of one render share the folder
     for t in _sweep(out):
         print(f"[render_dataset] removed {t.name}, left by a killed run")
     todo, skipped, mismatched = plan(data, scans, out, rig, args.limit, args.overwrite, args.labels, args.mesh)

@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -41,6 +42,7 @@ from ver_model.train.device import end_distributed_run
 from ver_model.train.navigation import LossConfig, OptimConfig, resolve_device, train_nav
 from ver_sim.dataset import DatasetError
 from ver_sim.env import VLNEnv
+from ver_sim.outputs import add_overwrite_flag, claim, command
 from ver_sim.scene.errors import InputError, SceneFormatError
 from ver_sim.vector_env import TEACHERS, VectorVLNEnv
 
@@ -49,6 +51,7 @@ def _rank() -> int:
     return torch.distributed.get_rank() if torch.distributed.is_initialized() else 0
 
 
+@command
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True)
@@ -56,6 +59,7 @@ def main(argv=None) -> dict:
                                        "'oracle_share' (the class shares of every cell), 'oracle+rooms' (and room "
                                        "types; a diagnostic), or give --perception (live mode)")
     ap.add_argument("--out", required=True)
+    add_overwrite_flag(ap)
     ap.add_argument("--dataset", nargs="+", default=["r2r"], choices=["r2r", "reverie", "r4r"])
     ap.add_argument("--split", default="train")
     ap.add_argument("--pretrain-steps", type=int, default=0, help="offline pretraining mini-batches (0: none)")
@@ -149,6 +153,8 @@ def _run(args) -> dict:
     if init is not None:     # after the feature norm: the weights were trained with the checkpoint's own
         init_weights(agent, init, args.init, list(first.vocab.words), str(args.features))
     out = Path(args.out)
+    # one run per folder: under torchrun rank 0 holds the lock, the other ranks check the folder's kind
+    resume = not claim(out, "navigation run", args.overwrite, lock=True, writer=os.environ.get("RANK", "0") == "0").replaced
     meta = {"agent": dataclasses.asdict(cfg), "args": vars(args), "vocab": list(first.vocab.words),
             "features": str(args.features)}
     loss = LossConfig(focal_weight=args.focal_weight, sigma=args.sigma, tf_weight=args.tf_weight, student=args.student)
@@ -161,7 +167,7 @@ def _run(args) -> dict:
         oc = OptimConfig(lr=args.pretrain_lr, warmup=args.warmup, schedule=args.schedule, ema=args.ema)
         res["pretrain"] = train_nav(agent, venvs, out / "pretrain", args.pretrain_steps, "pretrain", oc, args.seed,
                                     config=meta, tasks=tuple(args.tasks), loss_cfg=loss, amp=args.amp,
-                                    check_sync=args.check_sync, time_limit_min=args.time_limit)
+                                    check_sync=args.check_sync, time_limit_min=args.time_limit, resume=resume)
         # the agent now holds the pretrained weights (trained, or loaded from OUT/pretrain on a resume);
         # DAgger starts from them (the trained ones, not their EMA) unless OUT/checkpoint.pt resumes it
     if args.steps:
@@ -170,7 +176,7 @@ def _run(args) -> dict:
                  for d, e in envs.items()}
         oc = OptimConfig(lr=args.lr, warmup=args.warmup, schedule=args.schedule, ema=args.ema)
         res["dagger"] = train_nav(agent, venvs, out, args.steps, "dagger", oc, args.seed, config=meta, loss_cfg=loss,
-                                  amp=args.amp, check_sync=args.check_sync, time_limit_min=args.time_limit)
+                                  amp=args.amp, check_sync=args.check_sync, time_limit_min=args.time_limit, resume=resume)
     elif args.pretrain_steps and _rank() == 0:   # pretraining only: its weights (and weight EMA) are the agent's
         pre = checkpoint.load(out / "pretrain" / "checkpoint.pt", "navigation")
         extra = {"model_ema": pre["model_ema"]} if "model_ema" in pre else {}

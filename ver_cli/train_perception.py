@@ -10,6 +10,7 @@ OUT/checkpoint.pt when it exists (pass --fresh to start over).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from ver_model.config import load_config
@@ -17,8 +18,10 @@ from ver_model.train.checkpoint import CheckpointError
 from ver_model.train.device import end_distributed_run
 from ver_model.train.perception import train
 from ver_sim.dataset import DatasetError
+from ver_sim.outputs import add_overwrite_flag, claim, command
 
 
+@command
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="small", help="tiny | small | paper | a YAML file")
@@ -26,11 +29,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", required=True)
     ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     ap.add_argument("--device", default="auto", help="auto, cpu or cuda[:i] (torchrun: each rank its LOCAL_RANK GPU)")
+    add_overwrite_flag(ap)
     ap.add_argument("overrides", nargs="*", help="key=value")
     args = ap.parse_args(argv)
     try:
         cfg = load_config(args.config, args.overrides)
-        res = train(cfg, args.data, args.out, resume=not args.fresh, device=args.device)
+        # one run per folder: under torchrun rank 0 holds the lock, the other ranks check the folder's kind
+        out = claim(args.out, "perception run", args.overwrite, lock=True, writer=os.environ.get("RANK", "0") == "0")
+        res = train(cfg, args.data, args.out, resume=not (args.fresh or out.replaced), device=args.device)
     except (DatasetError, CheckpointError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2)

@@ -17,10 +17,12 @@ import time
 from pathlib import Path
 
 from ver_sim.io import atomic_write_text
+from ver_sim.outputs import add_overwrite_flag, check_file, command
 from ver_sim.viewer import SceneViewer, warn_if_public
 from ver_sim.scene.errors import InputError
 
 
+@command
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, help="benchmark or Matterport3D root (v1/scans, connectivity)")
@@ -34,7 +36,10 @@ def main(argv=None):
     ap.add_argument("--host", default="127.0.0.1")
     ap.add_argument("--port", type=int, default=8080)
     ap.add_argument("--export-html", help="write a standalone HTML page of the scene and exit")
+    add_overwrite_flag(ap, "--export-html")
     args = ap.parse_args(argv)
+    if args.export_html:
+        check_file(args.export_html, "viewer page", args.overwrite)
     import viser
 
     data = Path(args.data)

@@ -258,12 +258,12 @@ def lr_at(step: int, steps: int, oc: OptimConfig, time_frac: float = 0.0) -> flo
 def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dagger", lr: float | OptimConfig = 1e-4,
               seed: int = 0, ckpt_every: int = 50, config: dict | None = None,
               tasks: tuple[str, ...] = ("mlm", "sap", "og"), loss_cfg: LossConfig | None = None, amp: bool = False,
-              check_sync: bool = False, time_limit_min: float | None = None, log=print) -> dict:
+              check_sync: bool = False, time_limit_min: float | None = None, log=print, resume: bool = True) -> dict:
     """stage 'pretrain': one task per mini-batch, cycling through `tasks` (equal ratios; og only on
     REVERIE); stage 'dagger': 0.25 L_tf + L_sf + L_OG per mini-batch (equ:finetune1; `loss_cfg.tf_weight`
     and `loss_cfg.student` depart from it). venvs:
     {dataset: VectorVLNEnv}; a mini-batch is num_envs episodes of one dataset, cycling through them.
-    Resumes from OUT/checkpoint.pt. Under torchrun every rank draws its own episodes and the gradients
+    Resumes from OUT/checkpoint.pt (unless `resume` is false). Under torchrun every rank draws its own episodes and the gradients
     are averaged (gloo on CPU, nccl on CUDA)."""
     device = agent.device
     rank, world = init_distributed("nccl" if device.type == "cuda" else "gloo")
@@ -278,7 +278,7 @@ def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dag
     ck_path = out / "checkpoint.pt"
     step = 0
     ema_state = None
-    if ck_path.exists():
+    if resume and ck_path.exists():
         ck = checkpoint.load(ck_path, "navigation")
         agent.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
