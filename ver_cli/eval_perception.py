@@ -24,7 +24,7 @@ from ver_model.perception import load_perception
 from ver_model.train import checkpoint
 from ver_model.train.perception import evaluate
 from ver_sim.dataset import DatasetError
-from ver_sim.io import atomic_path, atomic_write_json, atomic_write_text
+from ver_sim.io import atomic_path, atomic_write_json, atomic_write_text, ensure_space
 from ver_sim.outputs import add_overwrite_flag, claim, command
 
 
@@ -140,6 +140,7 @@ def export_features(model, dataset, out: Path, level: int, device=None) -> dict:
                     vol = model.encode(b["rgb"], b["intrinsic_cv"], b["extrinsic_cv"], b["position"], max_level=level,
                                        depth=b.get("depth"))[level][0]
                     arr = vol.float().cpu().numpy().astype(np.float32)
+                    ensure_space(tmp, arr.nbytes + (8 << 10) * (len(h) + 1))     # the array and HDF5's metadata
                     h.create_dataset(dataset.items[i][1], data=arr)
                     if len(sample) < 400:
                         sample.append(arr)

@@ -288,10 +288,11 @@ def main(argv=None) -> int:
 
 def cli() -> int:
     """The console command `ver-render`: main() with input errors as one line on stderr and exit code 2."""
+    from ver_sim.cli import run
     from ver_sim.scene.errors import SceneFormatError
 
     try:
-        return main()
+        return run(main)              # input errors and faults of the disk: one line, exit code 2
     except (SceneFormatError, DatasetError, ValueError, FileNotFoundError) as e:
         print(f"render_dataset.py: {e}", file=sys.stderr)
         return 2

@@ -29,7 +29,7 @@ import numpy as np
 
 from .fusion import VISIBILITY_MAX_CELLS, visibility_levels
 from .geometry import GridSpec
-from .io import tmp_tag
+from .io import ensure_space, tmp_tag
 from .scene.errors import InputError
 
 FORMAT_VERSION = 2     # 2: visibility/<grid> masks
@@ -107,6 +107,10 @@ def write_scan(scan, renderer, label_maker, grids: tuple[GridSpec, ...], out: st
 
     def put(f, vid, views):
         lab = label_maker.viewpoint(vid, grids, views)
+        vis = visibility_levels(views, scan.viewpoint_position(vid), list(lab.grids.values()))
+        arrays = [*views.values(), *lab.occupancy.values(), *vis.values()]
+        # room for the arrays uncompressed (an upper bound) and this viewpoint's HDF5 metadata (about 50 kB)
+        ensure_space(tmp, sum(np.asarray(a).nbytes for a in arrays) + (64 << 10))
         g = f.create_group(vid)
         for k in VIEW_KEYS:
             arr = views[k]
@@ -119,8 +123,8 @@ def write_scan(scan, renderer, label_maker, grids: tuple[GridSpec, ...], out: st
             d = occ.create_dataset(key, data=arr, compression="lzf", fletcher32=True)
             spec = lab.grids[key]
             d.attrs["lo"], d.attrs["hi"], d.attrs["shape"] = spec.lo, spec.hi, spec.shape
-        for key, vis in visibility_levels(views, scan.viewpoint_position(vid), list(lab.grids.values())).items():
-            g.create_dataset(f"visibility/{key}", data=vis, compression="lzf", fletcher32=True)
+        for key, v in vis.items():
+            g.create_dataset(f"visibility/{key}", data=v, compression="lzf", fletcher32=True)
         g.create_dataset("boxes", data=lab.boxes.astype(np.float32))
         g.create_dataset("box_classes", data=lab.box_classes)
         g.create_dataset("box_instances", data=lab.box_instances)

@@ -6,9 +6,11 @@ process, or a process on another machine sharing the folder, is still writing: `
 """
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
+import shutil
 import socket
 import tempfile
 from contextlib import contextmanager
@@ -51,6 +53,27 @@ def temporaries(folder: str | Path) -> list[tuple[Path, str]]:
     return out
 
 
+def target_of(path: str | Path) -> Path:
+    """The file a temporary of this module (or of ver_sim.dataset) stands for; any other path as it is."""
+    path = Path(path)
+    m = re.fullmatch(r"\.(.+)\.[A-Za-z0-9_]+-\d+(\.[^.]+)?\.tmp", path.name)
+    return path.with_name(m.group(1)) if m else path
+
+
+SPACE_MARGIN = 256 << 10     # bytes kept free beyond a write's own: what closing an HDF5 file may still write
+
+
+def ensure_space(path: str | Path, nbytes: int) -> None:
+    """An OSError ENOSPC naming `path` where its file system has less than `nbytes` (plus SPACE_MARGIN) free.
+    Called before each part of an HDF5 file is written: HDF5 must never meet a full disk, for h5py then swallows
+    the write errors (in its objects' deallocation), prints pages of them and may crash when the file closes."""
+    path = Path(path)
+    free = shutil.disk_usage(path.parent).free
+    if free < nbytes + SPACE_MARGIN:
+        raise OSError(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} ({free / 1e6:.1f} MB free, the next part of this "
+                                    f"file needs up to {(nbytes + SPACE_MARGIN) / 1e6:.1f} MB)", str(target_of(path)))
+
+
 def sweep_stale(folder: str | Path) -> list[Path]:
     """Delete the temporaries that dead processes of this host left in `folder`; return them."""
     gone = []
@@ -74,11 +97,13 @@ def atomic_path(path: str | Path):
     try:
         yield Path(tmp)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT) and e.filename is None:
+            e.filename = str(path)          # a write that found the disk full: name the file it was for
         raise
 
 

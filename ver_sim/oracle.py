@@ -26,7 +26,7 @@ import numpy as np
 from .categories import NUM_CLASSES
 from .episodes.instructions import ROOM_WORDS, room_word
 from .geometry import GridSpec
-from .io import atomic_path
+from .io import atomic_path, ensure_space
 
 ORACLE_VERSION = 1
 ENCODINGS = ("one_hot", "share")
@@ -111,6 +111,7 @@ def write_oracle_features(root: str | Path, scans: list[str], out: str | Path,
                     if rooms:
                         r = room_channels(scan, pos, spec)
                         feat = np.concatenate([feat, np.broadcast_to(r[:, None], (len(r), *feat.shape[1:]))])
+                    ensure_space(tmp, feat.nbytes + (8 << 10) * (len(f) + 1))     # the array and HDF5's metadata
                     f.create_dataset(vid, data=feat, compression="gzip", compression_opts=1)
         log(f"[oracle] {scan_id}: {len(scan.graph.viewpoints)} viewpoints -> {path}")
     return out

@@ -16,8 +16,17 @@ class CheckpointError(InputError, RuntimeError):
 
 
 def save(path: str | Path, **state) -> None:
+    """Write atomically; a failed write (a full disk, say) is the disk's OSError naming `path`: torch's own writer
+    reports it as "unexpected pos ...", so the file goes through a Python file object whose error it keeps."""
     with atomic_path(path) as tmp:
-        torch.save({"format": FORMAT, **state}, tmp)
+        try:
+            with open(tmp, "wb") as f:
+                torch.save({"format": FORMAT, **state}, f)
+        except (OSError, RuntimeError) as e:
+            cause = e if isinstance(e, OSError) else e.__context__
+            if not isinstance(cause, OSError) or cause.errno is None:
+                raise
+            raise OSError(cause.errno, cause.strerror, str(path)) from None
 
 
 def load(path: str | Path, kind: str | None = None, model_config: dict | None = None) -> dict:

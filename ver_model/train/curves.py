@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from ver_sim.io import atomic_path
+
 
 def loss_curve_png(log: str | Path, out: str | Path, key: str = "total", size=(640, 360)) -> None:
     rows = [json.loads(l) for l in Path(log).read_text().splitlines() if l.strip()]
@@ -25,4 +27,5 @@ def loss_curve_png(log: str | Path, out: str | Path, key: str = "total", size=(6
         d.text((m, h - m + 5), f"step {int(x.min())}", fill=(0, 0, 0))
         d.text((w - 120, h - m + 5), f"step {int(x.max())}", fill=(0, 0, 0))
         d.text((m + 5, 12), f"log10 {key} loss: {10 ** y.max():.3g} .. {10 ** y.min():.3g}", fill=(0, 0, 0))
-    img.save(out)
+    with atomic_path(out) as tmp:
+        img.save(tmp, format="PNG")
