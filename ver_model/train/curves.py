@@ -1,4 +1,5 @@
-"""A loss-curve PNG from a JSON-lines log, drawn with PIL (no plotting library needed)."""
+"""A training's JSON-lines log, opened for a resumed run; a loss-curve PNG from it, drawn with PIL (no plotting
+library needed)."""
 from __future__ import annotations
 
 import json
@@ -7,7 +8,28 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from ver_sim.io import atomic_path
+from ver_sim.io import atomic_path, atomic_write_text
+
+
+def open_log(path: str | Path, step: int):
+    """The log opened for appending, cut back to the rows of steps up to `step` (the checkpoint a run starts from):
+    a killed run (or one whose checkpoint met a full disk) may have logged steps past its last checkpoint, which
+    the resumed run logs again, and its last line may be torn. Rewritten atomically, and only where it changes."""
+    path = Path(path)
+    if path.is_file():
+        lines = path.read_text().splitlines(keepends=True)
+        keep = [l for l in lines if l.endswith("\n") and _step(l) is not None and _step(l) <= step]
+        if keep != lines:
+            atomic_write_text(path, "".join(keep))
+    return open(path, "a")
+
+
+def _step(line: str) -> int | None:
+    try:
+        row = json.loads(line)
+    except json.JSONDecodeError:
+        return None
+    return row.get("step") if isinstance(row, dict) and isinstance(row.get("step"), int) else None
 
 
 def loss_curve_png(log: str | Path, out: str | Path, key: str = "total", size=(640, 360)) -> None:

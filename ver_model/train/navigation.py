@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from ..state import centernet_focal, gaussian_heatmap
 from . import checkpoint
-from .curves import loss_curve_png
+from .curves import loss_curve_png, open_log
 from .device import autocast, init_distributed, resolve_device  # noqa: F401 (re-exported for the scripts)
 from .perception import ranks_in_sync
 
@@ -301,7 +301,7 @@ def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dag
     if not plan:
         raise ValueError(f"no pretraining task applies to datasets {names} (tasks {tasks})")
     meta = {**(config or {}), "loss": asdict(loss_cfg), "optim": asdict(oc)}
-    log_f = open(out / "log.jsonl", "a") if rank == 0 else None
+    log_f = open_log(out / "log.jsonl", step) if rank == 0 else None
     bar = tqdm(total=steps, initial=step, desc=stage, unit="step", disable=rank != 0)
     t0 = time.time()
     agent.train()

@@ -27,7 +27,7 @@ from ..losses import class_enet_weights, class_frequency_weights
 from ..perception import VERPerception
 from ..perception_metrics import DetectionMetric, LayoutMetric, OccupancyMetric, boxes_localised, boxes_seeded
 from . import checkpoint
-from .curves import loss_curve_png
+from .curves import loss_curve_png, open_log
 from .device import autocast, init_distributed, resolve_device  # noqa: F401 (init_distributed: re-exported)
 
 
@@ -88,7 +88,7 @@ def train(cfg, data: str | Path, out: str | Path, resume: bool = True, device: s
         log(f"[train] config {cfg.name}:\n{cfg.dumps()}")
         log(f"[train] {len(dataset)} samples, {sum(p.numel() for p in model.parameters()):,} parameters, "
             f"world size {world}, device {dev}")
-    log_f = open(out / "log.jsonl", "a") if rank == 0 else None
+    log_f = open_log(out / "log.jsonl", step) if rank == 0 else None
     t_start = time.time()
     bar = tqdm(total=tc.steps, initial=step, desc="train", unit="step", disable=rank != 0)
     epoch = step * tc.batch_size * world // max(len(dataset), 1)
