@@ -50,6 +50,7 @@ from __future__ import annotations
 import errno
 import fcntl
 import functools
+import inspect
 import json
 import os
 import pickletools
@@ -119,7 +120,7 @@ _CLAIMED: list[Path] = []                        # every folder claimed in this 
 
 def command(main):
     """Decorate a command's main(argv): its claims are released when it ends (see the module docstring)."""
-    name = main.__module__.rpartition(".")[2]
+    name = Path(inspect.getfile(main)).stem          # its module's name, also when run as __main__ (python -m)
 
     @functools.wraps(main)
     def wrapper(argv=None):
