@@ -33,7 +33,7 @@ def test_same_seed_gives_byte_identical_files(tmp_path, houses):
                        check=True, capture_output=True)
     files_a = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
     files_b = sorted(p.relative_to(tmp_path / "b") for p in (tmp_path / "b").rglob("*") if p.is_file())
-    seg = [f for f in files_a if "matterport_mesh" not in f.parts]
+    seg = [f for f in files_a if "matterport_mesh" not in f.parts and f.name != ".ver-output.json"]    # the marker
     textured = [f for f in files_a if "matterport_mesh" in f.parts]
     assert files_a == files_b and len(seg) == 2 * 3 + 1          # .house, .ply, connectivity each; scans.txt
     assert {f.suffix for f in textured} == {".obj", ".mtl", ".jpg"} and sum(f.suffix == ".obj" for f in textured) == 2
