@@ -25,7 +25,8 @@ from ver_model.perception import load_perception
 from ver_model.train import checkpoint
 from ver_model.train.perception import evaluate
 from ver_sim.dataset import DatasetError
-from ver_sim.io import atomic_path, atomic_write_json, atomic_write_text
+from ver_sim.io import atomic_path, atomic_write_json, atomic_write_text, ensure_space
+from ver_sim.outputs import add_overwrite_flag, claim, command
 from ver_sim.progress import progress
 
 
@@ -144,6 +145,7 @@ def export_features(model, dataset, out: Path, level: int, device=None, attrs: d
                     vol = model.encode(b["rgb"], b["intrinsic_cv"], b["extrinsic_cv"], b["position"], max_level=level,
                                        depth=b.get("depth"))[level][0]
                     arr = vol.float().cpu().numpy().astype(np.float32)
+                    ensure_space(tmp, arr.nbytes + (8 << 10) * (len(h) + 1))     # the array and HDF5's metadata
                     h.create_dataset(dataset.items[i][1], data=arr)
                     if len(sample) < 400:
                         sample.append(arr)
@@ -151,11 +153,13 @@ def export_features(model, dataset, out: Path, level: int, device=None, attrs: d
     return {"exported": n, "viewpoint_variance_share": viewpoint_variance_share(np.stack(sample))}
 
 
+@command
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ckpt", required=True)
     ap.add_argument("--data", required=True)
     ap.add_argument("--out", required=True)
+    add_overwrite_flag(ap)
     ap.add_argument("--limit", type=int)
     ap.add_argument("--name", default=None, help="the row name in the table (default: the config name)")
     ap.add_argument("--export-features", action="store_true")
@@ -180,6 +184,8 @@ def main(argv=None) -> dict:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2)
     out = Path(args.out)
+    claim(out, "features" if args.export_features else "perception evaluation", args.overwrite,
+          lock=args.export_features)
     if args.export_features:
         from ver_model.provenance import check_export_folder, export_attrs
 

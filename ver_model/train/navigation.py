@@ -33,7 +33,7 @@ from ver_sim.progress import progress
 
 from ..state import centernet_focal, gaussian_heatmap
 from . import checkpoint
-from .curves import loss_curve_png
+from .curves import loss_curve_png, open_log
 from .device import autocast, init_distributed, resolve_device  # noqa: F401 (re-exported for the scripts)
 from .perception import ranks_in_sync
 
@@ -259,14 +259,14 @@ def lr_at(step: int, steps: int, oc: OptimConfig, time_frac: float = 0.0) -> flo
 def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dagger", lr: float | OptimConfig = 1e-4,
               seed: int = 0, ckpt_every: int = 50, config: dict | None = None,
               tasks: tuple[str, ...] = ("mlm", "sap", "og"), loss_cfg: LossConfig | None = None, amp: bool = False,
-              check_sync: bool = False, time_limit_min: float | None = None, log=print) -> dict:
+              check_sync: bool = False, time_limit_min: float | None = None, log=print, resume: bool = True) -> dict:
     """stage 'pretrain': one task per mini-batch, cycling through `tasks` (equal ratios; og only on
     REVERIE); stage 'dagger': 0.25 L_tf + L_sf + L_OG per mini-batch (equ:finetune1; `loss_cfg.tf_weight`
     and `loss_cfg.student` depart from it). venvs:
     {dataset: VectorVLNEnv}; a mini-batch is num_envs episodes of one dataset, cycling through them.
-    Resumes from OUT/checkpoint.pt, where its config (agent, vocab, features, feature_source) is `config`'s
-    (ver_model.provenance.check_resume). Under torchrun every rank draws its own episodes and the gradients
-    are averaged (gloo on CPU, nccl on CUDA)."""
+    Resumes from OUT/checkpoint.pt (unless `resume` is false), where its config (agent, vocab, features,
+    feature_source) is `config`'s (ver_model.provenance.check_resume). Under torchrun every rank draws its own
+    episodes and the gradients are averaged (gloo on CPU, nccl on CUDA)."""
     device = agent.device
     rank, world = init_distributed("nccl" if device.type == "cuda" else "gloo")
     oc = lr if isinstance(lr, OptimConfig) else OptimConfig(lr=lr)
@@ -280,7 +280,7 @@ def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dag
     ck_path = out / "checkpoint.pt"
     step = 0
     ema_state = None
-    if ck_path.exists():
+    if resume and ck_path.exists():
         ck = checkpoint.load(ck_path, "navigation")
         if config is not None:              # the same agent, vocabulary and VER source, or a clear error
             from ..provenance import check_resume
@@ -311,7 +311,7 @@ def train_nav(agent, venvs: dict, out: str | Path, steps: int, stage: str = "dag
     if not plan:
         raise ValueError(f"no pretraining task applies to datasets {names} (tasks {tasks})")
     meta = {**(config or {}), "loss": asdict(loss_cfg), "optim": asdict(oc)}
-    log_f = open(out / "log.jsonl", "a") if rank == 0 else None
+    log_f = open_log(out / "log.jsonl", step) if rank == 0 else None
     bar = progress(total=steps, initial=step, desc=stage, unit="step", disable=rank != 0)
     t0 = time.time()
     agent.train()
