@@ -360,9 +360,9 @@ def test_what_was_measured_before_the_record_reproduces(world, tmp_path):
                             ("old_feats", world["NAV"], old)):
         rc, _, err = call("evaluate", ["--data", world["bench"], "--split", "val_unseen", "--agent", "ver", "--ckpt",
                                        ck, "--features", feats, "--device", "cpu", "--limit", "3", "--batch", "2", "--out",
-                                       tmp_path / name])
+                                       tmp_path / f"ev_{name}"])
         assert rc == 0, err[-2000:]
-        got[name] = json.loads((tmp_path / name / "ver_trajectories.json").read_text())
+        got[name] = json.loads((tmp_path / f"ev_{name}" / "ver_trajectories.json").read_text())
     assert got["new"] == got["old_ckpt"] == got["old_feats"]
 
 
