@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 
+from ver_sim import cli as arg
 from ver_sim.io import atomic_write_bytes
 from ver_sim.scene.errors import InputError
 
@@ -26,12 +27,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--scan", required=True)
     ap.add_argument("--viewpoint", action="append", help="a viewpoint id (repeatable; default: every viewpoint)")
     ap.add_argument("--out", required=True, help="the fused mesh, .ply")
-    ap.add_argument("--voxel", type=float, default=0.02, help="TSDF voxel size, metres")
-    ap.add_argument("--max-depth", type=float, default=10.0)
-    ap.add_argument("--headings", type=int, default=12)
-    ap.add_argument("--elevations", default="-30,0,30")
-    ap.add_argument("--width", type=int, default=128)
-    ap.add_argument("--height", type=int, default=128)
+    ap.add_argument("--voxel", type=arg.positive_float, default=0.02, help="TSDF voxel size, metres")
+    ap.add_argument("--max-depth", type=arg.positive_float, default=10.0, help="metres: farther depth is not fused")
+    ap.add_argument("--headings", type=arg.headings, default=12)
+    ap.add_argument("--elevations", type=arg.elevations, default=(-30.0, 0.0, 30.0),
+                    help="degrees, ascending, comma-separated, each strictly between -90 and 90")
+    ap.add_argument("--width", type=arg.image_size, default=128)
+    ap.add_argument("--height", type=arg.image_size, default=128)
     ap.add_argument("--check", action="store_true", help="Chamfer distances to the scene mesh the views see")
     args = ap.parse_args(argv)
     import trimesh
@@ -40,10 +42,6 @@ def main(argv=None) -> dict:
     from ver_sim.render import CameraRig, Renderer
     from ver_sim.scene.scan import Scan
 
-    try:
-        elevations = tuple(float(x) for x in args.elevations.split(","))
-    except ValueError:
-        raise InputError(f"--elevations {args.elevations!r}: give degrees separated by commas, e.g. -30,0,30") from None
     if not args.out.endswith(".ply"):
         raise InputError(f"--out {args.out}: the fused mesh is written as PLY; name it <something>.ply")
     scan = Scan.load(args.data, args.scan)
@@ -51,7 +49,7 @@ def main(argv=None) -> dict:
     for v in vids:
         if v not in scan.graph:
             raise InputError(f"--viewpoint {v}: not a viewpoint of scan {args.scan} (see its connectivity file)")
-    renderer = Renderer(scan, CameraRig(args.headings, elevations, args.width, args.height))
+    renderer = Renderer(scan, CameraRig(args.headings, args.elevations, args.width, args.height))
     t = time.perf_counter()
     views = [renderer.render(v) for v in vids]
     t_render = time.perf_counter() - t

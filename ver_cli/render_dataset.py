@@ -28,6 +28,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from ver_sim import cli as arg
 from ver_sim.dataset import DatasetError, is_complete, request, request_mismatch, verify_file, write_scan
 from ver_sim.episodes import dataset_file, load_r2r
 from ver_sim.geometry import DEFAULT_LABEL_GRIDS
@@ -194,13 +195,14 @@ def main(argv=None) -> int:
     ap.add_argument("--data", help="benchmark root (v1/scans, connectivity, splits.json or R2R/)")
     ap.add_argument("--split", default="train")
     ap.add_argument("--out", required=True)
-    ap.add_argument("--headings", type=int, default=12)
-    ap.add_argument("--elevations", default="-30,0,30", help="degrees, ascending, comma-separated")
-    ap.add_argument("--width", type=int, default=224)
-    ap.add_argument("--height", type=int, default=224)
-    ap.add_argument("--vfov", type=float, default=60.0)
-    ap.add_argument("--limit", type=int, help="the first K viewpoints of each scan")
-    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--headings", type=arg.headings, default=12)
+    ap.add_argument("--elevations", type=arg.elevations, default=(-30.0, 0.0, 30.0),
+                    help="degrees, ascending, comma-separated, each strictly between -90 and 90")
+    ap.add_argument("--width", type=arg.image_size, default=224, help=f"pixels (1 .. {arg.MAX_IMAGE_SIZE})")
+    ap.add_argument("--height", type=arg.image_size, default=224, help=f"pixels (1 .. {arg.MAX_IMAGE_SIZE})")
+    ap.add_argument("--vfov", type=arg.vfov, default=60.0)
+    ap.add_argument("--limit", type=arg.limit, help="the first K viewpoints of each scan (K >= 1; default: all)")
+    ap.add_argument("--workers", type=arg.positive_int, default=1)
     ap.add_argument("--shard", help="i/n: this machine's share of the scans")
     ap.add_argument("--labels", choices=("mesh", "accumulate"), default="mesh",
                     help="occupancy and boxes from the scene mesh (default) or by the paper's point accumulation "
@@ -223,11 +225,7 @@ def main(argv=None) -> int:
     if not args.data:
         ap.error("--data is required unless --verify")
     data = Path(args.data)
-    try:
-        elevations = tuple(float(x) for x in args.elevations.split(","))
-    except ValueError:
-        raise DatasetError(f"--elevations {args.elevations!r}: give degrees separated by commas, e.g. -30,0,30") from None
-    rig = CameraRig(args.headings, elevations, args.width, args.height, args.vfov)
+    rig = CameraRig(args.headings, args.elevations, args.width, args.height, args.vfov)
     rank, world = parse_shard(args.shard)
     scans = split_scans(data, args.split)[rank::world]
     for t in _sweep(out):

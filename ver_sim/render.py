@@ -57,6 +57,8 @@ class CameraRig:
     def __post_init__(self):
         if self.headings < 1 or self.width < 1 or self.height < 1 or not 0 < self.vfov < 180:
             raise ValueError(f"CameraRig: bad values {self}")
+        if not all(abs(e) < 90 for e in self.elevations):        # at or past vertical: no up vector (NaN too)
+            raise ValueError(f"CameraRig: every elevation must lie strictly between -90 and 90 degrees, got {self.elevations}")
         geometry.view_angles(self.headings, tuple(np.deg2rad(self.elevations)))   # checks ascending
 
     @property
