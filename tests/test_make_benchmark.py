@@ -31,11 +31,12 @@ def test_extra_train_houses_keep_the_evaluation(benchmark_dir, tmp_path):
     assert {r["scan"] for r in train[len(base_train):]} == {more["train"][2]}
 
 
-def test_extra_train_houses_refuse_a_negative_count(tmp_path):
+def test_extra_train_houses_refuse_a_negative_count(tmp_path, capsys):
     from ver_cli import make_benchmark
 
-    with pytest.raises(SystemExit, match="extra-train-houses"):
+    with pytest.raises(SystemExit) as e:                  # argparse's one line, exit code 2
         make_benchmark.main(["--out", str(tmp_path / "b"), "--extra-train-houses", "-1"])
+    assert e.value.code == 2 and "argument --extra-train-houses: must be 0 or more" in capsys.readouterr().err
 
 
 def _files(root: Path) -> dict[str, bytes]:
@@ -56,11 +57,12 @@ def test_workers_build_the_same_files(benchmark_dir, tmp_path):
     assert [k for k in mine if k not in base or mine[k] != base[k]] == []
 
 
-def test_workers_refuse_zero(tmp_path):
+def test_workers_refuse_zero(tmp_path, capsys):
     from ver_cli import make_benchmark
 
-    with pytest.raises(SystemExit, match="workers"):
+    with pytest.raises(SystemExit) as e:
         make_benchmark.main(["--out", str(tmp_path / "b"), "--workers", "0"])
+    assert e.value.code == 2 and "argument --workers: must be 1 or more" in capsys.readouterr().err
 
 
 def test_r4r_join_equals_every_ordered_pair(benchmark_dir):

@@ -32,6 +32,7 @@ import numpy as np
 from PIL import Image
 
 from ver_cli import eval_perception, evaluate, make_benchmark, render_dataset, train_perception
+from ver_sim import cli as arg
 from ver_sim.labels import LabelMaker
 from ver_sim.render import CameraRig, Renderer, panorama
 from ver_sim.scene.scan import Scan
@@ -97,16 +98,18 @@ def train_side_by_side(runs: dict, bench: Path, args) -> None:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="out/demo")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--train-houses", type=int, default=8, help="procedural training houses")
-    ap.add_argument("--paths-per-house", type=int, default=48,
+    ap.add_argument("--seed", type=arg.seed, default=0)
+    ap.add_argument("--train-houses", type=arg.positive_int, default=8, help="procedural training houses")
+    ap.add_argument("--paths-per-house", type=arg.positive_int, default=48,
                     help="R2R paths per training house (val_unseen and test: half); more paths cost no rendering")
-    ap.add_argument("--size", type=int, default=96, help="view width and height of the datasets (pixels)")
-    ap.add_argument("--perception-steps", type=int, default=300)
-    ap.add_argument("--nav-minutes", type=float, default=8.0,
-                    help="training time of the navigation agents (the two run side by side, one thread each)")
-    ap.add_argument("--pretrain-steps", type=int, default=400, help="at most this many SAP/OG mini-batches")
-    ap.add_argument("--dagger-steps", type=int, default=0)
+    ap.add_argument("--size", type=arg.image_size, default=96, help="view width and height of the datasets (pixels)")
+    ap.add_argument("--perception-steps", type=arg.positive_int, default=300)
+    ap.add_argument("--nav-minutes", type=arg.non_negative_float, default=8.0,
+                    help="training time of the navigation agents (the two run side by side, one thread each; "
+                         "0: no limit, the step counts alone)")
+    ap.add_argument("--pretrain-steps", type=arg.non_negative_int, default=400,
+                    help="at most this many SAP/OG mini-batches (0: none)")
+    ap.add_argument("--dagger-steps", type=arg.non_negative_int, default=0, help="DAgger mini-batches (0: none)")
     ap.add_argument("--device", default="auto")
     args = ap.parse_args(argv)
     out = Path(args.out)

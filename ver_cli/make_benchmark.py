@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ver_sim import cli as arg
 from ver_sim.episodes.generate import object_bboxes, r2r_records, r4r_records, reverie_records, sample_paths
 from ver_sim.episodes.instructions import Vocab
 from ver_sim.io import atomic_write_json
@@ -33,21 +34,19 @@ from ver_sim.scene.scan import Scan
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--train-houses", type=int, default=8)
-    ap.add_argument("--val-unseen-houses", type=int, default=2)
-    ap.add_argument("--test-houses", type=int, default=2)
-    ap.add_argument("--paths-per-house", type=int, default=12, help="R2R paths per train house (val and test: half)")
-    ap.add_argument("--extra-train-houses", type=int, default=0,
+    ap.add_argument("--seed", type=arg.seed, default=0)
+    ap.add_argument("--train-houses", type=arg.int_range(1, hint="the vocabulary is the training instructions' words"),
+                    default=8)
+    ap.add_argument("--val-unseen-houses", type=arg.non_negative_int, default=2, help="0: an empty val_unseen split")
+    ap.add_argument("--test-houses", type=arg.non_negative_int, default=2, help="0: an empty test split")
+    ap.add_argument("--paths-per-house", type=arg.positive_int, default=12,
+                    help="R2R paths per train house (val and test: half, at least 2)")
+    ap.add_argument("--extra-train-houses", type=arg.non_negative_int, default=0,
                     help="training houses added after the test houses (val_unseen and test unchanged)")
-    ap.add_argument("--workers", type=int, default=1,
+    ap.add_argument("--workers", type=arg.positive_int, default=1,
                     help="processes that build the houses (their files, label grids and boxes); the same files for any count")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    if args.extra_train_houses < 0:
-        raise SystemExit(f"error: --extra-train-houses must be 0 or more, got {args.extra_train_houses}")
-    if args.workers < 1:
-        raise SystemExit(f"error: --workers must be 1 or more, got {args.workers}")
     counts = {"train": args.train_houses, "val_unseen": args.val_unseen_houses, "test": args.test_houses}
     house_split, index = {}, 0
     for split in ("train", "val_unseen", "test"):

@@ -13,18 +13,18 @@ import time
 
 from tqdm import tqdm
 
+from ver_sim import cli as arg
 from ver_sim.scene.procedural import generate_house, update_scans_txt, write_house_files
 
 
 def main(argv=None) -> list[str]:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True, help="root folder (gets v1/scans/ and connectivity/)")
-    ap.add_argument("--houses", type=int, default=5)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--first", type=int, default=0, help="index of the first house (houses are numbered per seed)")
+    ap.add_argument("--houses", type=arg.positive_int, default=5)
+    ap.add_argument("--seed", type=arg.seed, default=0)
+    ap.add_argument("--first", type=arg.non_negative_int, default=0,
+                    help="index of the first house (houses are numbered per seed from 0)")
     args = ap.parse_args(argv)
-    if args.houses < 1:
-        ap.error("--houses must be at least 1")
     t0 = time.time()
     scans = []
     for i in tqdm(range(args.first, args.first + args.houses), desc="houses", unit="house"):
