@@ -23,7 +23,9 @@ from ver_model.data import PerceptionDataset, collate
 from ver_model.perception import load_perception
 from ver_model.train import checkpoint
 from ver_model.train.perception import evaluate
+from ver_sim import cli as arg
 from ver_sim.dataset import DatasetError
+from ver_sim.scene.errors import InputError
 from ver_sim.io import atomic_path, atomic_write_json, atomic_write_text
 
 
@@ -151,10 +153,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--ckpt", required=True)
     ap.add_argument("--data", required=True)
     ap.add_argument("--out", required=True)
-    ap.add_argument("--limit", type=int)
+    ap.add_argument("--limit", type=arg.limit, help="the first N viewpoints only (default: all)")
     ap.add_argument("--name", default=None, help="the row name in the table (default: the config name)")
     ap.add_argument("--export-features", action="store_true")
-    ap.add_argument("--level", type=int, default=0, help="which encoder level to export (0 = the query grid)")
+    ap.add_argument("--level", type=arg.non_negative_int, default=0,
+                    help="which encoder level to export (0 = the query grid; the model's levels are 0 .. model.levels)")
     ap.add_argument("--zero-images", action="store_true", help="also evaluate with every view's images zeroed")
     ap.add_argument("--device", default="auto", help="auto, cpu or cuda[:i]")
     ap.add_argument("--amp", action="store_true", help="bf16 mixed precision on CUDA")
@@ -170,6 +173,9 @@ def main(argv=None) -> dict:
     try:
         dev = resolve_device(args.device)
         model = load_perception(args.ckpt).to(dev)
+        if args.export_features and args.level >= len(model.shapes):
+            have = ", ".join(f"{m} ({'x'.join(map(str, s))})" for m, s in enumerate(model.shapes))
+            raise InputError(f"--level {args.level}: {args.ckpt} has the levels {have}; give one of them")
         dataset = PerceptionDataset(args.data, model.cfg.model, args.limit)
     except (checkpoint.CheckpointError, DatasetError) as e:
         print(f"error: {e}", file=sys.stderr)

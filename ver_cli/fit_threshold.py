@@ -41,6 +41,7 @@ from ver_model.data import PerceptionDataset
 from ver_model.perception import load_perception
 from ver_model.threshold import class_priors, per_class_report, save_readout, sweep, visibility_report
 from ver_model.train import checkpoint
+from ver_sim import cli as arg
 from ver_sim.categories import CLASS_NAMES
 from ver_sim.io import atomic_write_json
 
@@ -50,10 +51,11 @@ def main(argv=None):
     ap.add_argument("--ckpt", required=True)
     ap.add_argument("--data", required=True)
     ap.add_argument("--thresholds", default="0.2,0.3,0.4,0.5")
-    ap.add_argument("--limit", type=int)
+    ap.add_argument("--limit", type=arg.limit, help="the first N viewpoints only (default: all)")
     ap.add_argument("--out", help="write the sweep as JSON")
     ap.add_argument("--save-best", metavar="CKPT", help="write a copy of the checkpoint that carries the best P")
-    ap.add_argument("--level", type=int, default=None, help="the level --save-best chooses at (default: the middle)")
+    ap.add_argument("--level", type=arg.non_negative_int, default=None,
+                    help="the level --save-best chooses at (default: the middle)")
     ap.add_argument("--per-class", action="store_true", help="fit one threshold per class at --level (see above)")
     ap.add_argument("--by-visibility", action="store_true",
                     help="AUROC per visibility state and one P for observed, another for unobserved cells (see above)")

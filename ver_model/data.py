@@ -34,6 +34,7 @@ class PerceptionDataset(Dataset):
         self.items = []
         stride = int(getattr(model_cfg, "heading_stride", 1))
         self.views = None
+        first = None                                   # (file, its views' (V, H, W)): every file's must be the same
         for f in files:
             with open_h5(f) as h:
                 if not h.attrs.get("complete", False):
@@ -49,6 +50,16 @@ class PerceptionDataset(Dataset):
                     self.views = views
                 vids = list(h.keys())
                 g = h[vids[0]]
+                if "rgb" in g:                         # a batch stacks the views: one rig for the whole folder
+                    shape = tuple(g["rgb"].shape[:3])
+                    if first is None:
+                        first = (f, shape)
+                    elif shape != first[1]:
+                        diff = "; ".join(f"{name} {a} here, {b} there" for name, a, b in
+                                         zip(("views", "height", "width"), shape, first[1]) if a != b)
+                        raise DatasetError(f"{f}: rendered with another rig than {first[0].name} ({diff}); a dataset "
+                                           "folder holds one rig: render the scans again with the same --headings, "
+                                           "--elevations, --width and --height, or keep the files in separate folders")
                 for k in ("rgb", "intrinsic_cv", "extrinsic_cv", "boxes", "box_classes", "layout") + (("depth",) if self.depth else ()):
                     if k not in g:
                         raise DatasetError(f"{f}: viewpoint {vids[0]} lacks {k!r}: render it again with scripts/render_dataset.py")
@@ -58,7 +69,9 @@ class PerceptionDataset(Dataset):
                         raise DatasetError(f"{f}: no occupancy grid {k} (it has {have}); the model config's levels "
                                            f"need it: render with the default grids or change model.queries/levels")
             self.items += [(f, v) for v in vids]
-        if limit:
+        if limit is not None:
+            if isinstance(limit, bool) or not isinstance(limit, (int, np.integer)) or limit < 1:
+                raise DatasetError(f"limit must be a whole number of 1 or more (None: every viewpoint), got {limit!r}")
             self.items = self.items[:limit]
         self._open: dict[Path, h5py.File] = {}
 
