@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -215,6 +216,15 @@ def _coerce(old, text: str):
         if text.lower() in ("0", "false", "no"):
             return False
         raise ConfigError(f"expected true/false, got {text!r}")
+    if isinstance(old, (int, float)):       # a number: never a switch (true is not 1), never 3.7 cut to 3
+        val = yaml.safe_load(text)
+        if isinstance(val, str):
+            val = float(val)                # 1e-3, which YAML 1.1 reads as a string
+        if isinstance(val, bool) or not isinstance(val, (int, float)):
+            raise ValueError(f"expected a number, got {text!r}")
+        if isinstance(old, int) and val != int(val):
+            raise ValueError(f"expected an integer, got {text!r}")
+        return type(old)(val)
     if isinstance(old, tuple):
         val = yaml.safe_load(text)
         return tuple(val) if isinstance(val, (list, tuple)) else (val,)
@@ -235,6 +245,7 @@ def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
     except yaml.YAMLError as e:
         raise ConfigError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
     cfg = _build(Config, data or {}, str(path))
+    check_ranges(cfg, str(path))                # the file's numbers; an override's below, the keys together at the end
     for ov in overrides:
         if "=" not in ov:
             raise ConfigError(f"override {ov!r}: write key=value, e.g. model.dim=128")
@@ -251,7 +262,73 @@ def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
             setattr(target, parts[-1], _coerce(getattr(target, parts[-1]), text))
         except (ValueError, TypeError, yaml.YAMLError) as e:
             raise ConfigError(f"override {ov!r}: {e} (the default is {getattr(target, parts[-1])!r})") from None
+        check_ranges(cfg, f"override {ov!r}")
+    check_relations(cfg, f"{path} with {' '.join(overrides)}" if overrides else str(path))
     return cfg
+
+
+# the range of every number of the configs (inclusive; a None end is open); the check names the key, the value and
+# the rule, where training would otherwise run with it (train.steps=-1: an untrained checkpoint) or fail deep inside
+_GE0, _GE1 = (0, None), (1, None)
+RANGES = {
+    "model": {"dim": _GE1, "queries": _GE1, "cva_layers": _GE1, "heads": _GE1, "points": _GE1, "anchors": _GE1,
+              "ffn_dim": _GE1, "levels": _GE0, "volume_context": _GE0, "heading_stride": _GE1, "det_level": _GE0,
+              "det_queries": _GE1, "decoder_layers": _GE1, "dropout": (0, "<1")},
+    "loss": {"task_weights": _GE0, "focal_gamma": _GE0, "focal_alpha": (0, 1), "det_cls": _GE0, "det_l1": _GE0,
+             "det_giou": _GE0, "layout_l1": _GE0, "layout_giou": _GE0, "match_cls": _GE0, "match_l1": _GE0,
+             "match_giou": _GE0, "enet_c": (">1", None), "lovasz": _GE0, "lovasz_class": _GE0,
+             "unobserved_weight": _GE0, "image_semantic": _GE0, "centre_heatmap": _GE0},
+    "train": {"lr": (">0", None), "warmup": _GE0, "min_lr_ratio": (0, 1), "weight_decay": _GE0, "batch_size": _GE1,
+              "steps": _GE1, "grad_clip": _GE0, "log_every": _GE1, "ckpt_every": _GE1, "seed": (0, 2 ** 32 - 1),
+              "workers": _GE0, "time_limit_min": _GE0},
+}
+NOTES = {"train.grad_clip": "0: no clipping", "train.workers": "0: load in the training process",
+         "train.time_limit_min": "0: no limit", "loss.unobserved_weight": "0: the observed cells alone",
+         "model.levels": "0: the query grid alone", "train.steps": "the total, counted from step 0 on a resume",
+         "model.volume_context": "0: none"}
+BACKBONE_STRIDES = (4, 8, 16)
+
+
+def _in_range(v, rule) -> bool:
+    lo, hi = rule
+    ok_lo = lo is None or (v > float(lo[1:]) if isinstance(lo, str) else v >= lo)
+    ok_hi = hi is None or (v < float(hi[1:]) if isinstance(hi, str) else v <= hi)
+    return bool(math.isfinite(v) and ok_lo and ok_hi)
+
+
+def _rule_text(rule) -> str:
+    lo, hi = rule
+    lo_t = None if lo is None else f"above {lo[1:]}" if isinstance(lo, str) else f"{lo} or more"
+    hi_t = None if hi is None else f"below {hi[1:]}" if isinstance(hi, str) else f"at most {hi}"
+    return " and ".join(t for t in (lo_t, hi_t) if t)
+
+
+def check_ranges(cfg: Config, where: str) -> None:
+    """Every number of `cfg` in its range (RANGES); a ConfigError naming `where` (the file or the override), the
+    key, the value and the rule."""
+    for section, rules in RANGES.items():
+        sub = getattr(cfg, section)
+        for key, rule in rules.items():
+            v = getattr(sub, key)
+            if not all(_in_range(x, rule) for x in (v if isinstance(v, tuple) else (v,))):
+                note = NOTES.get(f"{section}.{key}")
+                raise ConfigError(f"{where}: {section}.{key} = {v!r}: must be {_rule_text(rule)}"
+                                  + (f" ({note})" if note else ""))
+
+
+def check_relations(cfg: Config, where: str) -> None:
+    """The numbers that depend on another key (model.dim and model.heads, ...), once every override is in."""
+    m = cfg.model
+    pairs = [(m.dim % m.heads == 0, f"model.dim {m.dim} must be a multiple of model.heads {m.heads}"),
+             (m.backbone != "cnn" or m.backbone_stride in BACKBONE_STRIDES,
+              f"model.backbone_stride {m.backbone_stride}: the cnn backbone takes {BACKBONE_STRIDES}"),
+             (m.det_level <= m.levels, f"model.det_level {m.det_level}: the levels are 0 .. model.levels ({m.levels})"),
+             (m.volume_context <= m.levels + 1, f"model.volume_context {m.volume_context}: at most model.levels + 1 "
+                                                f"({m.levels + 1})"),
+             (all(a < b for a, b in zip(m.lo, m.hi)), f"model.lo {m.lo} must lie below model.hi {m.hi} on every axis")]
+    for ok, msg in pairs:
+        if not ok:
+            raise ConfigError(f"{where}: {msg}")
 
 
 # model keys added after checkpoints were written, with the value those checkpoints were made with
