@@ -13,6 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ver_sim import cli as arg
 from ver_sim.episodes import load_bboxes, load_r2r, load_reverie, load_split
 from ver_sim.evaluation import (RandomAgent, ShortestPathAgent, load_results, markdown_table, run_closed_loop,
                                 score_results, write_outputs)
@@ -34,13 +35,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--features", help="exported VER features, or 'oracle' (ground-truth occupancy), 'oracle_share' "
                                        "(its class shares) or 'oracle+rooms' (and room types), for --agent ver")
     ap.add_argument("--perception", help="live mode for --agent ver: a perception checkpoint (rgbd observations)")
-    ap.add_argument("--level", type=int, default=0, help="live mode: the encoder level the agent reads")
-    ap.add_argument("--view-size", type=int, default=96, help="live mode: width and height of the 36 rendered views "
-                                                               "(those the perception model was trained on)")
+    ap.add_argument("--level", type=arg.non_negative_int, default=0, help="live mode: the encoder level the agent reads")
+    ap.add_argument("--view-size", type=arg.image_size, default=96, help="live mode: width and height of the 36 rendered "
+                                                                         "views (those the perception model was trained on)")
     ap.add_argument("--vocab", help="a word vocabulary file; the VER agent uses its checkpoint's, and one that differs "
                                     "from it is an error (baselines: default DATA/R2R/vocab.txt)")
     ap.add_argument("--device", default="auto", help="the VER agent's device: auto, cpu or cuda[:i]")
-    ap.add_argument("--batch", type=int, default=16, help="VER agent: episodes run together")
+    ap.add_argument("--batch", type=arg.positive_int, default=16,
+                    help="VER agent: episodes run together (at most the episodes evaluated: a larger batch is that)")
     ap.add_argument("--amp", action="store_true", help="bf16 mixed precision on CUDA")
     ap.add_argument("--scans", help="comma-separated scans: only their episodes")
     ap.add_argument("--zero-visual", action="store_true", help="evaluate the VER agent with its features zeroed")
@@ -54,8 +56,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--name", help="row name for the VER agent (default: ver)")
     ap.add_argument("--trace", action="store_true",
                     help="VER agent: also write <name>_trace.json (per step p3d, memory graph, fused probabilities) for the viewer")
-    ap.add_argument("--limit", type=int, help="the first N episodes only")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--limit", type=arg.limit, help="the first N episodes only (default: all)")
+    ap.add_argument("--seed", type=arg.seed, default=0)
     ap.add_argument("--trajectories", help="a results file to score (scoring mode)")
     ap.add_argument("--episodes", help="the episodes file the results were made for (scoring mode)")
     ap.add_argument("--connectivity", help="the connectivity folder (scoring mode)")
@@ -94,6 +96,10 @@ def _run(args) -> dict:
         raise InputError("--agent ver needs --ckpt (scripts/train_nav.py) and --features (exported VER features, or "
                          "'oracle') or --perception (live mode)")
     scans = args.scans.split(",") if args.scans else None
+    if scans:
+        from ver_model.nav_setup import check_scans
+
+        check_scans(args.data, [args.dataset], args.split, scans)
     eps = load_split(args.data, args.dataset, args.split)
     if scans:
         eps = [e for e in eps if e.scan in scans]
@@ -121,7 +127,8 @@ def _run(args) -> dict:
             from ver_sim.vector_env import VectorVLNEnv
 
             name = args.name or ("ver_zero_visual" if args.zero_visual else "ver")
-            runner = ClosedLoopVER(ver[0], VectorVLNEnv(env, args.batch, pair_walks=ver[0].cfg.graph_attention),
+            batch = min(args.batch, len(eps) if args.limit is None else min(args.limit, len(eps)))  # no idle slots
+            runner = ClosedLoopVER(ver[0], VectorVLNEnv(env, batch, pair_walks=ver[0].cfg.graph_attention),
                                    trace=args.trace, amp=args.amp, end=args.end_rule)
             results = runner.run(args.limit, desc=f"{name} on {args.split}")
             traces = runner.traces
@@ -161,9 +168,12 @@ def _ver_agent(args):
                                    f"{len(words)} the checkpoint was trained with",
                                    "leave out --vocab (the checkpoint's is used) or evaluate a checkpoint trained with it")
     if args.perception:
+        from ver_model.nav_setup import check_level
         from ver_model.perception import load_perception
 
-        agent.attach_encoder(load_perception(args.perception), args.level)
+        perception = load_perception(args.perception)
+        check_level(perception, args.level, args.perception)
+        agent.attach_encoder(perception, args.level)
     return agent, words
 
 

@@ -34,11 +34,12 @@ from pathlib import Path
 import torch
 
 from ver_model.agent import VERAgent
-from ver_model.nav_setup import (ORACLES, add_agent_flags, agent_config, apply_preset, init_weights,
-                                 oracle_features, set_feature_norm, split_scans)
+from ver_model.nav_setup import (ORACLES, add_agent_flags, agent_config, apply_preset, check_level, check_scans,
+                                 init_weights, oracle_features, set_feature_norm, split_scans)
 from ver_model.train import checkpoint
 from ver_model.train.device import end_distributed_run
 from ver_model.train.navigation import LossConfig, OptimConfig, resolve_device, train_nav
+from ver_sim import cli as arg
 from ver_sim.dataset import DatasetError
 from ver_sim.env import VLNEnv
 from ver_sim.scene.errors import InputError, SceneFormatError
@@ -58,29 +59,30 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", required=True)
     ap.add_argument("--dataset", nargs="+", default=["r2r"], choices=["r2r", "reverie", "r4r"])
     ap.add_argument("--split", default="train")
-    ap.add_argument("--pretrain-steps", type=int, default=0, help="offline pretraining mini-batches (0: none)")
+    ap.add_argument("--pretrain-steps", type=arg.non_negative_int, default=0, help="offline pretraining mini-batches (0: none)")
     ap.add_argument("--tasks", nargs="+", choices=["mlm", "sap", "og"], help="pretraining tasks (small: sap og; paper: mlm sap og)")
-    ap.add_argument("--pretrain-lr", type=float)
-    ap.add_argument("--pretrain-batch", type=int)
-    ap.add_argument("--steps", type=int, default=200, help="DAgger mini-batches")
-    ap.add_argument("--batch", type=int, help="DAgger episodes per mini-batch")
-    ap.add_argument("--lr", type=float)
-    ap.add_argument("--warmup", type=int, help="linear learning-rate warm-up steps (each stage)")
+    ap.add_argument("--pretrain-lr", type=arg.positive_float)
+    ap.add_argument("--pretrain-batch", type=arg.positive_int)
+    ap.add_argument("--steps", type=arg.non_negative_int, default=200, help="DAgger mini-batches (0: none)")
+    ap.add_argument("--batch", type=arg.positive_int, help="DAgger episodes per mini-batch")
+    ap.add_argument("--lr", type=arg.positive_float)
+    ap.add_argument("--warmup", type=arg.non_negative_int, help="linear learning-rate warm-up steps (each stage; 0: none)")
     ap.add_argument("--schedule", choices=["constant", "cosine"])
-    ap.add_argument("--ema", type=float, default=0.0,
+    ap.add_argument("--ema", type=arg.float_range(0, 1, hi_open=True, hint="0: off"), default=0.0,
                     help="also keep an exponential moving average of the weights with this decay (e.g. 0.999; "
                          "0: off; not in the paper); the checkpoint carries both, evaluate.py reads the EMA unless "
                          "given --weights raw")
-    ap.add_argument("--focal-weight", type=float, help="weight of the volume-state heatmap focal term")
-    ap.add_argument("--sigma", type=float, help="heatmap sigma in cells (paper: 3)")
-    ap.add_argument("--tf-weight", type=float, default=0.25,
+    ap.add_argument("--focal-weight", type=arg.non_negative_float, help="weight of the volume-state heatmap focal term")
+    ap.add_argument("--sigma", type=arg.positive_float, help="heatmap sigma in cells (paper: 3)")
+    ap.add_argument("--tf-weight", type=arg.non_negative_float, default=0.25,
                     help="DAgger: weight of the teacher-forced term against the student's (paper: 0.25)")
     ap.add_argument("--student", choices=["sample", "argmax"], default="sample",
                     help="DAgger: the student's rollout samples its actions (paper, DUET) or takes the argmax")
     ap.add_argument("--feature-norm", choices=["cell", "cell_std", "none"],
                     help="cell: subtract the training mean of every (channel, cell), divide by each channel's std; "
                          "cell_std: divide by every (channel, cell)'s own std (before 2026-12-16); none: raw")
-    ap.add_argument("--time-limit", type=float, help="minutes per stage (stops early, checkpoint kept)")
+    ap.add_argument("--time-limit", type=arg.non_negative_float,
+                    help="minutes per stage (stops early, checkpoint kept; 0 or left out: none)")
     ap.add_argument("--teacher", choices=TEACHERS,
                     help="the expert (default: path under --fusion revisit, else first_visits): first_visits (the "
                          "reference's viewpoints in the order of their first "
@@ -88,8 +90,8 @@ def main(argv=None) -> dict:
                          "references followed one viewpoint per action, the path teacher), path (the reference path "
                          "while the walk follows it, then the goal; DUET's R4R teacher; the default before 2026-12-21) "
                          "or goal (the shortest way to the goal from anywhere; before 2026-12-17)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    ap.add_argument("--seed", type=arg.seed, default=0)
+    ap.add_argument("--threads", type=arg.non_negative_int, default=0, help="torch threads (0: torch's default)")
     ap.add_argument("--check-sync", action="store_true", help="under torchrun: compare the ranks' weights every step")
     ap.add_argument("--init", help="a navigation checkpoint whose weights the agent starts from (a fresh optimiser "
                                    "and schedule; the same agent flags, vocabulary and features)")
@@ -112,12 +114,15 @@ def _run(args) -> dict:
         torch.set_num_threads(args.threads)
     if not (args.features or args.perception):
         raise InputError("give --features (exported VER, or 'oracle') or --perception (live mode)")
+    if args.scans:
+        check_scans(args.data, args.dataset, args.split, args.scans.split(","))
     device = resolve_device(args.device)
     perception = None
     if args.perception:
         from ver_model.perception import load_perception
 
         perception = load_perception(args.perception)
+        check_level(perception, args.level, args.perception)
     scans = args.scans.split(",") if args.scans else None
     features = args.features
     if features in ORACLES:

@@ -11,6 +11,7 @@ from ver_model.agent import LOCAL_SCORES, NODE_FEATURES, AgentConfig, VERAgent
 from ver_model.memory import FUSIONS, PILLAR_POOLS
 from ver_model.train.closed_loop import checkpoint_weights
 from ver_model.train.navigation import feature_stats
+from ver_sim import cli as arg
 from ver_sim.env import VLNEnv
 from ver_sim.episodes.instructions import tokenize
 from ver_sim.scene.errors import InputError
@@ -152,6 +153,27 @@ def _plain(v):
     return list(v) if isinstance(v, tuple) else v
 
 
+def check_level(perception, level: int, path) -> None:
+    """--level (live mode): one of the perception checkpoint's encoder levels, named where it is not."""
+    if not 0 <= level < len(perception.shapes):
+        have = ", ".join(f"{m} ({'x'.join(map(str, s))})" for m, s in enumerate(perception.shapes))
+        raise InputError(f"--level {level}: the perception checkpoint {path} has the levels {have}; give one of them")
+
+
+def check_scans(data, datasets, split, scans) -> None:
+    """--scans: every scan named must have episodes in the split of each dataset; the first that has none is
+    named with the scans it has (before any work: a typo would otherwise surface as an empty split)."""
+    from ver_sim.episodes import dataset_file, load_split
+
+    for d in datasets:
+        known = sorted({e.scan for e in load_split(data, d, split)})
+        unknown = [s for s in scans if s not in known]
+        if unknown:
+            shown = ", ".join(known[:6]) + (f", ... ({len(known)} in all)" if len(known) > 6 else "")
+            raise InputError(f"--scans: no episodes of scan {unknown[0]!r} in {dataset_file(data, d, split)} "
+                             f"(its scans: {shown}); give scans of the split, separated by commas")
+
+
 def split_scans(data, datasets, split, scans=None) -> list[str]:
     from ver_sim.episodes import load_split
 
@@ -161,15 +183,15 @@ def split_scans(data, datasets, split, scans=None) -> list[str]:
 
 def add_agent_flags(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--preset", choices=sorted(PRESETS), default="small", help="defaults for the flags below")
-    ap.add_argument("--dim", type=int)
-    ap.add_argument("--layers", type=int, help="depth of the state and global MLTs (paper: 4)")
-    ap.add_argument("--text-layers", type=int)
-    ap.add_argument("--heads", type=int)
-    ap.add_argument("--dropout", type=float)
+    ap.add_argument("--dim", type=arg.positive_int)
+    ap.add_argument("--layers", type=arg.positive_int, help="depth of the state and global MLTs (paper: 4)")
+    ap.add_argument("--text-layers", type=arg.positive_int)
+    ap.add_argument("--heads", type=arg.positive_int)
+    ap.add_argument("--dropout", type=arg.float_range(0, 1, hi_open=True))
     ap.add_argument("--fusion", choices=FUSIONS, help="Eq. (9): masked (DUET's legal set), paper (as written) or revisit (every "
                     "observed node legal, visited ones too, the local mass only on the candidates; not in the paper; "
                     "R4R's recipe; the teacher then defaults to path)")
-    ap.add_argument("--neighbourhood", type=int, default=9, help="|Omega_n|: 4, 9, 16 or 25")
+    ap.add_argument("--neighbourhood", type=arg.perfect_square, default=9, help="|Omega_n|: 4, 9, 16 or 25")
     ap.add_argument("--step-embedding", action=argparse.BooleanOptionalAction,
                     help="memory nodes carry the step of their last visit (DUET's graph step ids; not in the paper)")
     ap.add_argument("--local-scores", choices=LOCAL_SCORES,
@@ -185,7 +207,7 @@ def add_agent_flags(ap: argparse.ArgumentParser) -> None:
                          "sub-instructions as in Hong et al. 2020; not in the paper)")
     ap.add_argument("--pillar-pool", choices=PILLAR_POOLS,
                     help="Eq. (7): mean (the paper) or max over a node's pillar of F~3d")
-    ap.add_argument("--view-cone", type=float, metavar="DEG",
+    ap.add_argument("--view-cone", type=arg.float_range(0, 180, hi_open=True, hint="0: off"), metavar="DEG",
                     help="candidates also carry the VER in a cone of this half-angle past them, seen from the current "
                          "viewpoint (DUET's candidate view features; not in the paper; 0: off)")
     ap.add_argument("--progress-cue", action=argparse.BooleanOptionalAction,
@@ -198,9 +220,9 @@ def add_agent_flags(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--vocab", help="a local word vocabulary file (one word a line; default DATA/R2R/vocab.txt)")
     ap.add_argument("--perception", help="live mode: a perception checkpoint; the env renders rgbd and the agent "
                                          "computes the VER itself (instead of --features)")
-    ap.add_argument("--level", type=int, default=0, help="live mode: the encoder level the agent reads")
-    ap.add_argument("--view-size", type=int, default=96, help="live mode: width and height of the 36 rendered views "
-                                                               "(those the perception model was trained on)")
+    ap.add_argument("--level", type=arg.non_negative_int, default=0, help="live mode: the encoder level the agent reads")
+    ap.add_argument("--view-size", type=arg.image_size, default=96, help="live mode: width and height of the 36 rendered "
+                                                                         "views (those the perception model was trained on)")
     ap.add_argument("--bert", help="a local BERT folder (transformers' save_pretrained) as the text encoder; "
                                    "needs the optional `transformers` package")
     ap.add_argument("--device", default="auto", help="auto, cpu or cuda[:i]")
