@@ -114,4 +114,6 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    from ver_sim.cli import run      # input errors (a --device the machine lacks): one line, exit 2
+
+    run(main)

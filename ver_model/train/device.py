@@ -8,21 +8,34 @@ from contextlib import nullcontext
 
 import torch
 
+from ver_sim.scene.errors import InputError
+
+
+class DeviceError(InputError):
+    """A --device this machine does not have (one line and exit code 2, as every input error)."""
+
 
 def resolve_device(name: str = "auto") -> torch.device:
-    """auto takes CUDA where there is one (LOCAL_RANK's GPU under torchrun), else the CPU."""
+    """auto takes CUDA where there is one (LOCAL_RANK's GPU under torchrun), else the CPU; a device the machine
+    lacks is a DeviceError."""
     if name == "auto":
         name = "cuda" if torch.cuda.is_available() else "cpu"
     if name.startswith("cuda"):
         if not torch.cuda.is_available():
-            raise SystemExit("--device cuda: this torch build sees no CUDA device (use --device cpu or auto)")
+            raise DeviceError(f"--device {name}: this torch build sees no CUDA device (use --device cpu or auto)")
         if name == "cuda" and "LOCAL_RANK" in os.environ:
             name = f"cuda:{int(os.environ['LOCAL_RANK'])}"
-        dev = torch.device(name)
+        try:
+            dev = torch.device(name)
+        except RuntimeError:
+            raise DeviceError(f"--device {name!r}: write auto, cpu, cuda or cuda:i (i a GPU index)") from None
+        if dev.index is not None and not 0 <= dev.index < torch.cuda.device_count():
+            raise DeviceError(f"--device {name}: this machine has {torch.cuda.device_count()} CUDA devices "
+                              f"(cuda:0 .. cuda:{torch.cuda.device_count() - 1})")
         torch.cuda.set_device(dev)
         return dev
     if name != "cpu":
-        raise SystemExit(f"--device must be auto, cpu or cuda[:i], got {name!r}")
+        raise DeviceError(f"--device must be auto, cpu or cuda[:i], got {name!r}")
     return torch.device("cpu")
 
 
