@@ -58,6 +58,16 @@ class _StopDefaultDiscrete(spaces.Discrete):
 _TEXT_CHARS = string.ascii_letters + string.digits + string.punctuation + " "
 
 
+RESET_OPTIONS = ("episode",)      # reset(options=...): the keys VLNEnv reads
+
+
+def check_count(value, name: str, minimum: int = 1) -> int:
+    """`value` as a count of at least `minimum`: an integer (not a bool, not 2.5), else a ValueError naming it."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer of {minimum} or more, got {value!r}")
+    return int(value)
+
+
 class VLNEnv(gym.Env):
     metadata = {"render_modes": []}
 
@@ -78,9 +88,13 @@ class VLNEnv(gym.Env):
                                  else str(dataset_file(self.root, dataset, split)))
         if not self.episodes:
             raise ValueError(f"{self.root}: split {split!r} of {dataset!r} has no episodes")
-        self.max_steps, self.max_nodes, self.max_candidates = max_steps, max_nodes, max_candidates
+        self.max_steps, self.max_nodes, self.max_candidates = (check_count(max_steps, "max_steps"),
+                                                               check_count(max_nodes, "max_nodes"),
+                                                               check_count(max_candidates, "max_candidates"))
+        if max_instruction_tokens is not None:
+            check_count(max_instruction_tokens, "max_instruction_tokens")
         self.max_tokens = self._token_budget(max_instruction_tokens)
-        self.max_objects = max_objects
+        self.max_objects = check_count(max_objects, "max_objects")
         self._object_boxes: dict[str, dict[int, np.ndarray]] = {}
         self.rig = rig if rig is not None else CameraRig()
         if isinstance(vocab, Vocab):                 # e.g. the vocabulary a checkpoint carries
@@ -201,11 +215,21 @@ class VLNEnv(gym.Env):
 
     # ---- episode state ----------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
-        """options: {"episode": index or instr_id} picks an episode; otherwise the next in order."""
+        """options: {"episode": index or instr_id} picks an episode; otherwise the next in order. Another key, or an
+        episode that is neither an integer index nor an instr_id string (True is no index), is a ValueError."""
         super().reset(seed=seed)
-        opt = options or {}
+        opt = {} if options is None else options
+        if not isinstance(opt, dict):
+            raise ValueError(f"reset(options=...) takes a dict such as {{'episode': 3}}, got {opt!r}")
+        unknown = sorted(map(repr, set(opt) - set(RESET_OPTIONS)))
+        if unknown:
+            raise ValueError(f"reset(options=...): unknown key {', '.join(unknown)}; the keys VLNEnv reads: "
+                             f"{', '.join(map(repr, RESET_OPTIONS))} (an episode index or instr_id)")
         if "episode" in opt:
             e = opt["episode"]
+            if isinstance(e, (bool, np.bool_)) or not isinstance(e, (int, np.integer, str)):
+                raise ValueError(f"reset(options=...): episode {e!r} is neither an episode index (an integer) nor "
+                                 f"an instr_id (a string)")
             idx = e if isinstance(e, (int, np.integer)) else next(
                 (i for i, x in enumerate(self.episodes) if x.instr_id == e), None)
             if idx is None or not 0 <= idx < len(self.episodes):

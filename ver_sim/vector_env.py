@@ -38,7 +38,7 @@ from typing import Sequence
 import networkx as nx
 import numpy as np
 
-from .env import VLNEnv
+from .env import VLNEnv, check_count
 
 
 TEACHERS = ("path", "first_visits", "goal")
@@ -122,8 +122,12 @@ def pair_walks(env: VLNEnv) -> np.ndarray:
 class VectorVLNEnv:
     def __init__(self, env: VLNEnv, num_envs: int, exclude_visited: bool = True, pair_walks: bool = False,
                  teacher: str = "path"):
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        """env: a VLNEnv, or gymnasium.make("VER/VLN-v0", ...)'s wrapped one (its `unwrapped` VLNEnv is used)."""
+        if not isinstance(env, VLNEnv) and isinstance(getattr(env, "unwrapped", None), VLNEnv):
+            env = env.unwrapped                 # the README's gymnasium.make: wrappers around the VLNEnv
+        if not isinstance(env, VLNEnv):
+            raise TypeError(f"VectorVLNEnv takes a VLNEnv (or gymnasium.make('VER/VLN-v0', ...)), got {type(env).__name__}")
+        num_envs = check_count(num_envs, "num_envs")
         if teacher not in TEACHERS:
             raise ValueError(f"teacher must be one of {TEACHERS}, got {teacher!r}")
         self.teacher = teacher                  # the expert of the batch's `teacher` (see teacher_node)
@@ -150,6 +154,8 @@ class VectorVLNEnv:
         """Start the given episodes in slots 0..len-1; the other slots go idle. -> the batch."""
         if len(episodes) > self.num_envs:
             raise ValueError(f"{len(episodes)} episodes for {self.num_envs} slots")
+        for e in episodes:
+            check_count(e, "an episode index", 0)
         self.active[:] = False
         self.episode[:] = -1
         for i, e in enumerate(episodes):
@@ -158,7 +164,9 @@ class VectorVLNEnv:
 
     def reset_slot(self, i: int, episode: int) -> None:
         """Give slot i a new episode (its batch row changes at the next `batch()`)."""
-        self._start(i, int(episode))
+        if check_count(i, "slot", 0) >= self.num_envs:
+            raise ValueError(f"slot {i}: there are {self.num_envs} slots (0 .. {self.num_envs - 1})")
+        self._start(i, check_count(episode, "an episode index", 0))
 
     def _start(self, i: int, episode: int) -> None:
         obs, info = self.envs[i].reset(options={"episode": episode})
@@ -170,6 +178,9 @@ class VectorVLNEnv:
         """Env actions (B,) for the active slots (0 = STOP, k = node slot k - 1); idle slots ignore theirs.
         A slot whose episode ends goes inactive; its final info (with 'metrics') stays in `infos`.
         -> the batch (None with collate=False: call `batch()` after refilling slots)."""
+        if len(actions) != self.num_envs:
+            raise ValueError(f"{len(actions)} actions for {self.num_envs} slots: give one per slot (an idle slot's is "
+                             "ignored)")
         for i in np.flatnonzero(self.active):
             obs, _, term, trunc, info = self.envs[i].step(int(actions[i]))
             self._obs[i], self.infos[i] = obs, info
