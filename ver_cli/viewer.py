@@ -16,8 +16,9 @@ import sys
 import time
 from pathlib import Path
 
+from ver_sim import cli as arg
 from ver_sim.io import atomic_write_text
-from ver_sim.viewer import SceneViewer, warn_if_public
+from ver_sim.viewer import SceneViewer, load_trajectories, warn_if_public
 from ver_sim.scene.errors import InputError
 
 
@@ -32,7 +33,7 @@ def main(argv=None):
     ap.add_argument("--split", default="val_unseen")
     ap.add_argument("--viewpoint", help="the viewpoint selected first (default: the first episode's start)")
     ap.add_argument("--host", default="127.0.0.1")
-    ap.add_argument("--port", type=int, default=8080)
+    ap.add_argument("--port", type=arg.port, default=8080, help="0: any free port")
     ap.add_argument("--export-html", help="write a standalone HTML page of the scene and exit")
     args = ap.parse_args(argv)
     import viser
@@ -46,6 +47,8 @@ def main(argv=None):
         scan = listing.read_text().split()[0]
     if not (data / "v1" / "scans" / scan).is_dir():
         raise InputError(f"{data / 'v1' / 'scans' / scan}: no such scan (see {data / 'connectivity' / 'scans.txt'})")
+    if args.episodes:
+        load_trajectories(args.episodes)       # a malformed file ends here, before the server starts
     warn_if_public(args.host)
     server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     predictor = None

@@ -49,6 +49,49 @@ def _cube():
     return v, f
 
 
+def load_trajectories(path: str | Path) -> tuple[list[dict], dict]:
+    """(records, traces) of an evaluate.py <agent>_trajectories.json and the <agent>_trace.json beside it
+    (empty where there is none), checked before the viewer draws anything: a file that is not JSON, not a
+    list of records, or a record without a string `instr_id` or a non-empty `trajectory` of viewpoint ids
+    ([vid, heading, elevation] or vid) is a SceneFormatError naming the file, the record and the field."""
+    from .evaluation import load_results
+    from .scene.errors import SceneFormatError
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no trajectories file (write one with scripts/evaluate.py)")
+    results = load_results(path)                     # valid JSON and a list, else a SceneFormatError
+    fix = "give an evaluate.py <agent>_trajectories.json"
+    for i, r in enumerate(results):
+        if not isinstance(r, dict):
+            raise SceneFormatError(path, f"record {i}", f"expected an object, got {type(r).__name__}", fix)
+        for key in ("instr_id", "trajectory"):
+            if key not in r:
+                raise SceneFormatError(path, f"record {i}", f"no {key!r}", fix)
+        if not isinstance(r["instr_id"], (str, int)) or isinstance(r["instr_id"], bool):
+            raise SceneFormatError(path, f"record {i}", f"'instr_id' {r['instr_id']!r} is not an episode id", fix)
+        traj = r["trajectory"]
+        if not isinstance(traj, list) or not traj:
+            raise SceneFormatError(path, f"record {i}", "'trajectory' is not a non-empty list of viewpoints", fix)
+        for k, t in enumerate(traj):
+            vid = t[0] if isinstance(t, list) and t else t
+            if not isinstance(vid, str):
+                raise SceneFormatError(path, f"record {i} trajectory[{k}]", f"{t!r} is not a viewpoint id "
+                                       "(or [viewpoint, heading, elevation])", fix)
+    trace_path = path.with_name(path.name.replace("_trajectories.json", "_trace.json"))
+    traces = {}
+    if trace_path.exists() and trace_path != path:
+        try:
+            traces = json.loads(trace_path.read_text())
+        except json.JSONDecodeError as e:
+            raise SceneFormatError(trace_path, f"line {e.lineno}", f"not valid JSON: {e.msg}",
+                                   "run evaluate.py --trace again, or remove it") from None
+        if not isinstance(traces, dict) or not all(isinstance(v, list) for v in traces.values()):
+            raise SceneFormatError(trace_path, "", "expected an object of {instr_id: [steps]}",
+                                   "run evaluate.py --trace again, or remove it")
+    return results, traces
+
+
 def depth_image(depth: np.ndarray, max_depth: float = 8.0) -> np.ndarray:
     """Depth (H, W) metres -> a grey picture (near = light, no hit = black)."""
     d = np.clip(depth / max_depth, 0, 1)
@@ -93,11 +136,7 @@ class SceneViewer:
     def _load_episodes(self, path: Path, dataset: str, split: str):
         from .episodes import load_split
 
-        if not path.exists():
-            raise FileNotFoundError(f"{path}: no trajectories file (write one with scripts/evaluate.py)")
-        results = json.loads(path.read_text())
-        trace_path = path.with_name(path.name.replace("_trajectories.json", "_trace.json"))
-        self.traces = json.loads(trace_path.read_text()) if trace_path.exists() and trace_path != path else {}
+        results, self.traces = load_trajectories(path)
         eps = {e.instr_id: e for e in load_split(self.root, dataset, split)}
         for r in results:
             e = eps.get(str(r.get("instr_id")))
