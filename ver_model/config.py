@@ -323,8 +323,8 @@ def check_relations(cfg: Config, where: str) -> None:
              (m.backbone != "cnn" or m.backbone_stride in BACKBONE_STRIDES,
               f"model.backbone_stride {m.backbone_stride}: the cnn backbone takes {BACKBONE_STRIDES}"),
              (m.det_level <= m.levels, f"model.det_level {m.det_level}: the levels are 0 .. model.levels ({m.levels})"),
-             (m.volume_context <= m.levels + 1, f"model.volume_context {m.volume_context}: at most model.levels + 1 "
-                                                f"({m.levels + 1})"),
+             (m.volume_context <= m.levels + 1, f"model.volume_context must be 0..{m.levels + 1} (levels to give the 3D "
+                                                f"convolution, from the coarsest), got {m.volume_context}"),
              (all(a < b for a, b in zip(m.lo, m.hi)), f"model.lo {m.lo} must lie below model.hi {m.hi} on every axis")]
     for ok, msg in pairs:
         if not ok:
