@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import time
 
-
 from ver_sim import cli as arg
 from ver_sim.outputs import add_overwrite_flag, claim, command
 from ver_sim.progress import progress
