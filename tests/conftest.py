@@ -90,3 +90,18 @@ def reverie_env(benchmark_dir, features):
     from ver_sim.env import VLNEnv
 
     return VLNEnv(benchmark_dir, "reverie", "val_unseen", obs_mode="features", features=features)
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(benchmark_dir, tmp_path_factory) -> Path:
+    """A tiny rendered dataset of the tiny benchmark's val_unseen: 3 viewpoints of 4 views at 32 x 32, elevation 0
+    (one per test module: some modules write beside it)."""
+    import subprocess
+    import sys
+
+    out = tmp_path_factory.mktemp("pds")
+    r = subprocess.run([sys.executable, "scripts/render_dataset.py", "--data", str(benchmark_dir), "--split", "val_unseen",
+                        "--out", str(out), "--limit", "3", "--width", "32", "--height", "32", "--headings", "4",
+                        "--elevations=0"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    return out

@@ -6,7 +6,6 @@ import sys
 
 import torch
 
-from tests.test_train_perception import tiny_dataset  # noqa: F401  (the fixture)
 from ver_model.train.device import close_distributed
 
 
@@ -44,7 +43,7 @@ def test_end_distributed_run_flushes_and_ends_a_gloo_rank_and_is_a_no_op_without
     assert r.stdout.split() == ["no", "group:", "returned", "before"] and "to stderr" in r.stderr
 
 
-def test_two_ranks_stay_in_sync_during_perception_training(tiny_dataset, tmp_path):  # noqa: F811
+def test_two_ranks_stay_in_sync_during_perception_training(tiny_dataset, tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1")
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
                         "scripts/train_perception.py", "--config", "tiny", "--data", str(tiny_dataset), "--out", str(tmp_path / "ddp"),

@@ -216,17 +216,6 @@ def test_device_error_is_an_input_error():
 
 
 @pytest.fixture(scope="module")
-def tiny_dataset(benchmark_dir, tmp_path_factory):
-    """tests/test_train_perception.py's tiny dataset: 3 viewpoints of 4 views at 32 x 32."""
-    out = tmp_path_factory.mktemp("pds")
-    r = subprocess.run([sys.executable, "scripts/render_dataset.py", "--data", str(benchmark_dir), "--split", "val_unseen",
-                        "--out", str(out), "--limit", "3", "--width", "32", "--height", "32", "--headings", "4",
-                        "--elevations=0"], capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    return out
-
-
-@pytest.fixture(scope="module")
 def mixed_dataset(tiny_dataset, tmp_path_factory):
     """The tiny dataset beside a copy of its file whose pictures are 48 pixels wide: two rigs in one folder."""
     import h5py

@@ -21,7 +21,6 @@ import h5py
 import numpy as np
 import pytest
 
-from tests.test_train_perception import tiny_dataset  # noqa: F401  (the fixture)
 from ver_sim.cli import disk_fault, run
 from ver_sim.dataset import is_complete
 from ver_sim.outputs import MARKER
@@ -60,7 +59,7 @@ def steps(run_dir: Path) -> list[int]:
 
 
 @pytest.fixture(scope="module")
-def made(benchmark_dir, tiny_dataset, tmp_path_factory):  # noqa: F811
+def made(benchmark_dir, tiny_dataset, tmp_path_factory):
     """One output of each kind, made by the commands themselves: a dataset, a perception run, a navigation run,
     features, an evaluation."""
     root = tmp_path_factory.mktemp("made")

@@ -11,16 +11,6 @@ import ver_sim  # noqa: F401
 from ver_sim.categories import NUM_CLASSES
 
 
-@pytest.fixture(scope="module")
-def tiny_dataset(benchmark_dir, tmp_path_factory):
-    out = tmp_path_factory.mktemp("pds")
-    r = subprocess.run([sys.executable, "scripts/render_dataset.py", "--data", str(benchmark_dir), "--split", "val_unseen",
-                        "--out", str(out), "--limit", "3", "--width", "32", "--height", "32", "--headings", "4",
-                        "--elevations=0"], capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    return out
-
-
 def _run(*args):
     return subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=600)
 

@@ -21,6 +21,7 @@ from ver_sim.graph import NavGraph
 from ver_sim.io import atomic_write_text
 from ver_sim.outputs import add_overwrite_flag, claim, command
 from ver_sim.scene.errors import InputError, SceneFormatError
+from ver_model.nav_setup import add_live_flags
 from ver_model.train.checkpoint import CheckpointError
 from ver_model.train.closed_loop import END_RULES, WEIGHTS
 
@@ -38,9 +39,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--features", help="exported VER features, or 'oracle' (ground-truth occupancy), 'oracle_share' "
                                        "(its class shares) or 'oracle+rooms' (and room types), for --agent ver")
     ap.add_argument("--perception", help="live mode for --agent ver: a perception checkpoint (rgbd observations)")
-    ap.add_argument("--level", type=arg.non_negative_int, default=0, help="live mode: the encoder level the agent reads")
-    ap.add_argument("--view-size", type=arg.image_size, default=96, help="live mode: width and height of the 36 rendered "
-                                                                         "views (those the perception model was trained on)")
+    add_live_flags(ap)
     ap.add_argument("--vocab", help="a word vocabulary file; the VER agent uses its checkpoint's, and one that differs "
                                     "from it is an error (baselines: default DATA/R2R/vocab.txt)")
     ap.add_argument("--device", default="auto", help="the VER agent's device: auto, cpu or cuda[:i]")

@@ -234,6 +234,13 @@ def split_scans(data, datasets, split, scans=None) -> list[str]:
     return [s for s in found if s in scans] if scans else found
 
 
+def add_live_flags(ap: argparse.ArgumentParser) -> None:
+    """Live mode's flags beside --perception (train_nav.py and evaluate.py): the level and the views' size."""
+    ap.add_argument("--level", type=arg.non_negative_int, default=0, help="live mode: the encoder level the agent reads")
+    ap.add_argument("--view-size", type=arg.image_size, default=96, help="live mode: width and height of the rendered "
+                                                                         "views (those the perception model was trained on)")
+
+
 def add_agent_flags(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--preset", choices=sorted(PRESETS), default="small", help="defaults for the flags below")
     ap.add_argument("--dim", type=arg.positive_int)
@@ -273,9 +280,7 @@ def add_agent_flags(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--vocab", help="a local word vocabulary file (one word a line; default DATA/R2R/vocab.txt)")
     ap.add_argument("--perception", help="live mode: a perception checkpoint; the env renders rgbd and the agent "
                                          "computes the VER itself (instead of --features)")
-    ap.add_argument("--level", type=arg.non_negative_int, default=0, help="live mode: the encoder level the agent reads")
-    ap.add_argument("--view-size", type=arg.image_size, default=96, help="live mode: width and height of the 36 rendered "
-                                                                         "views (those the perception model was trained on)")
+    add_live_flags(ap)
     ap.add_argument("--bert", help="a local BERT folder (transformers' save_pretrained) as the text encoder; "
                                    "needs the optional `transformers` package")
     ap.add_argument("--device", default="auto", help="auto, cpu or cuda[:i]")
