@@ -36,6 +36,18 @@ def test_a_resumed_bar_counts_from_its_start():
     assert len(lines) <= 1 + 150 // 10 + 1
 
 
+def test_a_postfix_set_every_step_waits_for_the_next_line():
+    """A training loop sets the loss as the bar's postfix at every step: still a line every 5%, each with the
+    latest postfix."""
+    out = _Stream(tty=False)
+    with progress(total=300, desc="train", unit="step", file=out) as bar:
+        for i in range(300):
+            bar.update()
+            bar.set_postfix(loss=f"{i:.3f}")
+    lines = out.getvalue().splitlines()
+    assert len(lines) <= 22 and "loss=299.000" in lines[-1]
+
+
 def test_a_terminal_keeps_the_redrawn_bar():
     out = _Stream(tty=True)
     for _ in progress(range(50), desc="x", file=out, mininterval=0):

@@ -29,6 +29,20 @@ class _Lines:
         self.stream.flush()
 
 
+class _LogBar(tqdm):
+    """tqdm into a log: setting the postfix or the description (a training loop does it every step) waits for the
+    next 5% line instead of drawing one of its own."""
+
+    def set_postfix(self, ordered_dict=None, refresh=True, **kwargs):
+        super().set_postfix(ordered_dict, refresh=False, **kwargs)
+
+    def set_postfix_str(self, s="", refresh=True):
+        super().set_postfix_str(s, refresh=False)
+
+    def set_description(self, desc=None, refresh=True):
+        super().set_description(desc, refresh=False)
+
+
 def _total(iterable, total):
     if total is not None:
         return total
@@ -50,4 +64,4 @@ def progress(iterable=None, *, file=None, **kw) -> tqdm:
         kw.update(mininterval=LOG_SECONDS)
     kw.setdefault("bar_format", "{desc}: {percentage:3.0f}% {n_fmt}/{total_fmt} [{elapsed}<{remaining}, {rate_fmt}{postfix}]"
                   if total else "{desc}: {n_fmt} [{elapsed}, {rate_fmt}{postfix}]")
-    return tqdm(iterable, file=_Lines(stream), **kw)
+    return _LogBar(iterable, file=_Lines(stream), **kw)
