@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ver_sim.episodes import dataset_file
-from ver_sim.results import CLASSES, Graphs, departure, read_episodes, read_result
+from ver_sim.results import CLASSES, Graphs, add_result_args, departure, read_episodes, read_result
 
 DETOUR = 0.5      # metres: a pick within this of the shortest walk to the goal is another way, not a wrong turn
 
@@ -51,9 +51,7 @@ def table(root: Path, split: str, prefix: str) -> dict[str, list[tuple[float, fl
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", required=True, help="the benchmark root (R2R/, connectivity/)")
-    ap.add_argument("--split", default="val_unseen")
-    ap.add_argument("results", nargs="+", help="evaluate.py prefixes: DIR/NAME for DIR/NAME_metrics.json")
+    add_result_args(ap, "the benchmark root (R2R/, connectivity/)")
     args = ap.parse_args(argv)
     res = {p: table(Path(args.data), args.split, p) for p in args.results}
     print("| first departure from the reference | " + " | ".join(

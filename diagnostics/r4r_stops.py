@@ -19,14 +19,12 @@ import numpy as np
 
 from ver_sim.episodes import dataset_file
 from ver_sim.metrics import ERROR_MARGIN  # (R2R's 3 m success radius)
-from ver_sim.results import Graphs, read_episodes, read_result
+from ver_sim.results import Graphs, add_result_args, read_episodes, read_result
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", required=True, help="the benchmark root (R2R/, R4R/, connectivity/)")
-    ap.add_argument("--split", default="val_unseen")
-    ap.add_argument("results", nargs="+", help="evaluate.py prefixes: DIR/NAME for DIR/NAME_metrics.json")
+    add_result_args(ap, "the benchmark root (R2R/, R4R/, connectivity/)")
     args = ap.parse_args(argv)
     root = Path(args.data)
     r4r = {r["path_id"]: r for r in read_episodes(dataset_file(root, "r4r", args.split), "R4R episodes")}

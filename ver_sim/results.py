@@ -143,3 +143,10 @@ def departure(g: NavGraph, path: list[str], heading: float, walk: list[str]) -> 
             return (CLASSES[5] if same else CLASSES[6]), detour
         return (CLASSES[7] if same else CLASSES[8]), detour
     raise AssertionError("unreachable")
+
+
+def add_result_args(ap, data_help: str) -> None:
+    """The arguments of a diagnostic that scores evaluate.py's results again: --data, --split and the prefixes."""
+    ap.add_argument("--data", required=True, help=data_help)
+    ap.add_argument("--split", default="val_unseen")
+    ap.add_argument("results", nargs="+", help="evaluate.py prefixes: DIR/NAME for DIR/NAME_metrics.json")
