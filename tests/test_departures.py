@@ -1,0 +1,749 @@
+"""docs/departures.md against the recipes (experiments/*.sh) and the code's defaults.
+
+The page's tables list every departure from the paper and its released code. These tests read every recipe script
+(experiments/*.sh but lib.sh, which the others source) and extract the options each sets: the config overrides
+`(model|loss|train|readout).KEY=VALUE` anywhere in the script (inside variables such as RECIPE=... too), and the flags
+of every command line of train_nav, evaluate, train_perception, eval_perception, fit_threshold and render_dataset
+(through the script's variables, loops and shell functions). Then, for every row of the page:
+- a script that sets one of the row's options to a form other than the row's default must be named in the row's
+  "in the recipes" cell;
+- a script that cell names must set one of them to such a form;
+and every option a script sets to a form other than the code's default must appear in some row, unless ALLOWED says
+it is no departure. The defaults the page names ("here, by default") must be the code's: the `small` config for
+`model.`, `loss.` and `train.` keys, the parsers and the `small` preset for flags.
+
+A row's options are the backticked tokens (`key=value`, `--flag value`) of its "where", "here, by default", "in the
+recipes" and "the paper's form" cells; the values of the "here, by default" cell are its defaults; an upper-case word
+(DIR, FILE, W) is a placeholder for any value, and a path in a script (a value with a slash) matches it.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import importlib
+import re
+import shlex
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+DOC = REPO / "docs" / "departures.md"
+EXPERIMENTS = REPO / "experiments"
+COMMANDS = ("train_nav", "evaluate", "train_perception", "eval_perception", "fit_threshold", "render_dataset")
+COLUMNS = ("where", "the paper (released code)", "here, by default", "in the recipes", "the paper's form", "evidence")
+OPTION_COLUMNS = ("where", "here, by default", "in the recipes", "the paper's form")
+PARTS = ("Simulator and labels", "Perception", "Navigation", "Evaluation")
+
+# Options a recipe may set that are no departure: they say how long a run lasts, where it reads and writes, with
+# which seed, threads and device, or what is scored, not what the model is or how it learns. The key, then the
+# commands it is allowed for (None: every command).
+ALLOWED: dict[str, set[str] | None] = {
+    # budgets: the steps or minutes of a training run
+    "train.steps": None, "train.time_limit_min": None, "--pretrain-steps": None, "--time-limit": None,
+    # perception's learning-rate schedule: the paper gives none; the released code warms up and decays by a
+    # cosine, as the recipes do
+    "train.warmup": None, "train.schedule": None,
+    # seeds, threads, processes, devices and their precision
+    "train.seed": None, "--seed": None, "--threads": None, "--workers": None, "train.workers": None,
+    "--device": None, "--amp": None, "train.amp": None, "--check-sync": None, "train.check_sync": None,
+    # logging and checkpoints
+    "train.log_every": None, "train.ckpt_every": None,
+    # what is read and written, and under which name
+    "--data": None, "--out": None, "--ckpt": None, "--name": None, "--vocab": None, "--overwrite": None,
+    "--fresh": None, "--trajectories": None, "--episodes": None, "--connectivity": None, "--bboxes": None,
+    "--prior-data": None,
+    # what is scored or exported: the split, the scans, the datasets and agents evaluated, how many at a time
+    "--split": None, "--scans": None, "--limit": None, "--partial": None, "--shard": None, "--verify": None,
+    "--trace": None, "--export-features": None,
+    "--dataset": {"evaluate"}, "--agent": {"evaluate"}, "--batch": {"evaluate"},
+    # fit_threshold's reports: its grid, its diagnostics, the level it fits at (--save-best and --per-class, which
+    # change how a checkpoint is read, are a row)
+    "--thresholds": None, "--by-visibility": None, "--class-adjust": None, "--level": {"fit_threshold"},
+    # live mode: the same VER computed at every step instead of read from an export
+    "--perception": None, "--view-size": None,
+}
+# flags whose default train_nav derives from other flags, not from its parser or preset
+DERIVED_DEFAULTS = {"--teacher": "first_visits"}    # train_nav.main: path under --fusion revisit, else first_visits
+
+ANY = "<any value>"            # a placeholder of the page (DIR, W) or a path a script gives
+UNKNOWN = "<unknown>"          # a value the script leaves to its caller or computes at run time
+_UNSET = "\x1a"                # marks an unresolved shell reference while expanding
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The commands' options and the code's defaults
+
+
+@functools.cache
+def command_actions() -> dict[str, dict[str, argparse.Action]]:
+    """{command: {option string: its argparse action}}, from each command's own parser (its main() is stopped at
+    parse_args)."""
+    class Parser(Exception):
+        pass
+
+    def stop(self, *args, **kwargs):
+        raise Parser(self)
+
+    out = {}
+    original = argparse.ArgumentParser.parse_args
+    argparse.ArgumentParser.parse_args = stop
+    try:
+        for name in COMMANDS:
+            try:
+                importlib.import_module(f"ver_cli.{name}").main([])
+            except Parser as p:
+                out[name] = {s: a for a in p.args[0]._actions for s in a.option_strings}
+    finally:
+        argparse.ArgumentParser.parse_args = original
+    assert set(out) == set(COMMANDS), f"no parser reached for {set(COMMANDS) - set(out)}"
+    return out
+
+
+@functools.cache
+def small_config():
+    from ver_model.config import load_config
+
+    return load_config("small")
+
+
+def _action(flag: str, command: str | None = None) -> argparse.Action | None:
+    actions = command_actions()
+    for cmd in ([command] if command else []) + list(COMMANDS):
+        if flag in actions.get(cmd, {}):
+            return actions[cmd][flag]
+    return None
+
+
+def is_config_key(key: str) -> bool:
+    return re.fullmatch(r"(model|loss|train|readout)\.[a-z_0-9]+", key) is not None
+
+
+def flag_key(flag: str, command: str | None = None) -> tuple[str, object]:
+    """A flag as a key and the value it stands for alone: `--no-progress-cue` is (`--progress-cue`, False),
+    `--no-volume-state` (a switch of its own) is (`--no-volume-state`, True); a flag that takes a value, (flag, None)."""
+    action = _action(flag, command)
+    if action is None:
+        raise KeyError(flag)
+    if isinstance(action, argparse.BooleanOptionalAction):
+        return action.option_strings[0], not flag.startswith("--no-")
+    if action.nargs == 0:
+        return action.option_strings[0], action.const if action.const is not None else True
+    return action.option_strings[0], None
+
+
+def typed(key: str, words: list[str], command: str | None = None):
+    """The value `words` give option `key`, in the type the code gives it (ANY for a placeholder or a path,
+    UNKNOWN for what the script cannot say)."""
+    if any(_UNSET in w or "$" in w for w in words):
+        return UNKNOWN
+    if any("/" in w or re.fullmatch(r"[A-Z][A-Z_]*", w) for w in words):
+        return ANY
+    if is_config_key(key):
+        from ver_model.config import ConfigError, _coerce
+
+        section, field = key.split(".")
+        old = getattr(getattr(small_config(), section, None), field, None)
+        try:
+            return _coerce(old, words[0]) if section != "readout" else float(words[0])
+        except (ConfigError, ValueError, TypeError):
+            return words[0]
+    action = _action(key, command)
+    convert = action.type or str
+    try:
+        if action.nargs in ("+", "*"):
+            return tuple(convert(w) for w in words)
+        return convert(words[0])
+    except (argparse.ArgumentTypeError, ValueError, TypeError):
+        return words[0]
+
+
+def code_default(key: str, command: str | None = None):
+    """The code's default of `key`: the `small` config's, or the flag's parser default after the `small` preset."""
+    if is_config_key(key):
+        section, field = key.split(".")
+        value = getattr(getattr(small_config(), section, None), field, None)
+    elif key in DERIVED_DEFAULTS:
+        value = DERIVED_DEFAULTS[key]
+    else:
+        from ver_model.nav_setup import PRESETS
+
+        action = _action(key, command)
+        value = action.default
+        if value is None and action.dest in PRESETS["small"]:
+            value = PRESETS["small"][action.dest]
+        if action.nargs == 0 or isinstance(action, argparse.BooleanOptionalAction):
+            value = bool(value)
+    return tuple(value) if isinstance(value, list) else value
+
+
+def same(a, b) -> bool:
+    return a is not UNKNOWN and b is not UNKNOWN and (a == b if ANY not in (a, b) else a is b)
+
+
+def show(value) -> str:
+    return " ".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# What a recipe script sets
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    script: str        # the script's file name
+    command: str       # the command that takes it
+    key: str           # `model.depth_cue`, `--fusion`, `--progress-cue` for --no-progress-cue too
+    value: object      # typed, ANY or UNKNOWN
+    text: str          # as the script writes it, for messages
+
+
+def _uncomment(line: str) -> str:
+    quote = None
+    for i, c in enumerate(line):
+        if quote:
+            quote = None if c == quote else quote
+        elif c in "'\"":
+            quote = c
+        elif c == "#" and (i == 0 or line[i - 1].isspace()):
+            return line[:i]
+    return line
+
+
+def logical_lines(text: str) -> list[str]:
+    """The script's lines with comments and here-documents dropped and continuation lines joined."""
+    out, buf, heredoc = [], "", None
+    for raw in text.splitlines():
+        if heredoc:
+            heredoc = None if raw.strip() == heredoc else heredoc
+            continue
+        line = _uncomment(raw).rstrip()
+        m = re.search(r"<<-?\s*['\"]?(\w+)['\"]?", line)
+        if m:
+            heredoc = m.group(1)
+        if line.endswith("\\"):
+            buf += line[:-1] + " "
+            continue
+        out.append(buf + line)
+        buf = ""
+    return out + ([buf] if buf else [])
+
+
+def split_functions(lines: list[str]) -> tuple[list[str], dict[str, list[str]]]:
+    """(the lines outside shell functions, {function: its body's lines})."""
+    top, funcs, name = [], {}, None
+    for line in lines:
+        if name is not None:
+            if line.strip() == "}":
+                name = None
+            else:
+                funcs[name].append(line)
+            continue
+        m = re.match(r"\s*(?:function\s+)?(\w+)\s*\(\)\s*\{(.*)$", line)
+        if not m:
+            top.append(line)
+        elif m.group(2).strip().endswith("}"):
+            funcs[m.group(1)] = [m.group(2).strip()[:-1]]
+        else:
+            name = m.group(1)
+            funcs[name] = [m.group(2)] if m.group(2).strip() else []
+    return top, funcs
+
+
+_ASSIGN = re.compile(r"(?:^|[\s;|&(])(?:local\s+|export\s+)?([A-Za-z_]\w*)="
+                     r"(\"[^\"]*\"|'[^']*'|(?:\$\{[^}]*\}|[^\s;|&)])*)")
+_FOR = re.compile(r"\bfor\s+(\w+)\s+in\s+(.*?)\s*(?:;\s*do\b|$)")
+_REF = re.compile(r"\$\{([^}]*)\}|\$([A-Za-z_]\w*|[0-9@*#?])")
+
+
+def variables(lines: list[str]) -> dict[str, list[str]]:
+    """{name: every text assigned to it}: assignments (`X=${X:-default}` too) and the words of `for X in ...`."""
+    env: dict[str, list[str]] = defaultdict(list)
+    for line in lines:
+        for m in _ASSIGN.finditer(line):
+            value = m.group(2)
+            env[m.group(1)].append(value[1:-1] if value[:1] in "\"'" and value[-1:] == value[:1] else value)
+    for line in lines:
+        for m in _FOR.finditer(line):
+            for text in expand(m.group(2), env):
+                env[m.group(1)].extend(_words(text))
+    return env
+
+
+def expand(text: str, env: dict[str, list[str]], stack: tuple[str, ...] = (), limit: int = 256) -> list[str]:
+    """Every text `text` can become under the script's variables (each value of a variable with several)."""
+    m = _REF.search(text)
+    if m is None:
+        return [text]
+    heads = _reference(m, env, stack)
+    tails = expand(text[m.end():], env, stack, limit)
+    return list(dict.fromkeys(text[:m.start()] + h + t for h in heads for t in tails))[:limit]
+
+
+def _reference(m: re.Match, env: dict[str, list[str]], stack: tuple[str, ...]) -> list[str]:
+    if m.group(2):
+        name, op, word = m.group(2), "", ""
+    else:
+        mm = re.fullmatch(r"(\w+)(?:(:?[-+=?])(.*))?", m.group(1), re.S)
+        if mm is None:                        # ${@:2}, ${#x}: the caller's arguments, a length
+            return [""] if m.group(1)[:1] in "@*" else [_UNSET]
+        name, op, word = mm.group(1), mm.group(2) or "", mm.group(3) or ""
+    if name in "@*":
+        return [""]                           # the script's own arguments: not known here
+    if name.isdigit() or name in "#?":
+        return [_UNSET]
+    values = [] if name in stack or name not in env else \
+        [v for raw in env[name] for v in expand(raw, env, stack + (name,))]
+    if op.endswith("+"):                     # ${X:+word}: word where X has a value, else nothing
+        return list(dict.fromkeys(w for v in (values or [""]) for w in (expand(word, env, stack) if v else [""])))
+    if op.endswith(("-", "=")):              # ${X:-word}: X's value, or word where X is unset (or, with :, empty)
+        empty_counts = op.startswith(":")
+        return list(dict.fromkeys(w for v in (values or [""]) for w in
+                                  (expand(word, env, stack) if (not values or (empty_counts and not v)) else [v])))
+    return values or ([""] if name in stack else [_UNSET])
+
+
+def _words(text: str) -> list[str]:
+    try:
+        return shlex.split(text)
+    except ValueError:
+        return text.split()
+
+
+def _bind(line: str, args: list[str]) -> str:
+    """A function body's line with the call's arguments in place of $1, ${@:2}, "$@"."""
+    def joined(rest):
+        return " ".join(shlex.quote(a) for a in rest)
+
+    line = re.sub(r'"?\$\{@:(\d+)\}"?', lambda m: joined(args[int(m.group(1)) - 1:]), line)
+    line = re.sub(r'"?\$(?:\{[@*]\}|[@*])"?', lambda m: joined(args), line)
+    return re.sub(r"\$\{(\d)\}|\$(\d)", lambda m: shlex.quote(args[int(m.group(1) or m.group(2)) - 1])
+                  if int(m.group(1) or m.group(2)) <= len(args) else "", line)
+
+
+_CMD = re.compile(r"(?:scripts/|ver_cli\.)(" + "|".join(COMMANDS) + r")(?:\.py)?(?=\s|$)|\bver-(train-nav|evaluate|"
+                  r"train-perception|eval-perception|fit-threshold|render)(?=\s|$)")
+_CONSOLE = {"train-nav": "train_nav", "evaluate": "evaluate", "train-perception": "train_perception",
+            "eval-perception": "eval_perception", "fit-threshold": "fit_threshold", "render": "render_dataset"}
+_OVERRIDE = re.compile(r"(?<![\w.$])((?:model|loss|train|readout)\.[a-z_0-9]+)=(\S*)")
+
+
+def _simple_commands(line: str) -> list[str]:
+    """A line's simple commands: split at ;; ; && || | and stripped of case labels and keywords."""
+    out = []
+    for part in re.split(r";;|&&|\|\||;|\|", line):
+        part = part.strip()
+        while True:
+            stripped = re.sub(r"^(?:[\w*|-]+\)\s+|(?:do|then|else|elif|if|while|until|\{|\()\s+)", "", part)
+            if stripped == part:
+                break
+            part = stripped
+        if part:
+            out.append(part)
+    return out
+
+
+def _flags(script: str, command: str, words: list[str], problems: list[str]) -> list[Setting]:
+    actions = command_actions()[command]
+    out, i = [], 0
+    while i < len(words):
+        word = words[i]
+        i += 1
+        if word in (">", ">>", "<", "2>&1", "&") or re.match(r"\d?>", word):
+            break
+        if not word.startswith("--"):
+            continue                          # positionals: train_perception's overrides, read apart
+        flag, eq, inline = word.partition("=")
+        if flag not in actions:
+            problems.append(f"experiments/{script}: {flag} is no flag of {command}")
+            continue
+        action = actions[flag]
+        if action.nargs == 0:
+            values = []
+        elif eq:
+            values = [inline]
+        elif action.nargs in ("+", "*"):
+            values = []
+            while i < len(words) and not words[i].startswith("--") and not re.match(r"\d?>", words[i]):
+                values.append(words[i])
+                i += 1
+        else:
+            values = words[i:i + 1]
+            i += 1
+        key, alone = flag_key(flag, command)
+        value = alone if alone is not None else typed(key, values, command)
+        out.append(Setting(script, command, key, value, " ".join([flag] + values)))
+    return out
+
+
+def read_script(path: Path) -> tuple[set[Setting], list[str]]:
+    """(what the script sets, the problems found: flags no command has)."""
+    text = path.read_text()
+    if re.search(r"^\s*(?:source|\.)\s+\S*lib\.sh", text, re.M) and (path.parent / "lib.sh").is_file():
+        text = (path.parent / "lib.sh").read_text() + "\n" + text
+    lines = logical_lines(text)
+    top, funcs = split_functions(lines)
+    env = variables(lines)
+    settings, problems = set(), []
+    for line in lines:
+        for m in _OVERRIDE.finditer(line):
+            raw = m.group(2).strip("\"'")
+            while raw.count("}") > raw.count("{"):
+                raw = raw[:raw.rindex("}")]
+            for value in expand(raw, env):
+                settings.add(Setting(path.name, "train_perception", m.group(1),
+                                     typed(m.group(1), [value.strip("\"'")]), f"{m.group(1)}={value}"))
+
+    def walk(body: list[str], depth: int) -> None:
+        for line in body:
+            for cmd in _simple_commands(line):
+                first = cmd.split()[0]
+                if first in funcs and depth < 4:
+                    for call in expand(cmd, env):
+                        args = _words(call)[1:]
+                        walk([_bind(b, args) for b in funcs[first]], depth + 1)
+                    continue
+                m = _CMD.search(cmd)
+                if m is None:
+                    continue
+                command = m.group(1) or _CONSOLE[m.group(2)]
+                for expanded in expand(cmd[m.end():], env):
+                    settings.update(_flags(path.name, command, _words(expanded), problems))
+
+    walk(top, 0)
+    return settings, sorted(set(problems))
+
+
+def recipe_scripts() -> list[Path]:
+    return sorted(p for p in EXPERIMENTS.glob("*.sh") if p.name != "lib.sh")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The page's tables
+
+
+@dataclasses.dataclass
+class Row:
+    part: str
+    name: str                      # the "where" cell in words
+    cells: dict[str, str]
+    keys: set[str]                 # every option the row names
+    defaults: dict[str, object]    # the values its "here, by default" cell gives
+    scripts: set[str]              # the scripts its "in the recipes" cell names
+
+    def default(self, key: str, command: str | None = None):
+        return self.defaults[key] if key in self.defaults else code_default(key, command)
+
+
+def options(code: str) -> list[tuple[str, list[str], str]]:
+    """The options in one backticked token: [(key, value words, the flag as written)]."""
+    words, out, i = code.split(), [], 0
+    while i < len(words):
+        word = words[i]
+        i += 1
+        key, eq, value = word.partition("=")
+        if is_config_key(key):
+            out.append((key, [value] if eq else [], word))
+        elif word.startswith("--") and len(word) > 2:
+            values = []
+            while i < len(words) and not words[i].startswith("--") and not is_config_key(words[i].split("=")[0]):
+                values.append(words[i])
+                i += 1
+            out.append((word, values, word))
+    return out
+
+
+def read_tables(markdown: str) -> tuple[list[Row], list[str]]:
+    """(the rows of every table, the problems found: a header not COLUMNS, a flag no command has)."""
+    rows, problems, part, header = [], [], None, None
+    for line in markdown.splitlines():
+        if line.startswith("## "):
+            part, header = line[3:].strip(), None
+        elif line.startswith("|"):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            if header is None:
+                header = tuple(c.lower() for c in cells)
+                if header != COLUMNS:
+                    problems.append(f"{part}: the table's columns are {header}, not {COLUMNS}")
+            elif not set(line) <= set("|-: "):
+                row = dict(zip(header, cells))
+                name = re.sub(r"\s*\(?`[^`]*`\)?", "", row.get("where", "")).strip() or row.get("where", "")
+                keys, defaults = set(), {}
+                for column in OPTION_COLUMNS:
+                    for code in re.findall(r"`([^`]*)`", row.get(column, "")):
+                        for key, values, written in options(code):
+                            if not is_config_key(key):
+                                try:
+                                    key, alone = flag_key(key)
+                                except KeyError:
+                                    problems.append(f"row '{name}' ({part}): {key} is no flag of {COMMANDS}")
+                                    continue
+                            else:
+                                alone = None
+                            keys.add(key)
+                            if column == "here, by default" and (values or alone is not None):
+                                defaults[key] = alone if alone is not None else typed(key, values)
+                scripts = {Path(s).name for s in re.findall(r"`([\w./-]+\.sh)`", row.get("in the recipes", ""))}
+                rows.append(Row(part, name, row, keys, defaults, scripts))
+    return rows, problems
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The checks
+
+
+def allowed(s: Setting) -> bool:
+    return s.key in ALLOWED and (ALLOWED[s.key] is None or s.command in ALLOWED[s.key])
+
+
+def check(rows: list[Row], settings: set[Setting], scripts: set[str]) -> list[str]:
+    """Every disagreement between the rows and what the scripts set, one message each."""
+    errors = []
+    by_key = defaultdict(list)
+    for row in rows:
+        for key in row.keys:
+            by_key[key].append(row)
+    for s in sorted(settings, key=lambda s: (s.script, s.key, s.text)):
+        if allowed(s):
+            continue
+        if s.key not in by_key:
+            default = code_default(s.key, s.command)
+            if not same(s.value, default):
+                errors.append(f"experiments/{s.script} sets `{s.text}` (the default is {show(default)}) and no row "
+                              f"of docs/departures.md names {s.key}: an unlisted departure (add a row, or add {s.key} "
+                              f"to ALLOWED in tests/test_departures.py if it changes nothing of the model or its "
+                              f"training)")
+            continue
+        for row in by_key[s.key]:
+            if not same(s.value, row.default(s.key, s.command)) and s.script not in row.scripts:
+                errors.append(f"experiments/{s.script} sets `{s.text}`, not the default of the row '{row.name}' "
+                              f"({row.part}), whose 'in the recipes' cell does not name {s.script}")
+    for row in rows:
+        for script in sorted(row.scripts):
+            if script not in scripts:
+                errors.append(f"the row '{row.name}' ({row.part}) names {script} in 'in the recipes': no such script "
+                              f"in experiments/")
+            elif not any(s.script == script and s.key in row.keys and not allowed(s)
+                         and not same(s.value, row.default(s.key, s.command)) for s in settings):
+                errors.append(f"the row '{row.name}' ({row.part}) names {script} in 'in the recipes', but "
+                              f"experiments/{script} sets none of {', '.join(sorted(row.keys))} to another form "
+                              f"than the default")
+    return errors
+
+
+@functools.cache
+def page() -> tuple[list[Row], list[str]]:
+    return read_tables(DOC.read_text())
+
+
+@functools.cache
+def recipes() -> tuple[set[Setting], list[str]]:
+    settings, problems = set(), []
+    for path in recipe_scripts():
+        found, trouble = read_script(path)
+        settings |= found
+        problems += trouble
+    return settings, problems
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The parser and the checker, on small texts with known answers
+
+
+def _script(tmp_path: Path, name: str, text: str) -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+TABLE = """
+## Perception
+
+| where | the paper (released code) | here, by default | in the recipes | the paper's form | evidence |
+|---|---|---|---|---|---|
+| the depth cue (`ver_model/cva.py`) | none | `model.depth_cue=false` | `a.sh`: `model.depth_cue=true` | the default | — |
+
+## Navigation
+
+| where | the paper (released code) | here, by default | in the recipes | the paper's form | evidence |
+|---|---|---|---|---|---|
+| volume state | on | on | `a.sh`: `--no-volume-state` | the default | — |
+| the progress cue | none | `--no-progress-cue` | none (`--progress-cue`) | the default | — |
+| the fusion (Eq. 9) | as written | `--fusion masked` | none | `--fusion paper` | — |
+"""
+
+
+def test_overrides_are_read_inside_variables_and_through_loops(tmp_path):
+    path = _script(tmp_path, "r.sh", 'RECIPE=${RECIPE:-model.depth_cue=true loss.enet_c=1.1}\n'
+                                     'for up in trilinear none; do\n'
+                                     '  python scripts/train_perception.py --config small $RECIPE model.upsample=$up\n'
+                                     'done\n# model.colour_skip=true is a comment\n')
+    settings, problems = read_script(path)
+    found = {(s.key, s.value) for s in settings}
+    assert {("model.depth_cue", True), ("loss.enet_c", 1.1), ("model.upsample", "trilinear"),
+            ("model.upsample", "none"), ("--config", "small")} <= found
+    assert not any(s.key == "model.colour_skip" for s in settings) and problems == []
+
+
+def test_flags_are_read_through_shell_functions_and_their_arguments(tmp_path):
+    path = _script(tmp_path, "n.sh", 'RUNS=${RUNS:-out/runs}\n'
+                                     'train() {  # name, features, extra flags\n'
+                                     '  $PY scripts/train_nav.py --data b --features $2 --out $RUNS/$1 \\\n'
+                                     '      --tasks ${TASKS:-sap og} --steps 0 "${@:3}" > $RUNS/$1.log 2>&1\n'
+                                     '}\n'
+                                     'case $what in\n'
+                                     '  oracle) train nav_oracle oracle ;;\n'
+                                     '  no_state) train nav_no_state $RUNS/f --no-volume-state --no-progress-cue ;;\n'
+                                     'esac\n')
+    settings, problems = read_script(path)
+    found = {(s.key, s.value) for s in settings}
+    assert {("--features", "oracle"), ("--features", ANY), ("--no-volume-state", True), ("--progress-cue", False),
+            ("--tasks", ("sap", "og")), ("--steps", 0), ("--out", ANY)} <= found
+    assert problems == []
+
+
+def test_a_flag_no_command_has_is_a_problem_named_with_its_script(tmp_path):
+    _, problems = read_script(_script(tmp_path, "t.sh", "python -m ver_cli.evaluate --zero-visuals\n"))
+    assert problems == ["experiments/t.sh: --zero-visuals is no flag of evaluate"]
+
+
+def test_the_table_gives_each_row_its_options_defaults_and_scripts():
+    rows, problems = read_tables(TABLE)
+    assert problems == []
+    cue, state, progress, fusion = rows
+    assert (cue.part, cue.name, cue.keys, cue.defaults, cue.scripts) == \
+        ("Perception", "the depth cue", {"model.depth_cue"}, {"model.depth_cue": False}, {"a.sh"})
+    assert (state.keys, state.defaults, state.default("--no-volume-state")) == ({"--no-volume-state"}, {}, False)
+    assert (progress.keys, progress.defaults, progress.scripts) == ({"--progress-cue"}, {"--progress-cue": False}, set())
+    assert (fusion.keys, fusion.defaults) == ({"--fusion"}, {"--fusion": "masked"})
+
+
+def test_the_checker_names_a_script_that_sets_a_form_its_row_does_not_name(tmp_path):
+    a = _script(tmp_path, "a.sh", "python -m ver_cli.train_nav --no-volume-state\n"
+                                  "python scripts/train_perception.py model.depth_cue=true\n")
+    b = _script(tmp_path, "b.sh", "RECIPE=${RECIPE:-model.depth_cue=true}\n"
+                                  "python scripts/train_perception.py $RECIPE\n"
+                                  "python -m ver_cli.train_nav --fusion revisit --progress-cue\n")
+    settings = read_script(a)[0] | read_script(b)[0]
+    assert check(read_tables(TABLE)[0], settings, {"a.sh", "b.sh"}) == [
+        "experiments/b.sh sets `--fusion revisit`, not the default of the row 'the fusion (Eq. 9)' (Navigation), whose 'in "
+        "the recipes' cell does not name b.sh",
+        "experiments/b.sh sets `--progress-cue`, not the default of the row 'the progress cue' (Navigation), whose "
+        "'in the recipes' cell does not name b.sh",
+        "experiments/b.sh sets `model.depth_cue=true`, not the default of the row 'the depth cue' (Perception), "
+        "whose 'in the recipes' cell does not name b.sh"]
+
+
+def test_the_checker_names_a_row_that_names_a_script_setting_only_the_default(tmp_path):
+    a = _script(tmp_path, "a.sh", "python scripts/train_perception.py model.depth_cue=false\n")
+    errors = check(read_tables(TABLE)[0], read_script(a)[0], {"a.sh"})
+    assert errors == [
+        "the row 'the depth cue' (Perception) names a.sh in 'in the recipes', but experiments/a.sh sets none of "
+        "model.depth_cue to another form than the default",
+        "the row 'volume state' (Navigation) names a.sh in 'in the recipes', but experiments/a.sh sets none of "
+        "--no-volume-state to another form than the default"]
+
+
+def test_the_checker_names_an_unlisted_departure_and_lets_allowed_options_pass(tmp_path):
+    a = _script(tmp_path, "a.sh", "python -m ver_cli.train_nav --no-volume-state --seed 3 --threads 1 --neighbourhood 16\n"
+                                  "python scripts/train_perception.py model.depth_cue=true model.colour_skip=true "
+                                  "model.upsample=deconv train.steps=9 train.warmup=20\n")
+    errors = check(read_tables(TABLE)[0], read_script(a)[0], {"a.sh"})
+    assert [e.split(" (the default")[0] for e in errors] == [
+        "experiments/a.sh sets `--neighbourhood 16`", "experiments/a.sh sets `model.colour_skip=true`"]
+    assert "no row of docs/departures.md names model.colour_skip: an unlisted departure" in errors[1]
+
+
+def test_a_path_in_a_script_matches_a_placeholder_default_and_not_a_concrete_one():
+    assert same(typed("--features", ["out/features10/train"]), typed("--features", ["DIR"]))
+    assert not same(typed("--features", ["oracle"]), typed("--features", ["DIR"]))
+    assert not same(typed("--init", ["out/runs/a/checkpoint.pt"]), code_default("--init"))
+    assert not same(UNKNOWN, UNKNOWN)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The page against the recipes and the code
+
+
+def test_the_page_has_a_table_of_the_six_columns_for_each_part():
+    rows, problems = page()
+    assert problems == []
+    assert sorted({r.part for r in rows}, key=PARTS.index) == list(PARTS)
+    empty = [f"{r.part}: '{r.name}' ({c})" for r in rows for c in COLUMNS if not r.cells.get(c)]
+    assert empty == []
+
+
+def test_every_recipe_script_is_read_and_names_only_flags_its_commands_have():
+    settings, problems = recipes()
+    assert problems == []
+    assert {s.script for s in settings} == {p.name for p in recipe_scripts()}, "a recipe whose commands were not found"
+
+
+def test_the_page_names_every_departure_of_the_recipes_and_only_those():
+    settings, _ = recipes()
+    errors = check(page()[0], settings, {p.name for p in recipe_scripts()})
+    assert errors == [], "\n".join(errors)
+
+
+def test_the_defaults_the_page_names_are_the_codes():
+    """`model.`, `loss.`, `train.` keys against the `small` config; flags against their parser and the `small`
+    preset (placeholders such as DIR are no default to compare)."""
+    wrong = [f"{r.part}, '{r.name}': the page gives {key} = {show(value)}, the code {show(code_default(key))}"
+             for r in page()[0] for key, value in r.defaults.items()
+             if value is not ANY and not same(value, code_default(key))]
+    assert wrong == [], "\n".join(wrong)
+
+
+def test_every_config_key_the_page_names_exists():
+    cfg = small_config()
+    missing = [f"{r.part}, '{r.name}': {key}" for r in page()[0] for key in sorted(r.keys)
+               if is_config_key(key) and not key.startswith("readout.")
+               and not hasattr(getattr(cfg, key.split(".")[0]), key.split(".")[1])]
+    assert missing == []
+
+
+def _anchors(markdown: str) -> set[str]:
+    """GitHub's anchors of the headings: lower case, punctuation dropped, spaces as hyphens, -1, -2 on repeats."""
+    seen, out = defaultdict(int), set()
+    for line in markdown.splitlines():
+        m = re.match(r"#{1,6}\s+(.*?)\s*#*\s*$", line)
+        if m:
+            slug = re.sub(r"[^\w\- ]", "", m.group(1).lower()).replace(" ", "-")
+            out.add(f"{slug}-{seen[slug]}" if seen[slug] else slug)
+            seen[slug] += 1
+    return out
+
+
+def test_every_link_into_the_notebook_reaches_a_heading():
+    record = next(p for p in (REPO / "docs" / "notebook" / "RESULTS.md", REPO / "benchmarks" / "RESULTS.md")
+                  if p.is_file())
+    anchors = _anchors(record.read_text())
+    links = re.findall(r"\]\(notebook/RESULTS\.md#([^)]+)\)", DOC.read_text())
+    assert links and sorted(set(links) - anchors) == [], f"anchors not in {record.relative_to(REPO)}"
+
+
+def _prose(markdown: str) -> str:
+    """The page without its tables, headings and link targets."""
+    text = "\n".join(line for line in markdown.splitlines() if not line.startswith(("|", "#")))
+    return re.sub(r"\]\([^)]*\)", "]", text)
+
+
+def test_the_page_carries_no_internal_labels():
+    text = re.sub(r"\]\([^)]*\)", "]", DOC.read_text())
+    # the record's own names: issue and rule numbers, run names (F60, H2, C422), folders of runs; L1 is the loss
+    labels = re.findall(r"\b(?:issues? \d+|rules? \d+|hold4|sessions?|out/runs\S*|(?!L1\b)[A-Z]{1,2}\d{1,4})\b", text)
+    assert labels == []
+
+
+def test_the_prose_keeps_to_its_budget():
+    """Outside the tables no sentence over 60 words and no paragraph over 150."""
+    paragraphs = re.split(r"\n\s*\n|\n(?=- )", _prose(DOC.read_text()))
+    long_paragraphs = [p[:60] for p in paragraphs if len(p.split()) > 150]
+    sentences = [s for p in paragraphs for s in re.split(r"(?<=[.!?:])\s+(?=[A-Z`])", p)]
+    assert long_paragraphs == [] and [s[:60] for s in sentences if len(s.split()) > 60] == []
+
+
+if __name__ == "__main__":
+    pytest.main([__file__, "-q"])
