@@ -1,10 +1,8 @@
 """docs/departures.md against the recipes (experiments/*.sh) and the code's defaults.
 
 The page's tables list every departure from the paper and its released code. These tests read every recipe script
-(experiments/*.sh but lib.sh, which the others source) and extract the options each sets: the config overrides
-`(model|loss|train|readout).KEY=VALUE` anywhere in the script (inside variables such as RECIPE=... too), and the flags
-of every command line of train_nav, evaluate, train_perception, eval_perception, fit_threshold and render_dataset
-(through the script's variables, loops and shell functions). Then, for every row of the page:
+(experiments/*.sh but lib.sh, which the others source) for the options it sets (tests/recipe_options.py: the config
+overrides anywhere in the script, the flags of its command lines), then hold every row of the page to them:
 - a script that sets one of the row's options to a form other than the row's default must be named in the row's
   "in the recipes" cell;
 - a script that cell names must set one of them to such a form;
@@ -18,21 +16,20 @@ recipes" and "the paper's form" cells; the values of the "here, by default" cell
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
-import importlib
 import re
-import shlex
 from collections import defaultdict
 from pathlib import Path
 
 import pytest
 
+from tests.recipe_options import (ANY, COMMANDS, UNKNOWN, Setting, code_default, flag_key, is_config_key, read_script,
+                                  same, show, small_config, typed)
+
 REPO = Path(__file__).resolve().parents[1]
 DOC = REPO / "docs" / "departures.md"
 EXPERIMENTS = REPO / "experiments"
-COMMANDS = ("train_nav", "evaluate", "train_perception", "eval_perception", "fit_threshold", "render_dataset")
 COLUMNS = ("where", "the paper (released code)", "here, by default", "in the recipes", "the paper's form", "evidence")
 OPTION_COLUMNS = ("where", "here, by default", "in the recipes", "the paper's form")
 PARTS = ("Simulator and labels", "Perception", "Navigation", "Evaluation")
@@ -65,359 +62,6 @@ ALLOWED: dict[str, set[str] | None] = {
     # live mode: the same VER computed at every step instead of read from an export
     "--perception": None, "--view-size": None,
 }
-# flags whose default train_nav derives from other flags, not from its parser or preset
-DERIVED_DEFAULTS = {"--teacher": "first_visits"}    # train_nav.main: path under --fusion revisit, else first_visits
-
-ANY = "<any value>"            # a placeholder of the page (DIR, W) or a path a script gives
-UNKNOWN = "<unknown>"          # a value the script leaves to its caller or computes at run time
-_UNSET = "\x1a"                # marks an unresolved shell reference while expanding
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# The commands' options and the code's defaults
-
-
-@functools.cache
-def command_actions() -> dict[str, dict[str, argparse.Action]]:
-    """{command: {option string: its argparse action}}, from each command's own parser (its main() is stopped at
-    parse_args)."""
-    class Parser(Exception):
-        pass
-
-    def stop(self, *args, **kwargs):
-        raise Parser(self)
-
-    out = {}
-    original = argparse.ArgumentParser.parse_args
-    argparse.ArgumentParser.parse_args = stop
-    try:
-        for name in COMMANDS:
-            try:
-                importlib.import_module(f"ver_cli.{name}").main([])
-            except Parser as p:
-                out[name] = {s: a for a in p.args[0]._actions for s in a.option_strings}
-    finally:
-        argparse.ArgumentParser.parse_args = original
-    assert set(out) == set(COMMANDS), f"no parser reached for {set(COMMANDS) - set(out)}"
-    return out
-
-
-@functools.cache
-def small_config():
-    from ver_model.config import load_config
-
-    return load_config("small")
-
-
-def _action(flag: str, command: str | None = None) -> argparse.Action | None:
-    actions = command_actions()
-    for cmd in ([command] if command else []) + list(COMMANDS):
-        if flag in actions.get(cmd, {}):
-            return actions[cmd][flag]
-    return None
-
-
-def is_config_key(key: str) -> bool:
-    return re.fullmatch(r"(model|loss|train|readout)\.[a-z_0-9]+", key) is not None
-
-
-def flag_key(flag: str, command: str | None = None) -> tuple[str, object]:
-    """A flag as a key and the value it stands for alone: `--no-progress-cue` is (`--progress-cue`, False),
-    `--no-volume-state` (a switch of its own) is (`--no-volume-state`, True); a flag that takes a value, (flag, None)."""
-    action = _action(flag, command)
-    if action is None:
-        raise KeyError(flag)
-    if isinstance(action, argparse.BooleanOptionalAction):
-        return action.option_strings[0], not flag.startswith("--no-")
-    if action.nargs == 0:
-        return action.option_strings[0], action.const if action.const is not None else True
-    return action.option_strings[0], None
-
-
-def typed(key: str, words: list[str], command: str | None = None):
-    """The value `words` give option `key`, in the type the code gives it (ANY for a placeholder or a path,
-    UNKNOWN for what the script cannot say)."""
-    if any(_UNSET in w or "$" in w for w in words):
-        return UNKNOWN
-    if any("/" in w or re.fullmatch(r"[A-Z][A-Z_]*", w) for w in words):
-        return ANY
-    if is_config_key(key):
-        from ver_model.config import ConfigError, _coerce
-
-        section, field = key.split(".")
-        old = getattr(getattr(small_config(), section, None), field, None)
-        try:
-            return _coerce(old, words[0]) if section != "readout" else float(words[0])
-        except (ConfigError, ValueError, TypeError):
-            return words[0]
-    action = _action(key, command)
-    convert = action.type or str
-    try:
-        if action.nargs in ("+", "*"):
-            return tuple(convert(w) for w in words)
-        return convert(words[0])
-    except (argparse.ArgumentTypeError, ValueError, TypeError):
-        return words[0]
-
-
-def code_default(key: str, command: str | None = None):
-    """The code's default of `key`: the `small` config's, or the flag's parser default after the `small` preset."""
-    if is_config_key(key):
-        section, field = key.split(".")
-        value = getattr(getattr(small_config(), section, None), field, None)
-    elif key in DERIVED_DEFAULTS:
-        value = DERIVED_DEFAULTS[key]
-    else:
-        from ver_model.nav_setup import PRESETS
-
-        action = _action(key, command)
-        value = action.default
-        if value is None and action.dest in PRESETS["small"]:
-            value = PRESETS["small"][action.dest]
-        if action.nargs == 0 or isinstance(action, argparse.BooleanOptionalAction):
-            value = bool(value)
-    return tuple(value) if isinstance(value, list) else value
-
-
-def same(a, b) -> bool:
-    return a is not UNKNOWN and b is not UNKNOWN and (a == b if ANY not in (a, b) else a is b)
-
-
-def show(value) -> str:
-    return " ".join(map(str, value)) if isinstance(value, tuple) else str(value)
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# What a recipe script sets
-
-
-@dataclasses.dataclass(frozen=True)
-class Setting:
-    script: str        # the script's file name
-    command: str       # the command that takes it
-    key: str           # `model.depth_cue`, `--fusion`, `--progress-cue` for --no-progress-cue too
-    value: object      # typed, ANY or UNKNOWN
-    text: str          # as the script writes it, for messages
-
-
-def _uncomment(line: str) -> str:
-    quote = None
-    for i, c in enumerate(line):
-        if quote:
-            quote = None if c == quote else quote
-        elif c in "'\"":
-            quote = c
-        elif c == "#" and (i == 0 or line[i - 1].isspace()):
-            return line[:i]
-    return line
-
-
-def logical_lines(text: str) -> list[str]:
-    """The script's lines with comments and here-documents dropped and continuation lines joined."""
-    out, buf, heredoc = [], "", None
-    for raw in text.splitlines():
-        if heredoc:
-            heredoc = None if raw.strip() == heredoc else heredoc
-            continue
-        line = _uncomment(raw).rstrip()
-        m = re.search(r"<<-?\s*['\"]?(\w+)['\"]?", line)
-        if m:
-            heredoc = m.group(1)
-        if line.endswith("\\"):
-            buf += line[:-1] + " "
-            continue
-        out.append(buf + line)
-        buf = ""
-    return out + ([buf] if buf else [])
-
-
-def split_functions(lines: list[str]) -> tuple[list[str], dict[str, list[str]]]:
-    """(the lines outside shell functions, {function: its body's lines})."""
-    top, funcs, name = [], {}, None
-    for line in lines:
-        if name is not None:
-            if line.strip() == "}":
-                name = None
-            else:
-                funcs[name].append(line)
-            continue
-        m = re.match(r"\s*(?:function\s+)?(\w+)\s*\(\)\s*\{(.*)$", line)
-        if not m:
-            top.append(line)
-        elif m.group(2).strip().endswith("}"):
-            funcs[m.group(1)] = [m.group(2).strip()[:-1]]
-        else:
-            name = m.group(1)
-            funcs[name] = [m.group(2)] if m.group(2).strip() else []
-    return top, funcs
-
-
-_ASSIGN = re.compile(r"(?:^|[\s;|&(])(?:local\s+|export\s+)?([A-Za-z_]\w*)="
-                     r"(\"[^\"]*\"|'[^']*'|(?:\$\{[^}]*\}|[^\s;|&)])*)")
-_FOR = re.compile(r"\bfor\s+(\w+)\s+in\s+(.*?)\s*(?:;\s*do\b|$)")
-_REF = re.compile(r"\$\{([^}]*)\}|\$([A-Za-z_]\w*|[0-9@*#?])")
-
-
-def variables(lines: list[str]) -> dict[str, list[str]]:
-    """{name: every text assigned to it}: assignments (`X=${X:-default}` too) and the words of `for X in ...`."""
-    env: dict[str, list[str]] = defaultdict(list)
-    for line in lines:
-        for m in _ASSIGN.finditer(line):
-            value = m.group(2)
-            env[m.group(1)].append(value[1:-1] if value[:1] in "\"'" and value[-1:] == value[:1] else value)
-    for line in lines:
-        for m in _FOR.finditer(line):
-            for text in expand(m.group(2), env):
-                env[m.group(1)].extend(_words(text))
-    return env
-
-
-def expand(text: str, env: dict[str, list[str]], stack: tuple[str, ...] = (), limit: int = 256) -> list[str]:
-    """Every text `text` can become under the script's variables (each value of a variable with several)."""
-    m = _REF.search(text)
-    if m is None:
-        return [text]
-    heads = _reference(m, env, stack)
-    tails = expand(text[m.end():], env, stack, limit)
-    return list(dict.fromkeys(text[:m.start()] + h + t for h in heads for t in tails))[:limit]
-
-
-def _reference(m: re.Match, env: dict[str, list[str]], stack: tuple[str, ...]) -> list[str]:
-    if m.group(2):
-        name, op, word = m.group(2), "", ""
-    else:
-        mm = re.fullmatch(r"(\w+)(?:(:?[-+=?])(.*))?", m.group(1), re.S)
-        if mm is None:                        # ${@:2}, ${#x}: the caller's arguments, a length
-            return [""] if m.group(1)[:1] in "@*" else [_UNSET]
-        name, op, word = mm.group(1), mm.group(2) or "", mm.group(3) or ""
-    if name in "@*":
-        return [""]                           # the script's own arguments: not known here
-    if name.isdigit() or name in "#?":
-        return [_UNSET]
-    values = [] if name in stack or name not in env else \
-        [v for raw in env[name] for v in expand(raw, env, stack + (name,))]
-    if op.endswith("+"):                     # ${X:+word}: word where X has a value, else nothing
-        return list(dict.fromkeys(w for v in (values or [""]) for w in (expand(word, env, stack) if v else [""])))
-    if op.endswith(("-", "=")):              # ${X:-word}: X's value, or word where X is unset (or, with :, empty)
-        empty_counts = op.startswith(":")
-        return list(dict.fromkeys(w for v in (values or [""]) for w in
-                                  (expand(word, env, stack) if (not values or (empty_counts and not v)) else [v])))
-    return values or ([""] if name in stack else [_UNSET])
-
-
-def _words(text: str) -> list[str]:
-    try:
-        return shlex.split(text)
-    except ValueError:
-        return text.split()
-
-
-def _bind(line: str, args: list[str]) -> str:
-    """A function body's line with the call's arguments in place of $1, ${@:2}, "$@"."""
-    def joined(rest):
-        return " ".join(shlex.quote(a) for a in rest)
-
-    line = re.sub(r'"?\$\{@:(\d+)\}"?', lambda m: joined(args[int(m.group(1)) - 1:]), line)
-    line = re.sub(r'"?\$(?:\{[@*]\}|[@*])"?', lambda m: joined(args), line)
-    return re.sub(r"\$\{(\d)\}|\$(\d)", lambda m: shlex.quote(args[int(m.group(1) or m.group(2)) - 1])
-                  if int(m.group(1) or m.group(2)) <= len(args) else "", line)
-
-
-_CMD = re.compile(r"(?:scripts/|ver_cli\.)(" + "|".join(COMMANDS) + r")(?:\.py)?(?=\s|$)|\bver-(train-nav|evaluate|"
-                  r"train-perception|eval-perception|fit-threshold|render)(?=\s|$)")
-_CONSOLE = {"train-nav": "train_nav", "evaluate": "evaluate", "train-perception": "train_perception",
-            "eval-perception": "eval_perception", "fit-threshold": "fit_threshold", "render": "render_dataset"}
-_OVERRIDE = re.compile(r"(?<![\w.$])((?:model|loss|train|readout)\.[a-z_0-9]+)=(\S*)")
-
-
-def _simple_commands(line: str) -> list[str]:
-    """A line's simple commands: split at ;; ; && || | and stripped of case labels and keywords."""
-    out = []
-    for part in re.split(r";;|&&|\|\||;|\|", line):
-        part = part.strip()
-        while True:
-            stripped = re.sub(r"^(?:[\w*|-]+\)\s+|(?:do|then|else|elif|if|while|until|\{|\()\s+)", "", part)
-            if stripped == part:
-                break
-            part = stripped
-        if part:
-            out.append(part)
-    return out
-
-
-def _flags(script: str, command: str, words: list[str], problems: list[str]) -> list[Setting]:
-    actions = command_actions()[command]
-    out, i = [], 0
-    while i < len(words):
-        word = words[i]
-        i += 1
-        if word in (">", ">>", "<", "2>&1", "&") or re.match(r"\d?>", word):
-            break
-        if not word.startswith("--"):
-            continue                          # positionals: train_perception's overrides, read apart
-        flag, eq, inline = word.partition("=")
-        if flag not in actions:
-            problems.append(f"experiments/{script}: {flag} is no flag of {command}")
-            continue
-        action = actions[flag]
-        if action.nargs == 0:
-            values = []
-        elif eq:
-            values = [inline]
-        elif action.nargs in ("+", "*"):
-            values = []
-            while i < len(words) and not words[i].startswith("--") and not re.match(r"\d?>", words[i]):
-                values.append(words[i])
-                i += 1
-        else:
-            values = words[i:i + 1]
-            i += 1
-        key, alone = flag_key(flag, command)
-        value = alone if alone is not None else typed(key, values, command)
-        out.append(Setting(script, command, key, value, " ".join([flag] + values)))
-    return out
-
-
-def read_script(path: Path) -> tuple[set[Setting], list[str]]:
-    """(what the script sets, the problems found: flags no command has)."""
-    text = path.read_text()
-    if re.search(r"^\s*(?:source|\.)\s+\S*lib\.sh", text, re.M) and (path.parent / "lib.sh").is_file():
-        text = (path.parent / "lib.sh").read_text() + "\n" + text
-    lines = logical_lines(text)
-    top, funcs = split_functions(lines)
-    env = variables(lines)
-    settings, problems = set(), []
-    for line in lines:
-        for m in _OVERRIDE.finditer(line):
-            raw = m.group(2).strip("\"'")
-            while raw.count("}") > raw.count("{"):
-                raw = raw[:raw.rindex("}")]
-            for value in expand(raw, env):
-                settings.add(Setting(path.name, "train_perception", m.group(1),
-                                     typed(m.group(1), [value.strip("\"'")]), f"{m.group(1)}={value}"))
-
-    def walk(body: list[str], depth: int) -> None:
-        for line in body:
-            for cmd in _simple_commands(line):
-                first = cmd.split()[0]
-                if first in funcs and depth < 4:
-                    for call in expand(cmd, env):
-                        args = _words(call)[1:]
-                        walk([_bind(b, args) for b in funcs[first]], depth + 1)
-                    continue
-                m = _CMD.search(cmd)
-                if m is None:
-                    continue
-                command = m.group(1) or _CONSOLE[m.group(2)]
-                for expanded in expand(cmd[m.end():], env):
-                    settings.update(_flags(path.name, command, _words(expanded), problems))
-
-    walk(top, 0)
-    return settings, sorted(set(problems))
-
-
-def recipe_scripts() -> list[Path]:
-    return sorted(p for p in EXPERIMENTS.glob("*.sh") if p.name != "lib.sh")
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -492,6 +136,10 @@ def read_tables(markdown: str) -> tuple[list[Row], list[str]]:
 
 # ---------------------------------------------------------------------------------------------------------------
 # The checks
+
+
+def recipe_scripts() -> list[Path]:
+    return sorted(p for p in EXPERIMENTS.glob("*.sh") if p.name != "lib.sh")
 
 
 def allowed(s: Setting) -> bool:
@@ -604,6 +252,18 @@ def test_flags_are_read_through_shell_functions_and_their_arguments(tmp_path):
     assert problems == []
 
 
+def test_the_functions_of_lib_sh_are_followed_where_a_script_sources_it(tmp_path):
+    _script(tmp_path, "lib.sh", 'PY=${PY:-.venv/bin/python}\n'
+                                'nav() {  # extra flags\n'
+                                '  $PY -m ver_cli.train_nav --data b --out o "$@"\n'
+                                '}\n')
+    path = _script(tmp_path, "nav_x.sh", 'source "$(dirname "$0")/lib.sh"\nnav --fusion revisit --steps 0\n')
+    settings, problems = read_script(path)
+    assert {(s.key, s.value) for s in settings if s.key in ("--fusion", "--steps")} == {("--fusion", "revisit"),
+                                                                                         ("--steps", 0)}
+    assert problems == []
+
+
 def test_a_flag_no_command_has_is_a_problem_named_with_its_script(tmp_path):
     _, problems = read_script(_script(tmp_path, "t.sh", "python -m ver_cli.evaluate --zero-visuals\n"))
     assert problems == ["experiments/t.sh: --zero-visuals is no flag of evaluate"]
@@ -616,7 +276,8 @@ def test_the_table_gives_each_row_its_options_defaults_and_scripts():
     assert (cue.part, cue.name, cue.keys, cue.defaults, cue.scripts) == \
         ("Perception", "the depth cue", {"model.depth_cue"}, {"model.depth_cue": False}, {"a.sh"})
     assert (state.keys, state.defaults, state.default("--no-volume-state")) == ({"--no-volume-state"}, {}, False)
-    assert (progress.keys, progress.defaults, progress.scripts) == ({"--progress-cue"}, {"--progress-cue": False}, set())
+    assert (progress.keys, progress.defaults, progress.scripts) == \
+        ({"--progress-cue"}, {"--progress-cue": False}, set())
     assert (fusion.keys, fusion.defaults) == ({"--fusion"}, {"--fusion": "masked"})
 
 
@@ -628,8 +289,8 @@ def test_the_checker_names_a_script_that_sets_a_form_its_row_does_not_name(tmp_p
                                   "python -m ver_cli.train_nav --fusion revisit --progress-cue\n")
     settings = read_script(a)[0] | read_script(b)[0]
     assert check(read_tables(TABLE)[0], settings, {"a.sh", "b.sh"}) == [
-        "experiments/b.sh sets `--fusion revisit`, not the default of the row 'the fusion (Eq. 9)' (Navigation), whose 'in "
-        "the recipes' cell does not name b.sh",
+        "experiments/b.sh sets `--fusion revisit`, not the default of the row 'the fusion (Eq. 9)' (Navigation), "
+        "whose 'in the recipes' cell does not name b.sh",
         "experiments/b.sh sets `--progress-cue`, not the default of the row 'the progress cue' (Navigation), whose "
         "'in the recipes' cell does not name b.sh",
         "experiments/b.sh sets `model.depth_cue=true`, not the default of the row 'the depth cue' (Perception), "
@@ -647,7 +308,8 @@ def test_the_checker_names_a_row_that_names_a_script_setting_only_the_default(tm
 
 
 def test_the_checker_names_an_unlisted_departure_and_lets_allowed_options_pass(tmp_path):
-    a = _script(tmp_path, "a.sh", "python -m ver_cli.train_nav --no-volume-state --seed 3 --threads 1 --neighbourhood 16\n"
+    a = _script(tmp_path, "a.sh", "python -m ver_cli.train_nav --no-volume-state --seed 3 --threads 1 "
+                                  "--neighbourhood 16\n"
                                   "python scripts/train_perception.py model.depth_cue=true model.colour_skip=true "
                                   "model.upsample=deconv train.steps=9 train.warmup=20\n")
     errors = check(read_tables(TABLE)[0], read_script(a)[0], {"a.sh"})
