@@ -104,14 +104,19 @@ def test_nothing_edits_sys_path():
 
 
 def test_every_script_is_a_thin_wrapper_of_its_command():
-    """scripts/NAME.py calls ver_cli/NAME.py's cli() and holds nothing else (pyproject names the same function)."""
+    """scripts/NAME.py calls ver_cli/NAME.py's cli() and holds nothing else (pyproject names the same function).
+    A module of ver_cli is a command (it has cli()), except the library modules named here: ver_cli.parsers
+    reads the commands' parsers for docs/pipeline.md and tests/test_docs.py, and is no command itself."""
     import tomllib
 
     entry = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
     commands = {v.split(":")[0].split(".")[1] for v in entry.values()}
     assert all(v.endswith(":cli") and v.startswith("ver_cli.") for v in entry.values())
     wrappers = {p.stem for p in (REPO / "scripts").glob("*.py")}
-    assert wrappers == commands == {p.stem for p in (REPO / "ver_cli").glob("*.py")} - {"__init__"}
+    modules = {p.stem: p.read_text() for p in (REPO / "ver_cli").glob("*.py") if p.stem != "__init__"}
+    library = {m for m, text in modules.items() if "\ndef cli(" not in text}
+    assert library == {"parsers"}
+    assert wrappers == commands == set(modules) - library
     for name in wrappers:
         path = REPO / "scripts" / f"{name}.py"
         assert imports(path) == {"sys", f"ver_cli.{name}"}, path
