@@ -1,5 +1,5 @@
 """Where the box head's boxes go wrong: for every ground-truth box, the query box that overlaps it best (whatever
-its score), and how far off its centre, sizes and yaw are. A diagnostic of issue 11's detection, not a metric.
+its score), and how far off its centre, sizes and yaw are. A diagnostic of the detection head, not a metric.
 
     python diagnostics/diag_boxes.py --ckpt RUN/checkpoint.pt --data out/pdata40p/hold4 [--limit 60]
 

@@ -1,5 +1,5 @@
 """How far colour alone goes in naming a pixel's class: the best per-pixel classifier that sees only the pixel's RGB
-(quantised), fit on one set of rendered views and scored on another. A diagnostic of issue 11's 2D semantic head,
+(quantised), fit on one set of rendered views and scored on another. A diagnostic of the 2D semantic head,
 not a model: where this classifier scores a class at 0 IoU, naming that class needs shape or context, which a network
 trained for a few hundred steps may not have learned yet; where it scores well, a 2D head below it has not even
 learned the colour.

@@ -1,4 +1,4 @@
-"""What the one-hot oracle VER keeps of each class: the majority rule against the class shares (issue 10).
+"""What the one-hot oracle VER keeps of each class: the majority rule against the class shares.
 
     python diagnostics/oracle_classes.py --data out/nav40p --split train --last 4
 

@@ -130,3 +130,12 @@ def test_write_replaces_the_page_in_one_step(tmp_path, monkeypatch):
     parsers.main(["--write", str(target)])
     assert target.read_text() == "page\n"
     assert os.listdir(tmp_path) == ["pipeline.md"]
+
+
+def test_the_page_is_the_same_each_time_and_names_no_path_of_this_machine():
+    page = parsers.render()
+    assert parsers.render() == page
+    assert str(parsers.REPO) not in page and str(parsers.REPO.parent) not in page
+    assert [line for line in page.splitlines() if line.startswith("### ")][:2] == [
+        "### 1. Scenes: `ver-make-scenes` or `python scripts/make_scenes.py`",
+        "### 2. Benchmark: `ver-make-benchmark` or `python scripts/make_benchmark.py`"]

@@ -218,7 +218,7 @@ HEADER = """# The pipeline's commands and their options
 
 Generated from the commands' argparse parsers by `python -m ver_cli.parsers --write docs/pipeline.md`; do not edit
 by hand (`tests/test_docs.py` fails when this page and the parsers differ). Each command runs as its console command
-(`pip install -e .`) or from a clone as `python scripts/NAME.py`, with the same options."""
+(`pip install -e .`) or from a clone as `python scripts/<name>.py`, with the same options."""
 
 
 def render() -> str:
