@@ -234,6 +234,8 @@ def _target(words: list[str], commands: dict[str, str]) -> tuple[str | None, lis
     head, rest = words[0], words[1:]
     if head in commands:
         return commands[head], rest
+    if head.startswith("ver-"):                           # no console command of that name: reported as such
+        return head, rest
     if head == "torchrun":
         while rest and not (rest[0].endswith(".py") or rest[0] == "-m"):
             rest = rest[1:]

@@ -18,7 +18,8 @@ def repo(tmp_path) -> Path:
     (tmp_path / "docs").mkdir()
     (tmp_path / "scripts").mkdir()
     (tmp_path / "scripts" / "make_scenes.py").write_text("")
-    (tmp_path / "docs" / "guide.md").write_text("# Guide\n\n## Set-up: `make setup` (once)\n\n## Set-up: `make setup` (once)\n")
+    section = "## Set-up: `make setup` (once)\n\n"
+    (tmp_path / "docs" / "guide.md").write_text("# Guide\n\n" + section * 2)
     (tmp_path / "README.md").write_text("")
     return tmp_path
 
@@ -146,6 +147,12 @@ def test_commands_are_found_after_prefixes_and_continuations():
     ]
 
 
+def test_prompts_are_dropped_and_an_unclosed_quote_is_skipped_by_name():
+    text = "```console\n$ ver-make-scenes --out x\nwrote 5 houses\n$ ver-make-scenes --out 'x\n```\n"
+    assert [(c.target, c.argv, c.skipped) for c in dc.commands_in(text, CONSOLE)] == [
+        ("make_scenes", ("--out", "x"), ""), ("?", (), "shlex cannot split it: No closing quotation")]
+
+
 def test_optional_groups_and_alternatives_are_opened_and_ellipses_skipped():
     text = ("```\n"
             "python scripts/train_nav.py --data d --out o [--no-volume-state] [--neighbourhood 9] --device cpu|cuda\n"
@@ -181,11 +188,12 @@ def test_a_command_its_parser_refuses_fails_with_argparse_s_reason(repo):
 
 
 def test_a_command_of_no_script_fails(repo):
-    page = _page(repo, "```bash\npython scripts/gone.py --a\npython diagnostics/gone.py\n```\n")
+    page = _page(repo, "```bash\npython scripts/gone.py --a\npython diagnostics/gone.py\nver-gone\n```\n")
     assert _messages(dc.check_commands(page, repo, CONSOLE, parsers.parse)) == [
         "2: `python scripts/gone.py --a` runs gone, which is no command or script of the repository: fix the name",
         "3: `python diagnostics/gone.py` runs diagnostics/gone.py, which is no command or script of the repository: "
-        "fix the name"]
+        "fix the name",
+        "4: `ver-gone` runs ver-gone, which is no command or script of the repository: fix the name"]
 
 
 def test_a_page_whose_every_command_is_skipped_fails(repo):
