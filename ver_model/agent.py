@@ -17,9 +17,9 @@ box geometry and orientation (heading, elevation) features, a departure named he
 Pretraining (§3.5): MLM predicts masked words from the text outputs of the global MLT over [E; G]
 (`mlm_logits`); SAP and OG reuse `step` on the ground-truth path (ver_model/train/navigation.py).
 
-Heading: the VER is world-aligned (DESIGN.md) while the paper's is egocentric and the instructions
-say "left" and "behind"; every volume cell and memory node therefore also gets an embedding of its
-position in the agent's egocentric frame (forward, right, up) at the current heading.
+Heading: the VER is world-aligned (docs/design.md, "The volume and its grids") while the paper's is
+egocentric and the instructions say "left" and "behind"; every volume cell and memory node therefore also
+gets an embedding of its position in the agent's egocentric frame (forward, right, up) at the current heading.
 
 Feature normalisation: the exported VER of a viewpoint-centred, world-aligned volume carries a strong
 per-cell constant (issue 10: 0.1-9% of its variance differs between viewpoints), so the agent can

@@ -21,7 +21,8 @@ from torch import nn
 def volume_frame_extrinsics(extrinsic: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
     """World -> camera extrinsics [B, V, 3, 4] turned into volume -> camera ones.
 
-    The volume frame is the world frame moved to the viewpoint position p (DESIGN.md): X_world =
+    The volume frame is the world frame moved to the viewpoint position p (docs/design.md, "The volume
+    and its grids"): X_world =
     X_vol + p, so E_vol = [R | t + R p]. This is the one place the offset is handled.
     """
     r, t = extrinsic[..., :3], extrinsic[..., 3]

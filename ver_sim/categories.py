@@ -1,6 +1,6 @@
 """Classes of VER-Sim, the mpcat40 categories of Matterport3D, the region labels, and colours.
 
-Our class ids are fixed (DESIGN.md): 0 empty; stuff 1-5; objects 6-16; 255 ignore.
+Our class ids are fixed (docs/design.md, "Classes"): 0 empty; stuff 1-5; objects 6-16; 255 ignore.
 5 stuff + 11 objects are the paper's 16 occupancy classes; the 11 objects are the detection classes.
 mpcat40 indices and display colours are from niessner/Matterport `metadata/mpcat40.tsv`.
 """

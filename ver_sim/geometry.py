@@ -204,7 +204,8 @@ class GridSpec:
         return "x".join(str(n) for n in self.shape)
 
 
-# The VER levels (DESIGN.md): queries 15x15x4 then x2 on every axis; and the paper's 120x120x35.
+# The VER levels (docs/design.md, "The volume and its grids"): queries 15x15x4 then x2 on every axis;
+# and the paper's 120x120x35.
 VER_LEVELS: tuple[GridSpec, ...] = tuple(GridSpec(shape=(4 * 2**i, 15 * 2**i, 15 * 2**i)) for i in range(4))
 PAPER_GRID = GridSpec(shape=(35, 120, 120))
 DEFAULT_LABEL_GRIDS: tuple[GridSpec, ...] = VER_LEVELS + (PAPER_GRID,)

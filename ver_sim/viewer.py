@@ -16,7 +16,8 @@ Scene tree (node names are stable; tests and the HTML export rely on them):
   the "step" slider: the reference path (green), the path taken so far (red), the volume-state
   heatmap p3d averaged over z at that step, the memory graph (visited nodes dark, observed light) and
   the fused action probabilities p_hat as labels.
-Frames: world (z up), as DESIGN.md; camera frustums use OpenCV's convention, as viser does.
+Frames: world (z up), as docs/design.md ("World and viewpoints", "Cameras"); camera frustums use OpenCV's
+convention, as viser does.
 """
 from __future__ import annotations
 

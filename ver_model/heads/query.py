@@ -25,7 +25,7 @@ Where the deformable head's reference points start (`model.det_seeds`):
   decoder's probability of that class times the peak's heat (TransFusion's rule at inference).
 
 Box parameters: centre in the volume frame inside [lo, hi]; size = exp (metres); yaw = atan2(sin, cos).
-Boxes come out as [cx, cy, cz, dx, dy, dz, yaw] (DESIGN.md).
+Boxes come out as [cx, cy, cz, dx, dy, dz, yaw] (docs/design.md, "Boxes and layouts").
 """
 from __future__ import annotations
 
