@@ -1,22 +1,24 @@
 """The main job on the embedded default (procedural houses), end to end.
 
-    python scripts/demo.py --out out/demo          (make demo; about 14 minutes on 2 CPU cores)
+    python scripts/demo.py --out out/demo          (make demo; about 15 minutes on 2 CPU cores)
 
 1. a small procedural benchmark: houses in the Matterport3D layout with R2R, REVERIE and R4R episodes;
 2. pictures: the 36-view panorama (RGB and depth) at one viewpoint, a top-down map with reference
    paths, occupancy slices;
 3. the train and val_unseen datasets rendered to HDF5 (36 views at 96x96, every label);
 4. the tiny perception model trained for a few minutes, evaluated on val_unseen, its VER exported;
-5. the navigation agent trained for a few minutes (SAP on R2R, batches of 16, the recipe of
-   benchmarks/RESULTS.md: an R2R agent trains on R2R, as the paper's does; the table is R2R's), once on the
-   learned VER and once on the oracle VER (ground-truth occupancy: the upper bound of perfect perception),
-   the two side by side;
+5. the navigation agent trained for a fixed number of updates (160 by default: SAP on R2R, batches of 16; an
+   R2R agent trains on R2R, as the paper's does; the table is R2R's), once on the learned VER and once on the
+   oracle VER (ground-truth occupancy: the upper bound of perfect perception), the two side by side, one thread
+   each, so that the table is the same on every machine;
 6. closed-loop evaluation on val_unseen: both VER agents, the learned one with its features zeroed,
-   next to the random and shortest-path agents;
+   next to the random and shortest-path agents, and the model zoo's agents (zoo/: trained for an hour by the
+   recipes of docs/results/navigation.md, on houses that do not include the demo's, which is checked);
 7. a top-down PNG of a few episodes (reference green, agent red, graph) and a standalone HTML scene
    of the viewer with those episodes.
-Every step keeps its output; re-running reuses what is already done. These are minutes-long toy
-runs that show the pipeline working, not results: benchmarks/RESULTS.md has the measured ones.
+Every step keeps its output; re-running reuses what is already done. The demo's own agents are minutes old:
+they show the pipeline working, not results (docs/results/ has the measured ones, and the zoo rows show what the
+recipes reach).
 """
 from __future__ import annotations
 
@@ -62,11 +64,22 @@ def stale_perception(ck: Path) -> str | None:
     return None
 
 
+def nav_budget(ck: Path) -> tuple[int, float] | None:
+    """(SAP updates, minutes) a navigation checkpoint was trained with, or None if there is none."""
+    import torch
+
+    if not ck.exists():
+        return None
+    a = torch.load(ck, map_location="cpu", weights_only=False)["config"]["args"]
+    return a["pretrain_steps"], float(a["time_limit"] or 0)
+
+
 def train_side_by_side(runs: dict, bench: Path, args) -> None:
     """Train the navigation agents of `runs` ({name: (folder, features)}) at once, one process and one torch
-    thread each, every one for `--nav-minutes`: on 2 cores two single-threaded runs make more updates than the
-    same runs one after the other on two threads (benchmarks/RESULTS.md, "`make demo` with its agents side by
-    side"). Each run's output goes to its folder's train_log.txt; a failed run stops the demo with its log's end."""
+    thread each, for `--pretrain-steps` updates (and at most `--nav-minutes`, when given): on 2 cores two
+    single-threaded runs finish sooner than the same runs one after the other on two threads
+    (docs/notebook/RESULTS.md, "`make demo` with its agents side by side"). Each run's output goes to its folder's
+    train_log.txt; a failed run stops the demo with its log's end."""
     procs = {}
     for name, (ndir, feats) in runs.items():
         ndir.mkdir(parents=True, exist_ok=True)
@@ -77,7 +90,8 @@ def train_side_by_side(runs: dict, bench: Path, args) -> None:
         log = ndir / "train_log.txt"
         with open(log, "w") as f:                   # the child writes through its own copy of the descriptor
             procs[name] = (subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT), log)
-        print(f"  {name}: {args.nav_minutes:g} minutes, log in {log}", flush=True)
+        budget = f"{args.pretrain_steps} updates" + (f", at most {args.nav_minutes:g} minutes" if args.nav_minutes else "")
+        print(f"  {name}: {budget}, log in {log}", flush=True)
     failed = []
     try:
         for name, (proc, log) in procs.items():
@@ -96,6 +110,32 @@ def train_side_by_side(runs: dict, bench: Path, args) -> None:
         raise SystemExit("demo.py: navigation training failed: " + "\n".join(failed))
 
 
+def score_zoo(args, bench: Path, splits: dict, common: list[str], ev: Path) -> list[str]:
+    """The zoo's agents on the demo's val_unseen houses, each checked to have trained on none of them: a table row
+    each (named zoo_<entry>). Entries that read a learned VER need their perception model's features, which the
+    demo does not render: they are named and skipped."""
+    from ver_model import zoo
+
+    folder = zoo.repo_zoo() if args.zoo is None else (None if args.zoo == "none" else Path(args.zoo))
+    rows = []
+    for card in zoo.entries(folder):
+        name = f"zoo_{card['name']}"
+        if card["features"] != "oracle":
+            print(f"  zoo/{card['name']}: reads a learned VER ({card['features']}), which the demo does not export: skipped")
+            continue
+        new, seen = zoo.unseen(card, bench, splits["val_unseen"])
+        if seen:
+            print(f"  zoo/{card['name']}: trained on the demo's val_unseen houses {', '.join(seen)}: not scored")
+            continue
+        if not (ev / f"{name}_metrics.md").exists():
+            print(f"  zoo/{card['name']}: {card['command']} ({card['commit']}); none of the demo's {len(new)} "
+                  f"val_unseen houses among its {len(card['train_scans'])} training houses")
+            evaluate.main(common + ["--agent", "ver", "--name", name, "--ckpt", card["checkpoint"],
+                                    "--features", "oracle"])
+        rows.append((ev / f"{name}_metrics.md").read_text().splitlines()[-1])
+    return rows
+
+
 @command
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -107,11 +147,14 @@ def main(argv=None) -> None:
                     help="R2R paths per training house (val_unseen and test: half); more paths cost no rendering")
     ap.add_argument("--size", type=arg.image_size, default=96, help="view width and height of the datasets (pixels)")
     ap.add_argument("--perception-steps", type=arg.positive_int, default=300)
-    ap.add_argument("--nav-minutes", type=arg.non_negative_float, default=8.0,
-                    help="training time of the navigation agents (the two run side by side, one thread each; "
-                         "0: no limit, the step counts alone)")
-    ap.add_argument("--pretrain-steps", type=arg.non_negative_int, default=400,
-                    help="at most this many SAP/OG mini-batches (0: none)")
+    ap.add_argument("--nav-minutes", type=arg.non_negative_float, default=0.0,
+                    help="a time limit on each navigation agent's training (0, the default: none, so the "
+                         "updates alone decide and the table is the same on every machine)")
+    ap.add_argument("--pretrain-steps", type=arg.non_negative_int, default=160,
+                    help="SAP mini-batches of each navigation agent (0: none)")
+    ap.add_argument("--zoo", default=None,
+                    help="model zoo folder whose agents are scored beside the demo's (default: the checkout's zoo/; "
+                         "'none': skip)")
     ap.add_argument("--dagger-steps", type=arg.non_negative_int, default=0, help="DAgger mini-batches (0: none)")
     ap.add_argument("--device", default="auto")
     args = ap.parse_args(argv)
@@ -181,25 +224,34 @@ def main(argv=None) -> None:
     runs = {"ver": (out / "runs" / "navigation", str(out / "features" / "train")),
             "ver_oracle": (out / "runs" / "navigation_oracle", "oracle")}
     todo = {name: run for name, run in runs.items() if not (run[0] / "checkpoint.pt").exists() or args.dagger_steps}
+    for name, (ndir, _) in runs.items():
+        old = nav_budget(ndir / "checkpoint.pt")
+        if name not in todo and old != (args.pretrain_steps, args.nav_minutes):
+            print(f"  {name}: the checkpoint in {ndir} was trained for {old[0]} updates and {old[1]:g} minutes, not "
+                  f"{args.pretrain_steps} and {args.nav_minutes:g}: training it again (its evaluations are remade)")
+            todo[name] = runs[name]
+            for f in (out / "eval").glob(f"{name}_*"):
+                f.unlink()
     train_side_by_side(todo, bench, args)
 
     stage(6, "closed-loop evaluation on val_unseen")
     ev = out / "eval"
     common = ["--data", str(bench), "--dataset", "r2r", "--split", "val_unseen", "--device", args.device, "--out", str(ev)]
-    if not (ev / "table.md").exists():
-        evaluate.main(common + ["--agent", "random", "shortest"])
-        rows = (ev / "metrics.md").read_text().splitlines()
-        evaluate.main(common + ["--agent", "ver", "--ckpt", str(runs["ver"][0] / "checkpoint.pt"),
-                                "--features", str(out / "features" / "val_unseen"), "--trace"])
-        evaluate.main(common + ["--agent", "ver", "--ckpt", str(runs["ver"][0] / "checkpoint.pt"), "--zero-visual",
-                                "--features", str(out / "features" / "val_unseen")])
-        evaluate.main(common + ["--agent", "ver", "--name", "ver_oracle", "--ckpt", str(runs["ver_oracle"][0] / "checkpoint.pt"),
-                                "--features", "oracle"])
-        for name in ("ver", "ver_zero_visual", "ver_oracle"):
-            rows.append((ev / f"{name}_metrics.md").read_text().splitlines()[-1])
-        from ver_sim.io import atomic_write_text
+    learned = ["--ckpt", str(runs["ver"][0] / "checkpoint.pt"), "--features", str(out / "features" / "val_unseen")]
+    scored = {"random": ["--agent", "random", "shortest"],
+              "ver": ["--agent", "ver", "--trace"] + learned,
+              "ver_zero_visual": ["--agent", "ver", "--zero-visual"] + learned,
+              "ver_oracle": ["--agent", "ver", "--name", "ver_oracle", "--features", "oracle",
+                             "--ckpt", str(runs["ver_oracle"][0] / "checkpoint.pt")]}
+    for name, flags in scored.items():
+        if not (ev / f"{name}_metrics.md").exists():
+            evaluate.main(common + flags)
+    rows = (ev / "random_metrics.md").read_text().splitlines()
+    rows += [(ev / f"{name}_metrics.md").read_text().splitlines()[-1] for name in ("shortest", *list(scored)[1:])]
+    zoo_rows = score_zoo(args, bench, splits, common, ev)
+    from ver_sim.io import atomic_write_text
 
-        atomic_write_text(ev / "table.md", "\n".join(rows) + "\n")
+    atomic_write_text(ev / "table.md", "\n".join(rows + zoo_rows) + "\n")
 
     stage(7, "a top-down map of episodes")
     res = {r["instr_id"]: [t[0] for t in r["trajectory"]] for r in json.loads((ev / "ver_trajectories.json").read_text())}
@@ -218,6 +270,10 @@ def main(argv=None) -> None:
 
     print((pdir / "eval_val_unseen" / "perception_metrics.md").read_text())
     print((ev / "table.md").read_text())
+    print(f"The demo's agents trained for {args.pretrain_steps} updates on {len(splits['train'])} houses: they show the "
+          "pipeline working and are not results (a few points of SR is one or two instructions here, and the "
+          "learned, zeroed and oracle rows of such young agents are not ordered reliably). The zoo rows are agents "
+          "trained by the recipes of docs/results/navigation.md; the figures are on those pages.")
     print(f"[demo] done in {time.time() - t0:.0f} s. Everything is in {out}: metrics {ev}/table.md, "
           f"pictures panorama.png topdown.png occupancy_slices.png episodes_topdown.png, viewer page scene.html, "
           f"models runs/perception and runs/navigation, datasets dataset/, features features/", flush=True)
