@@ -7,7 +7,7 @@ rollout, loss, backward, step) and for closed-loop evaluation, at several batch 
 Each (mode, B) runs in a fresh process (peak memory is per process: max RSS on the CPU, torch's peak
 allocation on CUDA) on a procedural benchmark of 2 houses with random VER features of the exported
 shape (64 x 4 x 15 x 15; `--channels 17` is the oracle VER's); `--no-volume-state` measures the agent of
-the oracle recipe (benchmarks/RESULTS.md) instead of the full model; a decision is one agent step of one episode. B = 1 is the per-episode
+the oracle recipe (docs/notebook/RESULTS.md) instead of the full model; a decision is one agent step of one episode. B = 1 is the per-episode
 behaviour of the batch-1 code this replaced.
 """
 from __future__ import annotations

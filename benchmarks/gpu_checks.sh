@@ -10,7 +10,7 @@
 #
 # Writes to $OUT (default out/gpu/result): env.txt, bench_nav.txt (decisions/s at B = 1, 8, 32, training and
 # evaluation, fp32 and --amp), bench_perception.txt (samples/s and peak memory, tiny / small / paper), train_eval.txt
-# (train_nav.py and evaluate.py end to end on the device). Copy the tables into benchmarks/RESULTS.md with the
+# (train_nav.py and evaluate.py end to end on the device). Copy the tables into docs/notebook/RESULTS.md with the
 # device's name and the date.
 set -euo pipefail
 cd "$(dirname "$0")/.."

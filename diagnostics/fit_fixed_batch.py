@@ -5,7 +5,7 @@
 
 A capacity and optimisation check, not a result: the model trains on the same few viewpoints (AdamW at the
 config's lr, no schedule, no class-frequency weights) and is measured on them. A head that gives the same output
-for every viewpoint, or a level that cannot fit two viewpoints, shows here within minutes (benchmarks/RESULTS.md,
+for every viewpoint, or a level that cannot fit two viewpoints, shows here within minutes (docs/notebook/RESULTS.md,
 "The released code's box head" and "Why objects are not learned"). The boxes line says whether the detection head
 can fit the batch's boxes at all (RESULTS, "Head + lift with a milder ENet weighting").
 """

@@ -3,7 +3,7 @@
 Two results of scripts/evaluate.py on one split (NAME_metrics.json: per episode, `sr` is 100 or 0) are paired by
 instruction; only the instructions where exactly one agent succeeds count (b and c), and under "no difference"
 each of those goes either way with probability 1/2, so p = min(1, 2 P[Binomial(b + c, 1/2) <= min(b, c)])
-(McNemar's exact test). Every p-value of a sign test in benchmarks/RESULTS.md is this one.
+(McNemar's exact test). Every p-value of a sign test in docs/notebook/RESULTS.md is this one.
 
     python diagnostics/paired_sr.py A_metrics.json B_metrics.json [--metric sr]
 """

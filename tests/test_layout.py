@@ -119,8 +119,9 @@ def test_every_script_is_a_thin_wrapper_of_its_command():
 
 
 def test_benchmarks_holds_speed_benchmarks_only():
+    """bench_*.py and the GPU checks; the experiment notebook lives in docs/notebook/."""
     kept = {p.name for p in (REPO / "benchmarks").iterdir() if p.name != "__pycache__"}
-    assert {n for n in kept if not (n.startswith("bench_") and n.endswith(".py"))} <= {"gpu_checks.sh", "RESULTS.md"}
+    assert {n for n in kept if not (n.startswith("bench_") and n.endswith(".py"))} <= {"gpu_checks.sh"}
 
 
 def test_every_packaged_config_loads():

@@ -109,7 +109,7 @@ def test_navigation_graphs_are_connected_and_sized_like_the_real_ones(twenty):
 def test_no_edge_walks_through_a_common_neighbour(twenty):
     """An edge i-j passing within PASS_THROUGH of a viewpoint joined to both is two hops made one: a
     shortest path may take either (on the graphs of before, 22% of the steps of random shortest paths
-    had such a tie within 5 cm; real scans 4.6%, benchmarks/RESULTS.md). None is left; the rule itself
+    had such a tie within 5 cm; real scans 4.6%, docs/notebook/RESULTS.md). None is left; the rule itself
     on a hand-made graph: a line a-b-c with b 5 cm off it, and d 1 m off."""
     from ver_sim.scene.viewpoints import PASS_THROUGH, pass_through
 

@@ -18,7 +18,7 @@ and the feature standardisation, so `evaluate.py` needs nothing else. `--ema DEC
 moving average of the weights (not in the paper); the checkpoint carries it beside the trained weights, and
 `evaluate.py` (and `--init`) read it unless given `--weights raw`.
 
-Presets: `small` (default) is the recipe measured on this machine (benchmarks/RESULTS.md);
+Presets: `small` (default) is the recipe measured on this machine (docs/notebook/RESULTS.md);
 `paper` sets the paper's values (§3.5: D = 768, 4-layer MLTs, pretraining batch 64 at lr 1e-4, DAgger
 batch 8 at lr 1e-5, Eq. (9) as written, sigma 3 and an unweighted focal term, raw features). Any flag
 given on the command line overrides its preset.

@@ -7,7 +7,7 @@ learned offsets around its reference point with bilinear interpolation (`grid_sa
 them with learned softmax weights; the result is the mean over the views hit. Pure PyTorch, with
 its own backward pass (`DeformableSum`): the per-view samples are recomputed group by group rather
 than stored, so that training needs no more memory than a fused dense-attention kernel
-(benchmarks/RESULTS.md, CVA memory).
+(docs/notebook/RESULTS.md, CVA memory).
 """
 from __future__ import annotations
 
@@ -73,7 +73,7 @@ def depth_cue(seen: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
     clamp(s, -3, 3) / 3, exp(-s^2 / 2) (on the surface), [s > 1] (free), [s < -1] (behind); last, whether any view
     sees it. These are what a fusion of the depth maps knows (ver_sim.fusion.visibility) and what the CVA could only
     infer by comparing the position embedding with a depth feature: a cell of the finest level is 3 cm of depth
-    against 0.2 m of cell (benchmarks/RESULTS.md, "Why objects are not learned").
+    against 0.2 m of cell (docs/notebook/RESULTS.md, "Why objects are not learned").
     """
     with torch.no_grad():
         count = seen.sum((1, 3))                                                     # (B, N)
@@ -95,7 +95,7 @@ def surface_lift(feats: torch.Tensor, uv: torch.Tensor, seen: torch.Tensor, s: t
     see the cell (the cue's mean): a cell on a surface gets what the images show of that surface, a cell in front of
     or behind it about nothing. All the cameras of a viewpoint share its centre, so the CVA gives every cell along a
     ray the same sample; this is the product of the cue's exp(-s^2 / 2) with that sample, which the CVA and the
-    cell's MLP would otherwise have to learn (benchmarks/RESULTS.md, "The surface lift"). BEVDepth and Lift-Splat
+    cell's MLP would otherwise have to learn (docs/notebook/RESULTS.md, "The surface lift"). BEVDepth and Lift-Splat
     lift features the same way with a predicted depth; here the depth is rendered. Only (view, anchor, cell) triples
     with |s| < band are gathered: the rest weigh under exp(-band^2 / 2).
     weights: `lift_weights(...)` of the same points and map size, to lift several maps with one gather plan.
@@ -161,7 +161,7 @@ class CrossViewAttention(nn.Module):
             raise ValueError(f"dim {dim} must be divisible by heads {heads}")
         self.dim, self.heads, self.points, self.anchors = dim, heads, points, anchors
         # query-view pairs sampled at once: in training small groups, each sampled again in the backward pass, keep
-        # the live memory and the allocator's high-water mark low (benchmarks/RESULTS.md, CVA memory)
+        # the live memory and the allocator's high-water mark low (docs/notebook/RESULTS.md, CVA memory)
         self.chunk, self.train_chunk = chunk, train_chunk
         self.sampling_offsets = nn.Linear(dim, heads * anchors * points * 2)
         self.attention_weights = nn.Linear(dim, heads * anchors * points)
@@ -206,7 +206,7 @@ class CrossViewAttention(nn.Module):
             inputs = (off, att, None, None, None, None, None)
         else:
             # computed inside, group by group, from the queries: no (B, N, heads, A, P, 2) tensor and its gradient
-            # stay alive (benchmarks/RESULTS.md, "The CVA's offsets and weights inside its groups")
+            # stay alive (docs/notebook/RESULTS.md, "The CVA's offsets and weights inside its groups")
             inputs = (None, None, q, self.sampling_offsets.weight, self.sampling_offsets.bias,
                       self.attention_weights.weight, self.attention_weights.bias)
         grad = torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in (value, uv, *inputs))
@@ -279,7 +279,7 @@ class DeformableSum(torch.autograd.Function):
     summed in place; nothing of a group is kept for the backward pass, which computes each group's offsets,
     weights and samples again and adds its gradients in place (the value's into the group's slice, the queries'
     and the four maps' by index). So the layer's training memory is its inputs, their gradients and one group, the
-    cost one more `grid_sample` and three small products per group (benchmarks/RESULTS.md, CVA memory). The
+    cost one more `grid_sample` and three small products per group (docs/notebook/RESULTS.md, CVA memory). The
     backward pass is checked against plain autograd and by gradcheck in tests/test_cva.py.
     """
 

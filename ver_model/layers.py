@@ -14,7 +14,7 @@ class EncoderLayer(nn.TransformerEncoderLayer):
     q/k/v projection into a contiguous (3, L, B, E) tensor and reshapes each head again; this layer projects
     once and hands SDPA strided (B, heads, L, d) views. The same parameters (state dicts load either way) and
     the same function (a test checks outputs and gradients against the stock layer); the agent's MLTs and
-    text encoder use it (benchmarks/RESULTS.md). Evaluation without gradients takes the stock layer's fused path.
+    text encoder use it (docs/notebook/RESULTS.md). Evaluation without gradients takes the stock layer's fused path.
     """
 
     def _sa_block(self, x, attn_mask, key_padding_mask, is_causal=False):
@@ -63,7 +63,7 @@ class MemoryDecoderLayer(nn.TransformerDecoderLayer):
     is Wv_h (sum_j p_j m_j) + bv_h. So the queries are moved into the memory's space instead of the N memory
     tokens into the key and value spaces: the same function, the same parameters (state dicts load either way),
     but work and memory in heads x queries x N instead of 2 x dim x N plus the packed key/value copies (the cost
-    of the detection and layout heads over the 57,600 cells of the 16x60x60 level; benchmarks/RESULTS.md). With
+    of the detection and layout heads over the 57,600 cells of the 16x60x60 level; docs/notebook/RESULTS.md). With
     a mask, the stock path (the heads use none).
     """
 

@@ -5,7 +5,7 @@
     p.peak_bytes          # above the memory in use when the block was entered
 
 The resident set (max RSS) also counts what glibc keeps after a free (its heap grows past the largest
-live set when big blocks are freed and reallocated, benchmarks/RESULTS.md, CVA memory): it measures
+live set when big blocks are freed and reallocated, docs/notebook/RESULTS.md, CVA memory): it measures
 the process, not the layer. This counts the bytes glibc has handed out and not got back
 (`mallinfo2`: in-use heap chunks plus mmapped blocks), sampled after every operator by a
 TorchDispatchMode, so it is the CPU counterpart of torch.cuda.max_memory_allocated (what a layer

@@ -6,7 +6,7 @@ DIR/NAME_trajectories.json.
   navigation graph;
 - successes, sign_test, compare, paired: two agents' success on the same instructions, paired by instruction, and
   the exact two-sided sign test on the instructions where exactly one succeeds (McNemar's exact test; every p-value
-  of a sign test in benchmarks/RESULTS.md is this one);
+  of a sign test in docs/notebook/RESULTS.md is this one);
 - CLASSES, departure: the class of an episode's first departure from its reference path (nav_errors.py's table).
 """
 from __future__ import annotations

@@ -9,7 +9,7 @@ Two decoders (`model.box_head`):
   (iterative box refinement: centre = sigmoid(inverse_sigmoid(ref) + delta)); every layer is supervised.
 - `dense`: DETR's decoder, global cross-attention over every cell (our first head; it learned neither boxes
   nor layouts in two epochs: at init a query's softmax over the 57,600 cells of the 16x60x60 level is near
-  uniform, so its output is the volume's mean and barely depends on the input; benchmarks/RESULTS.md).
+  uniform, so its output is the volume's mean and barely depends on the input; docs/notebook/RESULTS.md).
 
 Where the deformable head's reference points start (`model.det_seeds`):
 - `learned` (the paper and the released code): one learned reference point per query, the same for every
