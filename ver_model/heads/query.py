@@ -9,7 +9,7 @@ Two decoders (`model.box_head`):
   (iterative box refinement: centre = sigmoid(inverse_sigmoid(ref) + delta)); every layer is supervised.
 - `dense`: DETR's decoder, global cross-attention over every cell (our first head; it learned neither boxes
   nor layouts in two epochs: at init a query's softmax over the 57,600 cells of the 16x60x60 level is near
-  uniform, so its output is the volume's mean and barely depends on the input; benchmarks/RESULTS.md).
+  uniform, so its output is the volume's mean and barely depends on the input; docs/notebook/RESULTS.md).
 
 Where the deformable head's reference points start (`model.det_seeds`):
 - `learned` (the paper and the released code): one learned reference point per query, the same for every
@@ -25,7 +25,7 @@ Where the deformable head's reference points start (`model.det_seeds`):
   decoder's probability of that class times the peak's heat (TransFusion's rule at inference).
 
 Box parameters: centre in the volume frame inside [lo, hi]; size = exp (metres); yaw = atan2(sin, cos).
-Boxes come out as [cx, cy, cz, dx, dy, dz, yaw] (DESIGN.md).
+Boxes come out as [cx, cy, cz, dx, dy, dz, yaw] (docs/design.md, "Boxes and layouts").
 """
 from __future__ import annotations
 
