@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
-import importlib
 import re
 import shlex
 from collections import defaultdict
@@ -35,27 +34,10 @@ _UNSET = "\x1a"                # marks an unresolved shell reference while expan
 
 @functools.cache
 def command_actions() -> dict[str, dict[str, argparse.Action]]:
-    """{command: {option string: its argparse action}}, from each command's own parser (its main() is stopped at
-    parse_args)."""
-    class Parser(Exception):
-        pass
+    """{command: {option string: its argparse action}}, from each command's own parser (ver_cli.parsers)."""
+    from ver_cli.parsers import parser_of
 
-    def stop(self, *args, **kwargs):
-        raise Parser(self)
-
-    out = {}
-    original = argparse.ArgumentParser.parse_args
-    argparse.ArgumentParser.parse_args = stop
-    try:
-        for name in COMMANDS:
-            try:
-                importlib.import_module(f"ver_cli.{name}").main([])
-            except Parser as p:
-                out[name] = {s: a for a in p.args[0]._actions for s in a.option_strings}
-    finally:
-        argparse.ArgumentParser.parse_args = original
-    assert set(out) == set(COMMANDS), f"no parser reached for {set(COMMANDS) - set(out)}"
-    return out
+    return {name: {s: a for a in parser_of(name)._actions for s in a.option_strings} for name in COMMANDS}
 
 
 @functools.cache
@@ -164,7 +146,7 @@ def _uncomment(line: str) -> str:
             quote = None if c == quote else quote
         elif c in "'\"":
             quote = c
-        elif c == "#" and (i == 0 or line[i - 1].isspace()):
+        elif c == "#" and (i == 0 or line[i - 1].isspace()) and line[i - 1:i + 1] != "$#":
             return line[:i]
     return line
 
@@ -209,59 +191,6 @@ def split_functions(lines: list[str]) -> tuple[list[str], dict[str, list[str]]]:
     return top, funcs
 
 
-_ASSIGN = re.compile(r"(?:^|[\s;|&(])(?:local\s+|export\s+)?([A-Za-z_]\w*)="
-                     r"(\"[^\"]*\"|'[^']*'|(?:\$\{[^}]*\}|[^\s;|&)])*)")
-_FOR = re.compile(r"\bfor\s+(\w+)\s+in\s+(.*?)\s*(?:;\s*do\b|$)")
-_REF = re.compile(r"\$\{([^}]*)\}|\$([A-Za-z_]\w*|[0-9@*#?])")
-
-
-def variables(lines: list[str]) -> dict[str, list[str]]:
-    """{name: every text assigned to it}: assignments (`X=${X:-default}` too) and the words of `for X in ...`."""
-    env: dict[str, list[str]] = defaultdict(list)
-    for line in lines:
-        for m in _ASSIGN.finditer(line):
-            value = m.group(2)
-            env[m.group(1)].append(value[1:-1] if value[:1] in "\"'" and value[-1:] == value[:1] else value)
-    for line in lines:
-        for m in _FOR.finditer(line):
-            for text in expand(m.group(2), env):
-                env[m.group(1)].extend(_words(text))
-    return env
-
-
-def expand(text: str, env: dict[str, list[str]], stack: tuple[str, ...] = (), limit: int = 256) -> list[str]:
-    """Every text `text` can become under the script's variables (each value of a variable with several)."""
-    m = _REF.search(text)
-    if m is None:
-        return [text]
-    heads = _reference(m, env, stack)
-    tails = expand(text[m.end():], env, stack, limit)
-    return list(dict.fromkeys(text[:m.start()] + h + t for h in heads for t in tails))[:limit]
-
-
-def _reference(m: re.Match, env: dict[str, list[str]], stack: tuple[str, ...]) -> list[str]:
-    if m.group(2):
-        name, op, word = m.group(2), "", ""
-    else:
-        mm = re.fullmatch(r"(\w+)(?:(:?[-+=?])(.*))?", m.group(1), re.S)
-        if mm is None:                        # ${@:2}, ${#x}: the caller's arguments, a length
-            return [""] if m.group(1)[:1] in "@*" else [_UNSET]
-        name, op, word = mm.group(1), mm.group(2) or "", mm.group(3) or ""
-    if name in "@*":
-        return [""]                           # the script's own arguments: not known here
-    if name.isdigit() or name in "#?":
-        return [_UNSET]
-    values = [] if name in stack or name not in env else \
-        [v for raw in env[name] for v in expand(raw, env, stack + (name,))]
-    if op.endswith("+"):                     # ${X:+word}: word where X has a value, else nothing
-        return list(dict.fromkeys(w for v in (values or [""]) for w in (expand(word, env, stack) if v else [""])))
-    if op.endswith(("-", "=")):              # ${X:-word}: X's value, or word where X is unset (or, with :, empty)
-        empty_counts = op.startswith(":")
-        return list(dict.fromkeys(w for v in (values or [""]) for w in
-                                  (expand(word, env, stack) if (not values or (empty_counts and not v)) else [v])))
-    return values or ([""] if name in stack else [_UNSET])
-
-
 def _words(text: str) -> list[str]:
     try:
         return shlex.split(text)
@@ -270,14 +199,87 @@ def _words(text: str) -> list[str]:
 
 
 def _bind(line: str, args: list[str]) -> str:
-    """A function body's line with the call's arguments in place of $1, ${@:2}, "$@"."""
-    def joined(rest):
-        return " ".join(shlex.quote(a) for a in rest)
+    """A function body's line with a call's arguments in place of "$1", $2, "${@:3}", "$@": a quoted reference one
+    word, an unquoted one split into words, as the shell does."""
+    def arg(n: int) -> str:
+        return args[n - 1] if 0 < n <= len(args) else ""
 
-    line = re.sub(r'"?\$\{@:(\d+)\}"?', lambda m: joined(args[int(m.group(1)) - 1:]), line)
-    line = re.sub(r'"?\$(?:\{[@*]\}|[@*])"?', lambda m: joined(args), line)
-    return re.sub(r"\$\{(\d)\}|\$(\d)", lambda m: shlex.quote(args[int(m.group(1) or m.group(2)) - 1])
-                  if int(m.group(1) or m.group(2)) <= len(args) else "", line)
+    def rest(m: re.Match) -> list[str]:
+        return args[int(m.group(1) or 1) - 1:]
+
+    line = re.sub(r'"\$\{@:(\d+)\}"|"\$\{?@\}?"', lambda m: " ".join(shlex.quote(a) for a in rest(m)), line)
+    line = re.sub(r"\$\{@:(\d+)\}|\$\{?[@*]\}?", lambda m: " ".join(rest(m)), line)
+    line = re.sub(r'"\$\{?(\d)\}?"', lambda m: shlex.quote(arg(int(m.group(1)))), line)
+    return re.sub(r"\$\{(\d)\}|\$(\d)", lambda m: arg(int(m.group(1) or m.group(2))), line)
+
+
+_SUBST = r"\$\((?:[^()]|\([^()]*\))*\)"              # $(...), one level of parentheses inside
+_ASSIGN = re.compile(r"(?:^|[\s;|&(])(?:local\s+|export\s+)?([A-Za-z_]\w*)="
+                     r"(\"[^\"]*\"|'[^']*'|(?:\$\{[^}]*\}|" + _SUBST + r"|[^\s;|&)])*)")
+_FOR = re.compile(r"\bfor\s+(\w+)\s+in\s+(.*?)\s*(?:;\s*do\b|$)")
+_REF = re.compile(r"\$\{([^}]*)\}|(" + _SUBST + r")|\$([A-Za-z_]\w*|[0-9@*#?])")
+
+
+class Shell:
+    """A script's variables and functions, and every text a line of it can become."""
+
+    def __init__(self, lines: list[str]):
+        self.top, self.funcs = split_functions(lines)
+        self.env: dict[str, list[str]] = defaultdict(list)   # {name: every text assigned to it}
+        for line in lines:
+            for m in _ASSIGN.finditer(line):
+                value = m.group(2)
+                quoted = value[:1] in "\"'" and value[-1:] == value[:1] and len(value) > 1
+                self.env[m.group(1)].append(value[1:-1] if quoted else value)
+        for line in lines:                                    # `for X in a b c`: each word a value of X
+            for m in _FOR.finditer(line):
+                for text in self.expand(m.group(2)):
+                    self.env[m.group(1)].extend(_words(text))
+
+    def expand(self, text: str, stack: tuple[str, ...] = (), limit: int = 256) -> list[str]:
+        """Every text `text` can become: each value of a variable with several, each echo of a function."""
+        m = _REF.search(text)
+        if m is None:
+            return [text]
+        heads = self._substitution(m.group(2)[2:-1], stack) if m.group(2) else self._reference(m, stack)
+        tails = self.expand(text[m.end():], stack, limit)
+        return list(dict.fromkeys(text[:m.start()] + h + t for h in heads for t in tails))[:limit]
+
+    def _reference(self, m: re.Match, stack: tuple[str, ...]) -> list[str]:
+        if m.group(3):
+            name, op, word = m.group(3), "", ""
+        else:
+            mm = re.fullmatch(r"(\w+)(?:(:?[-+=?])(.*))?", m.group(1), re.S)
+            if mm is None:                    # ${@:2}, ${#x}, ${a[0]}: the script's arguments, a length, an array
+                return [""] if m.group(1)[:1] in "@*" else [_UNSET]
+            name, op, word = mm.group(1), mm.group(2) or "", mm.group(3) or ""
+        if name in ("@", "*"):
+            return [""]                       # the script's own arguments: not known here
+        if name.isdigit() or name in ("#", "?"):
+            return [_UNSET]
+        values = [] if name in stack or name not in self.env else \
+            [v for raw in self.env[name] for v in self.expand(raw, stack + (name,))]
+        if op.endswith("+"):                 # ${X:+word}: word where X has a value, else nothing
+            return list(dict.fromkeys(w for v in (values or [""]) for w in (self.expand(word, stack) if v else [""])))
+        if op.endswith(("-", "=")):          # ${X:-word}: X's value, or word where X is unset (or, with :, empty)
+            fallback = [v for v in values if v or not op.startswith(":")]
+            return list(dict.fromkeys(fallback + (self.expand(word, stack) if len(fallback) < len(values) or
+                                                  not values else [])))
+        return values or ([""] if name in stack else [_UNSET])
+
+    def _substitution(self, inner: str, stack: tuple[str, ...]) -> list[str]:
+        """$(F ARGS) for a function F of the script: what its echo commands print (`smoke a b` of lib.sh: a or b);
+        any other command's output is not known here."""
+        out = []
+        for call in self.expand(inner, stack):
+            words = _words(call)
+            if not words or words[0] not in self.funcs:
+                return [_UNSET]
+            for line in self.funcs[words[0]]:
+                for cmd in simple_commands(_bind(line, words[1:])):
+                    if cmd.split()[0] == "echo":
+                        out += [" ".join(_words(t)) for t in self.expand(cmd[4:].strip(), stack)]
+        return list(dict.fromkeys(out)) or [_UNSET]
 
 
 _CMD = re.compile(r"(?:scripts/|ver_cli[./])(" + "|".join(COMMANDS) + r")(?:\.py)?(?=\s|$)|\bver-(train-nav|evaluate|"
@@ -287,7 +289,7 @@ _CONSOLE = {"train-nav": "train_nav", "evaluate": "evaluate", "train-perception"
 _OVERRIDE = re.compile(r"(?<![\w.$])((?:model|loss|train|readout)\.[a-z_0-9]+)=(\S*)")
 
 
-def _simple_commands(line: str) -> list[str]:
+def simple_commands(line: str) -> list[str]:
     """A line's simple commands: split at ;; ; && || | and stripped of case labels and keywords."""
     out = []
     for part in re.split(r";;|&&|\|\||;|\|", line):
@@ -341,33 +343,31 @@ def read_script(path: Path) -> tuple[set[Setting], list[str]]:
     if re.search(r"^\s*(?:source|\.)\s+.*\blib\.sh", text, re.M) and (path.parent / "lib.sh").is_file():
         text = (path.parent / "lib.sh").read_text() + "\n" + text
     lines = logical_lines(text)
-    top, funcs = split_functions(lines)
-    env = variables(lines)
+    shell = Shell(lines)
     settings, problems = set(), []
-    for line in lines:
+    for line in lines:                       # overrides wherever they stand
         for m in _OVERRIDE.finditer(line):
             raw = m.group(2).strip("\"'")
             while raw.count("}") > raw.count("{"):
                 raw = raw[:raw.rindex("}")]
-            for value in expand(raw, env):
-                settings.add(Setting(path.name, "train_perception", m.group(1),
-                                     typed(m.group(1), [value.strip("\"'")]), f"{m.group(1)}={value}"))
+            for value in shell.expand(raw):
+                value = value.strip("\"'")
+                settings.add(Setting(path.name, "train_perception", m.group(1), typed(m.group(1), [value]),
+                                     f"{m.group(1)}={value}"))
 
     def walk(body: list[str], depth: int) -> None:
         for line in body:
-            for cmd in _simple_commands(line):
-                first = cmd.split()[0]
-                if first in funcs and depth < 4:
-                    for call in expand(cmd, env):
-                        args = _words(call)[1:]
-                        walk([_bind(b, args) for b in funcs[first]], depth + 1)
+            for cmd in simple_commands(line):
+                name = cmd.split()[0]
+                if name in shell.funcs and depth < 4:
+                    for call in shell.expand(cmd):
+                        walk([_bind(b, _words(call)[1:]) for b in shell.funcs[name]], depth + 1)
                     continue
                 m = _CMD.search(cmd)
-                if m is None:
-                    continue
-                command = m.group(1) or _CONSOLE[m.group(2)]
-                for expanded in expand(cmd[m.end():], env):
-                    settings.update(_flags(path.name, command, _words(expanded), problems))
+                if m is not None:
+                    command = m.group(1) or _CONSOLE[m.group(2)]
+                    for expanded in shell.expand(cmd[m.end():]):
+                        settings.update(_flags(path.name, command, _words(expanded), problems))
 
-    walk(top, 0)
+    walk(shell.top, 0)
     return settings, sorted(set(problems))

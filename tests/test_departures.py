@@ -12,7 +12,8 @@ it is no departure. The defaults the page names ("here, by default") must be the
 
 A row's options are the backticked tokens (`key=value`, `--flag value`) of its "where", "here, by default", "in the
 recipes" and "the paper's form" cells; the values of the "here, by default" cell are its defaults; an upper-case word
-(DIR, FILE, W) is a placeholder for any value, and a path in a script (a value with a slash) matches it.
+(DIR, FILE, W) is a placeholder for any value, and a path in a script (a value with a slash) matches it. The
+page's links, paths, prose budget and labels are checked with every page's by tests/test_docs.py.
 """
 from __future__ import annotations
 
@@ -21,8 +22,6 @@ import functools
 import re
 from collections import defaultdict
 from pathlib import Path
-
-import pytest
 
 from tests.recipe_options import (ANY, COMMANDS, UNKNOWN, Setting, code_default, flag_key, is_config_key, read_script,
                                   same, show, small_config, typed)
@@ -113,7 +112,7 @@ def read_tables(markdown: str) -> tuple[list[Row], list[str]]:
                     problems.append(f"{part}: the table's columns are {header}, not {COLUMNS}")
             elif not set(line) <= set("|-: "):
                 row = dict(zip(header, cells))
-                name = re.sub(r"\s*\(?`[^`]*`\)?", "", row.get("where", "")).strip() or row.get("where", "")
+                name = re.sub(r"\s*\([^()]*`[^()]*\)", "", row.get("where", "")).replace("`", "").strip()
                 keys, defaults = set(), {}
                 for column in OPTION_COLUMNS:
                     for code in re.findall(r"`([^`]*)`", row.get(column, "")):
@@ -153,9 +152,11 @@ def check(rows: list[Row], settings: set[Setting], scripts: set[str]) -> list[st
     for row in rows:
         for key in row.keys:
             by_key[key].append(row)
+    seen = set()                                 # one message for a form, however many command lines set it
     for s in sorted(settings, key=lambda s: (s.script, s.key, s.text)):
-        if allowed(s):
+        if allowed(s) or (s.script, s.key, s.value) in seen:
             continue
+        seen.add((s.script, s.key, s.value))
         if s.key not in by_key:
             default = code_default(s.key, s.command)
             if not same(s.value, default):
@@ -365,47 +366,3 @@ def test_every_config_key_the_page_names_exists():
                and not hasattr(getattr(cfg, key.split(".")[0]), key.split(".")[1])]
     assert missing == []
 
-
-def _anchors(markdown: str) -> set[str]:
-    """GitHub's anchors of the headings: lower case, punctuation dropped, spaces as hyphens, -1, -2 on repeats."""
-    seen, out = defaultdict(int), set()
-    for line in markdown.splitlines():
-        m = re.match(r"#{1,6}\s+(.*?)\s*#*\s*$", line)
-        if m:
-            slug = re.sub(r"[^\w\- ]", "", m.group(1).lower()).replace(" ", "-")
-            out.add(f"{slug}-{seen[slug]}" if seen[slug] else slug)
-            seen[slug] += 1
-    return out
-
-
-def test_every_link_into_the_notebook_reaches_a_heading():
-    record = next(p for p in (REPO / "docs" / "notebook" / "RESULTS.md", REPO / "benchmarks" / "RESULTS.md")
-                  if p.is_file())
-    anchors = _anchors(record.read_text())
-    links = re.findall(r"\]\(notebook/RESULTS\.md#([^)]+)\)", DOC.read_text())
-    assert links and sorted(set(links) - anchors) == [], f"anchors not in {record.relative_to(REPO)}"
-
-
-def _prose(markdown: str) -> str:
-    """The page without its tables, headings and link targets."""
-    text = "\n".join(line for line in markdown.splitlines() if not line.startswith(("|", "#")))
-    return re.sub(r"\]\([^)]*\)", "]", text)
-
-
-def test_the_page_carries_no_internal_labels():
-    text = re.sub(r"\]\([^)]*\)", "]", DOC.read_text())
-    # the record's own names: issue and rule numbers, run names (F60, H2, C422), folders of runs; L1 is the loss
-    labels = re.findall(r"\b(?:issues? \d+|rules? \d+|hold4|sessions?|out/runs\S*|(?!L1\b)[A-Z]{1,2}\d{1,4})\b", text)
-    assert labels == []
-
-
-def test_the_prose_keeps_to_its_budget():
-    """Outside the tables no sentence over 60 words and no paragraph over 150."""
-    paragraphs = re.split(r"\n\s*\n|\n(?=- )", _prose(DOC.read_text()))
-    long_paragraphs = [p[:60] for p in paragraphs if len(p.split()) > 150]
-    sentences = [s for p in paragraphs for s in re.split(r"(?<=[.!?:])\s+(?=[A-Z`])", p)]
-    assert long_paragraphs == [] and [s[:60] for s in sentences if len(s.split()) > 60] == []
-
-
-if __name__ == "__main__":
-    pytest.main([__file__, "-q"])
