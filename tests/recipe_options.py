@@ -286,7 +286,7 @@ _CMD = re.compile(r"(?:scripts/|ver_cli[./])(" + "|".join(COMMANDS) + r")(?:\.py
                   r"train-perception|eval-perception|fit-threshold|render)(?=\s|$)")
 _CONSOLE = {"train-nav": "train_nav", "evaluate": "evaluate", "train-perception": "train_perception",
             "eval-perception": "eval_perception", "fit-threshold": "fit_threshold", "render": "render_dataset"}
-_OVERRIDE = re.compile(r"(?<![\w.$])((?:model|loss|train|readout)\.[a-z_0-9]+)=(\S*)")
+_OVERRIDE = re.compile(r"(?<![\w.$])((?:model|loss|train|readout)\.[a-z_0-9]+)=((?:" + _SUBST + r"|\S)*)")
 
 
 def simple_commands(line: str) -> list[str]:

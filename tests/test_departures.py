@@ -265,6 +265,22 @@ def test_the_functions_of_lib_sh_are_followed_where_a_script_sources_it(tmp_path
     assert problems == []
 
 
+def test_a_command_substitution_of_a_function_takes_each_value_it_echoes(tmp_path):
+    _script(tmp_path, "lib.sh", 'smoke() {  # the first argument in smoke mode, the second otherwise\n'
+                                '  if [ "$SMOKE" = 1 ]; then echo "$1"; else echo "$2"; fi\n'
+                                '}\n')
+    path = _script(tmp_path, "p.sh", 'source "$(dirname "$0")/lib.sh"\n'
+                                     'STEPS=${STEPS:-$(smoke 3 1056)}\n'
+                                     'python -m ver_cli.render_dataset --data b --out o --width 96 $(smoke "--limit 2" "")\n'
+                                     'python -m ver_cli.train_perception --out o model.heading_stride=$(smoke 1 2) '
+                                     'train.steps=$STEPS --config $(date +%s)\n')
+    settings, problems = read_script(path)
+    found = {(s.key, s.value) for s in settings}
+    assert {("--limit", 2), ("--width", 96), ("model.heading_stride", 1), ("model.heading_stride", 2),
+            ("train.steps", 3), ("train.steps", 1056), ("--config", UNKNOWN)} <= found
+    assert problems == []
+
+
 def test_a_flag_no_command_has_is_a_problem_named_with_its_script(tmp_path):
     _, problems = read_script(_script(tmp_path, "t.sh", "python -m ver_cli.evaluate --zero-visuals\n"))
     assert problems == ["experiments/t.sh: --zero-visuals is no flag of evaluate"]
