@@ -19,12 +19,14 @@ bench() {  # FOLDER [EXTRA_TRAIN_HOUSES]: the navigation benchmark (seed 7: 40 t
   step "benchmark $1"
   [ -f "$1/splits.json" ] || $PY -m ver_cli.make_benchmark --out "$1" --seed 7 $houses --workers 2
 }
-render() {  # BENCH DATA: the train and val_unseen splits rendered (36 views at 96x96, every label)
-  local split
+render() {  # BENCH DATA [all]: the train and val_unseen splits rendered (36 views at 96x96, every label); in smoke
+            # mode the first 2 viewpoints of each house, unless `all` (an agent reads every viewpoint's VER)
+  local split limit
+  limit=$(smoke "--limit 2" "")
+  [ "${3:-}" = all ] && limit=""
   for split in train val_unseen; do
     step "rendering $2/$split"
-    $PY -m ver_cli.render_dataset --data "$1" --split $split --out "$2/$split" --width 96 --height 96 --workers 2 \
-        $(smoke "--limit 2" "")
+    $PY -m ver_cli.render_dataset --data "$1" --split $split --out "$2/$split" --width 96 --height 96 --workers 2 $limit
   done
 }
 hold_out() {  # BENCH DATA: DATA/train36 and DATA/hold4, folders of links to DATA/train's files: the training houses

@@ -4,23 +4,24 @@
 # (volume state and episodic memory) trains on it on R2R (SAP, the `small` preset), 40 procedural training houses,
 # 2285 updates by step, seed 0; scored on R2R val_unseen (6 houses, 306 instructions), and with its features zeroed.
 #
-# Expected (docs/results/navigation.md): SR 58.17 / SPL 54.49 / nDTW 65.55, SR 29.74 with the features zeroed;
-# the perception model (docs/results/perception.md), IoU / mIoU at 0.4 m: 50.88 / 9.04, images zeroed 20.51 / 2.31.
+# Expected (docs/results/navigation.md): SR 58.17 / SPL 54.49 / nDTW 65.55, SR 29.74 with the features zeroed.
+# The perception model's own figures are a row of docs/results/perception.md.
 # The row was made by the clock (perception 50 minutes, 877 steps; navigation 60 minutes, 2285 updates); this
-# script runs those steps and updates by count. Time on 2 CPU cores: the benchmark 3-7 minutes, the renders 10-35
-# minutes, perception 50-60 minutes, the VER export 10 minutes, navigation 60-70 minutes, evaluation 2 minutes.
+# script runs those steps and updates by count.
+# Time on 2 CPU cores: the benchmark 3-7 minutes, the renders 10-35 minutes, perception 50-60 minutes, the VER
+# export 10 minutes, navigation 60-70 minutes, evaluation 2 minutes.
 #
 #   bash experiments/nav_learned_ver.sh
 #   SMOKE=1 bash experiments/nav_learned_ver.sh        # the whole chain at tiny sizes, 3-5 minutes
 source "$(dirname "$0")/lib.sh"
 BENCH=${BENCH:-$(smoke out/smoke/bench out/bench/nav40)}
-DATA=${DATA:-$(smoke out/smoke/data out/data/nav40_96)}
+DATA=${DATA:-$(smoke out/smoke/data_all out/data/nav40_96)}
 OUT=${OUT:-$(smoke out/smoke/nav_learned_ver out/experiments/nav_learned_ver)}
 PERCEPTION_STEPS=${PERCEPTION_STEPS:-$(smoke 3 877)}
 STEPS=${STEPS:-$(smoke 10 2285)}
 RECIPE="model.depth_input=true model.depth_cue=true model.backbone_stride=4 loss.class_weights=frequency"
 bench $BENCH
-render $BENCH $DATA
+render $BENCH $DATA all
 step "perception $OUT/perception ($PERCEPTION_STEPS steps)"
 [ -f $OUT/perception/checkpoint.pt ] || $PY -m ver_cli.train_perception --config small --data $DATA/train \
     --out $OUT/perception $RECIPE train.warmup=20 train.schedule=cosine train.steps=$PERCEPTION_STEPS

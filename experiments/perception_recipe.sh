@@ -7,9 +7,9 @@
 #
 # Expected (docs/results/perception.md), IoU / mIoU: 0.8 m 54.87 / 14.75, 0.4 m 48.43 / 15.41, 0.2 m 37.35 / 14.68;
 # mAP@0.25 23.39, mAP@0.5 7.13, layout 3D IoU 70.28; images zeroed, 0.4 m: 18.00 / 1.63.
-# The row was made by the clock (58 minutes, 1056 steps); this script runs the 1056 steps by count. Time on 2 CPU
-# cores: the benchmark 3-7 minutes, the renders 10-35 minutes, training 55-90 minutes (3.2-5 s a step), the
-# threshold and the evaluation 10 minutes.
+# The row was made by the clock (58 minutes, 1056 steps); this script runs the 1056 steps by count.
+# Time on 2 CPU cores: the benchmark 3-7 minutes, the renders 10-35 minutes, training 55-90 minutes (3.2-5 s a
+# step), the threshold and the evaluation 10 minutes.
 #
 #   bash experiments/perception_recipe.sh
 #   HEADING_STRIDE=1 STEPS=796 OUT=out/experiments/perception_36views bash experiments/perception_recipe.sh
