@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The navigation experiment of issue 10 (benchmarks/RESULTS.md). One heavy job at a time on this 2-core machine.
+# The general navigation driver (docs/notebook/RESULTS.md; the rows of docs/results/navigation.md name its uses). One heavy job at a time on this 2-core machine.
 #   1. the benchmark: TRAIN_HOUSES (16; RESULTS uses 40: BENCH=out/nav40 TRAIN_HOUSES=40) train, 6 val_unseen,
 #      2 test procedural houses (seed 7), 34 R2R paths per train house
 #      (val_unseen: 17 per house = 306 instructions);

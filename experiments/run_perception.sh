@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The perception experiment of issue 11 (benchmarks/RESULTS.md), on the navigation benchmark's houses
+# The general perception driver of the notebook (docs/notebook/RESULTS.md; the current recipe is experiments/perception_recipe.sh), on the navigation benchmark's houses
 # (experiments/run_nav.sh step 1): render every viewpoint of train (16 houses) and val_unseen (6 houses) with
 # the 36-view rig at 96x96 and every label; train `small` with RECIPE for MINUTES on train;
 # evaluate on val_unseen (and with every image zeroed); export the VER of every viewpoint for navigation;

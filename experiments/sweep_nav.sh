@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One arm of the navigation recipe sweep of issue 10 (benchmarks/RESULTS.md): pretraining only, oracle VER,
+# One arm of the navigation recipe sweep (docs/notebook/RESULTS.md): pretraining only, oracle VER,
 # trained on the first N-4 training houses of BENCH, scored in closed loop on R2R of the 4 held-out training
 # houses (never val_unseen), then teacher-forced replays of 400 held-out episodes (diagnostics/diag_nav.py).
 #   BENCH=out/nav10 bash experiments/sweep_nav.sh A_sap --tasks sap --pretrain-steps 150
