@@ -27,7 +27,8 @@ step "perception $OUT/perception ($PERCEPTION_STEPS steps)"
     --out $OUT/perception $RECIPE train.warmup=20 train.schedule=cosine train.steps=$PERCEPTION_STEPS
 step "the perception model on val_unseen, and with its images zeroed"
 [ -f $OUT/perception/eval/perception_metrics.md ] || $PY -m ver_cli.eval_perception \
-    --ckpt $OUT/perception/checkpoint.pt --data $DATA/val_unseen --out $OUT/perception/eval --zero-images
+    --ckpt $OUT/perception/checkpoint.pt --data $DATA/val_unseen --out $OUT/perception/eval --zero-images \
+    $(smoke "--limit 2" "")
 for split in train val_unseen; do
   step "the VER of $split"
   [ -f $OUT/features/$split/export.json ] || $PY -m ver_cli.eval_perception --ckpt $OUT/perception/checkpoint.pt \
