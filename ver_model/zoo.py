@@ -67,8 +67,9 @@ def unseen(card: dict, data: str | Path, scans: list[str]) -> tuple[list[str], l
 
 
 def write_card(entry: str | Path, data: str | Path, train_scans: list[str], **fields) -> Path:
-    """card.json of an entry trained on `train_scans` of benchmark `data` (fields: the other CARD_KEYS)."""
-    card = {k: fields[k] for k in CARD_KEYS if k in fields}
+    """card.json of an entry trained on `train_scans` of benchmark `data` (fields: the other CARD_KEYS, and any
+    more, such as the figures the entry itself scored)."""
+    card = dict(fields)
     card["train_scans"] = sorted(train_scans)
     card["train_ply_sha256"] = sorted({ply_digest(data, s) for s in train_scans})
     missing = [k for k in CARD_KEYS if k not in card]
