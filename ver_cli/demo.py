@@ -43,6 +43,7 @@ from ver_sim.scene.textured import find_textured_mesh
 from ver_sim.viz import occupancy_slices, topdown_map
 
 STEPS = 8
+EVALUATIONS = {"ver": ("ver", "ver_zero_visual"), "ver_oracle": ("ver_oracle",)}   # agent -> its scored rows
 
 
 def stage(i: int, text: str) -> None:
@@ -66,11 +67,11 @@ def stale_perception(ck: Path) -> str | None:
 
 def nav_budget(ck: Path) -> tuple[int, float] | None:
     """(SAP updates, minutes) a navigation checkpoint was trained with, or None if there is none."""
-    import torch
+    from ver_model.train import checkpoint
 
     if not ck.exists():
         return None
-    a = torch.load(ck, map_location="cpu", weights_only=False)["config"]["args"]
+    a = checkpoint.load(ck, "navigation")["config"]["args"]
     return a["pretrain_steps"], float(a["time_limit"] or 0)
 
 
@@ -230,8 +231,9 @@ def main(argv=None) -> None:
             print(f"  {name}: the checkpoint in {ndir} was trained for {old[0]} updates and {old[1]:g} minutes, not "
                   f"{args.pretrain_steps} and {args.nav_minutes:g}: training it again (its evaluations are remade)")
             todo[name] = runs[name]
-            for f in (out / "eval").glob(f"{name}_*"):
-                f.unlink()
+            for scored in EVALUATIONS[name]:            # the evaluations of that checkpoint are made again
+                for suffix in ("metrics.md", "metrics.json"):
+                    (out / "eval" / f"{scored}_{suffix}").unlink(missing_ok=True)
     train_side_by_side(todo, bench, args)
 
     stage(6, "closed-loop evaluation on val_unseen")
