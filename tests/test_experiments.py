@@ -96,3 +96,16 @@ def test_the_oracle_navigation_row_runs_from_nothing_in_smoke_mode(tmp_path):
 @pytest.mark.parametrize("script", [p.stem for p in ROWS if p.stem != "nav_oracle_ver"])
 def test_every_row_script_runs_from_nothing_in_smoke_mode(script, tmp_path):
     assert smoke(script, tmp_path), f"{script}.sh wrote no metrics"
+
+
+@pytest.mark.slow
+def test_the_views_comparison_runs_from_nothing_in_smoke_mode(tmp_path):
+    """experiments/compare_views.sh: the learned-VER chain, the two views caches, a views agent on each, scored."""
+    env = dict(os.environ, SMOKE="1", PY=sys.executable, BENCH=str(tmp_path / "bench"), DATA=str(tmp_path / "data"),
+               OUT=str(tmp_path / "cv"), VER_OUT=str(tmp_path / "ver"))
+    run = subprocess.run(["bash", str(REPO / "experiments" / "compare_views.sh")], env=env, capture_output=True,
+                         text=True, timeout=1800)
+    assert run.returncode == 0, f"compare_views.sh failed:\n{run.stdout[-3000:]}\n{run.stderr[-3000:]}"
+    for arm in ("views", "views_oracle"):
+        summary = json.loads((tmp_path / "cv" / f"{arm}_s0" / "eval" / f"{arm}_metrics.json").read_text())["summary"]
+        assert summary["episodes"] > 0 and 0 <= summary["sr"] <= 100, (arm, summary)

@@ -32,6 +32,7 @@ PIPELINE = (
     ("fuse", "ver-fuse", "Fuse"),
     ("train_perception", "ver-train-perception", "Train perception"),
     ("eval_perception", "ver-eval-perception", "Evaluate perception"),
+    ("export_views", "ver-export-views", "Export view features"),
     ("fit_threshold", "ver-fit-threshold", "Fit the threshold"),
     ("train_nav", "ver-train-nav", "Train navigation"),
     ("evaluate", "ver-evaluate", "Evaluate"),

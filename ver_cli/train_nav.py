@@ -144,7 +144,7 @@ def _run(args) -> dict:
         envs[d] = VLNEnv(args.data, d, args.split, obs_mode=mode, features=features, vocab=args.vocab, rig=rig,
                          episodes=eps)
     first = envs[args.dataset[0]]
-    cfg = agent_config(first, args, perception, max(e.max_tokens for e in envs.values()))
+    cfg = agent_config(first, args, perception, max(e.max_tokens for e in envs.values()), source)
     init = checkpoint.load(args.init, "navigation") if args.init else None
     if init is not None:     # keep every position the checkpoint learned
         cfg.max_text_len = max(cfg.max_text_len, int(init["config"].get("agent", {}).get("max_text_len", 0)))

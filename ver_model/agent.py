@@ -58,6 +58,10 @@ against the metres walked so far (the vector env's `travelled`), at the training
 metre (`_progress`): R4R joins two instructions, and at the end of the first the agent could not tell the first
 "stop" from the last (RESULTS "R4R on 360 houses": it stops there on 31-41% of episodes).
 
+`representation="views"` (train_nav.py --features VIEWS_CACHE; not in the paper) is the views agent: DUET's view
+features in the place of the VER, the local branch of ver_model/views.py in the place of Eq. (3)-(7), the rest of
+this agent unchanged (`_views_step`, `_decide`; docs/design.md, "The views agent").
+
 Ablations (table_overalldesign): `use_volume_state=False` scores the candidates from their pooled
 pillars with an MLP instead of p3d; `use_memory=False` keeps only the local probabilities (W_g = 0).
 """
@@ -107,6 +111,9 @@ class AgentConfig:
     view_cone: float = 0.0             # > 0: candidates also carry the VER in a cone of this half-angle (deg) past them
     progress_cue: float = 0.0          # > 0: words per metre of reference path; every word is told where it lies
                                        # against the metres walked (see _progress); 0: off (the paper)
+    representation: str = "volume"     # "volume": the VER (the paper); "views": one feature per view (ver_model/views.py)
+    view_headings: tuple[float, ...] = ()     # representation "views": the views' world headings and elevations
+    view_elevations: tuple[float, ...] = ()   # (radians, the cache's view order)
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -119,6 +126,14 @@ class AgentConfig:
         if self.local_scores not in LOCAL_SCORES:
             raise ValueError(f"AgentConfig.local_scores must be one of {LOCAL_SCORES}, got {self.local_scores!r}")
         self.volume_shape, self.lo, self.hi = tuple(self.volume_shape), tuple(self.lo), tuple(self.hi)
+        self.view_headings = tuple(float(a) for a in self.view_headings)
+        self.view_elevations = tuple(float(a) for a in self.view_elevations)
+        if self.representation not in REPRESENTATIONS:
+            raise ValueError(f"AgentConfig.representation must be one of {REPRESENTATIONS}, got {self.representation!r}")
+        if self.representation == "views":
+            from .views import check_views_config
+
+            check_views_config(self)
         self.clause_separators = tuple(int(i) for i in self.clause_separators)
         if not (self.progress_cue >= 0.0 and math.isfinite(self.progress_cue)):
             raise ValueError(f"AgentConfig.progress_cue is words per metre (> 0) or 0 (off), got {self.progress_cue}")
@@ -133,6 +148,7 @@ class AgentConfig:
 
 
 LOCAL_SCORES = ("heatmap", "pillar")
+REPRESENTATIONS = ("volume", "views")
 NODE_FEATURES = ("offset", "duet")
 MAX_HOPS = 10.0                        # DUET's MAX_STEP: the hop count's scale in the "duet" node features
 MAX_STEP_ID = 31                       # visit steps beyond this share the last step embedding
@@ -162,15 +178,25 @@ class VERAgent(nn.Module):
             self.text = TextEncoder(cfg.vocab_size + 1, cfg.dim, cfg.text_layers, cfg.heads, max_len=cfg.max_text_len,
                                     dropout=cfg.dropout, clause_separators=cfg.clause_separators)
             n_words = cfg.vocab_size
-        self.register_buffer("feat_mean", torch.zeros(cfg.feat_dim, *cfg.volume_shape))
-        self.register_buffer("feat_std", torch.ones(cfg.feat_dim, *cfg.volume_shape))
-        self.proj = nn.Conv3d(cfg.feat_dim, cfg.dim, 1)
-        self.state = VolumeStateEstimator(cfg.dim, cfg.state_layers, cfg.heads, dropout=cfg.dropout,
-                                          height_groups=cfg.height_groups, volume_shape=cfg.volume_shape)
-        self.cand_mlp = nn.Sequential(nn.Linear(2 * cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, 1))
+        views = cfg.representation == "views"
+        shape = (len(cfg.view_headings), cfg.feat_dim) if views else (cfg.feat_dim, *cfg.volume_shape)
+        self.register_buffer("feat_mean", torch.zeros(*shape))
+        self.register_buffer("feat_std", torch.ones(*shape))
+        if views:                                      # the local branch over views (ver_model/views.py)
+            from .views import ViewsLocalHead
+
+            self.views = ViewsLocalHead(cfg.feat_dim, cfg.dim, cfg.state_layers, cfg.heads, cfg.dropout,
+                                        cfg.view_headings, cfg.view_elevations)
+        else:
+            self.proj = nn.Conv3d(cfg.feat_dim, cfg.dim, 1)
+            self.state = VolumeStateEstimator(cfg.dim, cfg.state_layers, cfg.heads, dropout=cfg.dropout,
+                                              height_groups=cfg.height_groups, volume_shape=cfg.volume_shape)
+            self.cand_mlp = nn.Sequential(nn.Linear(2 * cfg.dim, cfg.dim), nn.ReLU(inplace=True),
+                                          nn.Linear(cfg.dim, 1))
         # "offset": egocentric (forward, right, up) / 6 m and the visited flag; "duet": see node_tokens
         self.node_pos = nn.Linear(4 if cfg.node_features == "offset" else 8, cfg.dim)
-        self.cand_pos = nn.Linear(3, cfg.dim)          # the no-volume-state ablation's candidate positions (egocentric)
+        if not views:                                  # the no-volume-state ablation's candidate positions (egocentric)
+            self.cand_pos = nn.Linear(3, cfg.dim)
         self.global_head = GlobalActionHead(cfg.dim, cfg.global_layers, cfg.heads, dropout=cfg.dropout,
                                             graph_attention=cfg.graph_attention)
         self.mlm_head = nn.Linear(cfg.dim, n_words)
@@ -191,7 +217,8 @@ class VERAgent(nn.Module):
         return self.feat_mean.device
 
     def set_feature_stats(self, mean: np.ndarray | torch.Tensor, std: np.ndarray | torch.Tensor) -> None:
-        """Per (channel, cell) standardisation of the VER: mean, std (C, Z, Y, X)."""
+        """Per (channel, cell) standardisation of the VER: mean, std (C, Z, Y, X); of a views agent per (view,
+        channel): (V, C)."""
         self.feat_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
         self.feat_std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp(min=1e-3))
 
@@ -219,6 +246,9 @@ class VERAgent(nn.Module):
     def attach_encoder(self, perception, level: int = 0) -> None:
         """Live mode: a frozen perception model turns `rgbd` observations into the VER at `level`
         (the same features `eval_perception.py --export-features --level` caches)."""
+        if self.cfg.representation == "views":
+            raise ValueError("a views agent reads a views cache (ver_cli/export_views.py), not a live perception "
+                             "model: give --features")
         for p in perception.parameters():
             p.requires_grad_(False)
         self.__dict__["encoder"] = perception.eval().to(self.device)   # kept out of the agent's parameters and checkpoint
@@ -347,12 +377,16 @@ class VERAgent(nn.Module):
         cell = candidate_cells(box[..., :2], lo, hi, (ny, nx))
         m = m.scatter(2, (cell[..., 0] * nx + cell[..., 1])[..., None], True).float() * mask[..., None]
         feat = torch.einsum("bczn,bkn->bzkc", vol.flatten(3), m) / m.sum(-1).clamp(min=1)[:, None, :, None]
+        return feat + self._object_geometry(box, heading)[:, None]
+
+    def _object_geometry(self, box: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+        """The embedding (B, K, C) of each object's box (B, K, 7) and its direction from the agent at `heading`."""
         d = box[..., :3].norm(dim=-1).clamp(min=1e-6)
         bearing = torch.atan2(box[..., 0], box[..., 1]) - heading[:, None]             # relative to the agent
         elev = torch.asin((box[..., 2] / d).clamp(-1, 1))
         geom = torch.cat([box[..., :3] / 6.0, box[..., 3:6], torch.sin(box[..., 6:7]), torch.cos(box[..., 6:7]),
                           torch.sin(bearing)[..., None], torch.cos(bearing)[..., None], torch.sin(elev)[..., None]], -1)
-        return feat + self.obj_geom(geom)[:, None]
+        return self.obj_geom(geom)
 
     def _volume_state(self, text, tmask, vol, obj_tok, heading, obj_mask, active):
         """The volume-state MLT (Eq. 3-5) on the active rows only: the MLT is most of a step's cost, and
@@ -384,6 +418,8 @@ class VERAgent(nn.Module):
         feats = (feats - self.feat_mean) / self.feat_std
         if cfg.zero_visual:
             feats = torch.zeros_like(feats)
+        if cfg.representation == "views":
+            return self._views_step(state, obs, feats)
         # Without the volume-state MLT the projected volume is read only through the pillar means (Eq. 7): the
         # 1x1x1 projection is affine and a pillar mean a convex combination (its own cell is always in the grid),
         # so the pillars of the raw VER are projected instead of every cell (the same values; bench_nav).
@@ -432,6 +468,38 @@ class VERAgent(nn.Module):
             p2d = s.float().masked_fill(~valid, float("-inf")).softmax(-1)
         if obj_logits is not None:
             obj_logits = obj_logits.float().masked_fill(~obj_mask, float("-inf"))
+        return self._decide(state, obs, text, p2d, emb, slots, valid, cells, logits, obj_logits)
+
+    def _views_step(self, state: dict, obs: dict, feats: torch.Tensor) -> dict:
+        """`step` of a views agent: the local branch over the views (ver_model/views.py) in the place of Eq. (3)-(7);
+        the memory, the global branch and the fusion are the VER agent's (`_decide`)."""
+        cfg = self.cfg
+        text, tmask = state["text"], state["text_mask"]
+        if cfg.progress_cue > 0:
+            text = text + self.progress_emb(self._progress(obs, text.shape[1]))
+        b, dev = feats.shape[0], feats.device
+        current, heading = obs["current"], obs["heading"]
+        rel = torch.cat([torch.zeros(b, 1, 3, device=dev), obs["cand_pos"]], 1)
+        cells = candidate_cells(rel, cfg.lo, cfg.hi, cfg.volume_shape[1:])          # read by nobody but traces
+        valid = torch.cat([torch.ones(b, 1, dtype=torch.bool, device=dev), obs["cand_mask"]], 1)
+        slots = torch.cat([current[:, None], obs["cand_node"]], 1)
+        objects = cfg.grounding and "obj_box" in obs
+        obj = {}
+        if objects:
+            obj = {"obj_tok": self._object_geometry(obs["obj_box"], heading), "obj_rel": obs["obj_box"][..., :3],
+                   "obj_mask": obs["obj_mask"]}
+        p2d, emb, obj_out = self.views(text, tmask, feats, heading, obs["cand_pos"], obs["cand_mask"], **obj)
+        obj_logits = None
+        if obj_out is not None:
+            obj_logits = self.obj_mlp(obj_out)[..., 0].float().masked_fill(~obs["obj_mask"], float("-inf"))
+        return self._decide(state, obs, text, p2d, emb, slots, valid, cells, None, obj_logits)
+
+    def _decide(self, state, obs, text, p2d, emb, slots, valid, cells, logits, obj_logits) -> dict:
+        """The memory update (Eq. 7's embeddings `emb` of [current] + candidates), the global action (Eq. 8) and the
+        fusion (Eq. 9) of the local p2d over [STOP] + candidates: `step`'s return value."""
+        cfg = self.cfg
+        tmask, active, current = state["text_mask"], obs["active"], obs["current"]
+        dev = p2d.device
         mem = state["memory"]
         nm = obs["node_mask"]
         mem.update(slots, valid & active[:, None], emb, nm.shape[1])

@@ -39,12 +39,30 @@ def feature_shape(env: VLNEnv, perception=None, level: int = 0) -> tuple[int, in
     return (perception.cfg.model.dim, *level_shapes(perception.cfg.model)[level])
 
 
-def agent_config(env: VLNEnv, args, perception=None, max_tokens: int | None = None) -> AgentConfig:
+def agent_config(env: VLNEnv, args, perception=None, max_tokens: int | None = None,
+                 source: dict | None = None) -> AgentConfig:
     """max_tokens: the longest instruction the agent trains on (default the env's); the text encoder gets
-    at least 128 positions, more where the training instructions are longer (R4R's joined ones)."""
-    c, z, y, x = feature_shape(env, perception, getattr(args, "level", 0))
+    at least 128 positions, more where the training instructions are longer (R4R's joined ones). source
+    (ver_source): a views cache (kind views or views_oracle) makes a views agent of its views' directions."""
+    from ver_model.views import VIEW_KINDS
+
+    shape = feature_shape(env, perception, getattr(args, "level", 0))
+    views = bool(source) and source.get("kind") in VIEW_KINDS
+    if views:
+        (n_views, c), z, y, x = shape, 4, 15, 15
+        if len(source.get("view_headings") or ()) != n_views:
+            raise InputError(f"--features: a views cache of {n_views} views whose files record "
+                             f"{len(source.get('view_headings') or ())} view headings: export it again with "
+                             "ver_cli/export_views.py")
+        extra = dict(representation="views", view_headings=tuple(source["view_headings"]),
+                     view_elevations=tuple(source["view_elevations"]))
+    elif len(shape) != 4:
+        raise InputError(f"--features: arrays of shape {tuple(shape)} whose files record no views kind; the VER is "
+                         "(C, Z, Y, X): give exported VER features, or a views cache of ver_cli/export_views.py")
+    else:
+        (c, z, y, x), extra = shape, {}
     return AgentConfig(dim=args.dim, max_text_len=max(128, max_tokens or env.max_tokens), feat_dim=c,
-                       volume_shape=(z, y, x), vocab_size=max(len(env.vocab), 2),
+                       volume_shape=(z, y, x), vocab_size=max(len(env.vocab), 2), **extra,
                        text_layers=args.text_layers, state_layers=args.layers, global_layers=args.layers,
                        heads=args.heads, dropout=args.dropout, omega=args.neighbourhood,
                        use_volume_state=not args.no_volume_state, use_memory=not args.no_episodic_memory,
@@ -106,7 +124,9 @@ def set_feature_norm(agent: VERAgent, env: VLNEnv, scans: list[str], how: str) -
     cache (cell: per-(channel, cell) mean, per-channel scale; cell_std: per-(channel, cell) std; none: nothing)."""
     if how in ("cell", "cell_std"):
         vps = {s: env.graph(s).viewpoints for s in scans}
-        agent.set_feature_stats(*feature_stats(env._features, vps, scale="cell" if how == "cell_std" else "channel"))
+        axis = -1 if agent.cfg.representation == "views" else 0
+        agent.set_feature_stats(*feature_stats(env._features, vps, scale="cell" if how == "cell_std" else "channel",
+                                               channel_axis=axis))
 
 
 def ver_source(features=None, perception=None, perception_path=None, level: int = 0,

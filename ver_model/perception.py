@@ -79,12 +79,7 @@ class VERPerception(nn.Module):
         (B, C, Z, Y, X) in the volume frame of the viewpoint; with return_maps also the backbone's maps
         (B*V, C, H/s, W/s) and the 2D head's logits where model.semantic_lift computed them (else None)."""
         b, v, h, w, _ = rgb.shape
-        img = rgb.reshape(b * v, h, w, 3).permute(0, 3, 1, 2)
-        if self.cfg.model.depth_input:
-            if depth is None:
-                raise ValueError("model.depth_input: this model reads the depth of every view too (batch['depth'])")
-            img = torch.cat([img.float(), depth.reshape(b * v, 1, h, w).float()], 1)
-        maps = self.backbone(img)
+        maps = self.view_maps(rgb, depth)
         logits = sem = None
         if self.cfg.model.semantic_lift:              # the 2D head's classes, lifted to the cells (detached: the
             logits = self.image_semantic(maps)         # 2D head learns from the 2D labels alone)
@@ -92,6 +87,18 @@ class VERPerception(nn.Module):
         vols = self.encoder(maps.view(b, v, *maps.shape[1:]), intrinsic, volume_frame_extrinsics(extrinsic, position),
                             (h, w), max_level, depth=depth, sem=sem)
         return (vols, maps, logits) if return_maps else vols
+
+    def view_maps(self, rgb, depth=None) -> torch.Tensor:
+        """The backbone's feature maps of every view: rgb (B, V, H, W, 3) uint8, depth (B, V, H, W) metres (read with
+        model.depth_input) -> (B*V, C, H/s, W/s). `encode` lifts them into the volume; a views cache
+        (ver_cli/export_views.py) pools them per view."""
+        b, v, h, w, _ = rgb.shape
+        img = rgb.reshape(b * v, h, w, 3).permute(0, 3, 1, 2)
+        if self.cfg.model.depth_input:
+            if depth is None:
+                raise ValueError("model.depth_input: this model reads the depth of every view too (batch['depth'])")
+            img = torch.cat([img.float(), depth.reshape(b * v, 1, h, w).float()], 1)
+        return self.backbone(img)
 
     def read_at(self, occupied_above=None):
         """The p_occ threshold `classes` reads at: `occupied_above` where given, else the model's own (a split

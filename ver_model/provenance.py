@@ -61,12 +61,13 @@ def describe(src: dict | None) -> str:
     """A source in words: 'perception checkpoint 1a2b3c4d5e6f (runs/p/checkpoint.pt) at level 0', 'oracle', ..."""
     if not src or not src.get("kind"):
         return "unknown features"
-    if src["kind"] != "perception":
+    if src["kind"] not in ("perception", "views"):
         return src["kind"]
     d = src.get("perception_digest")
     where = f" ({src['perception_ckpt']})" if src.get("perception_ckpt") else ""
     lvl = "" if src.get("level") is None else f" at level {src['level']}"
-    return f"perception checkpoint {short(d) if d else 'of unknown digest'}{where}{lvl}"
+    what = "the views of perception checkpoint" if src["kind"] == "views" else "perception checkpoint"
+    return f"{what} {short(d) if d else 'of unknown digest'}{where}{lvl}"
 
 
 def source_mismatch(have: dict | None, given: dict | None) -> str | None:
@@ -77,7 +78,7 @@ def source_mismatch(have: dict | None, given: dict | None) -> str | None:
         return None
     if have["kind"] != given["kind"]:
         return f"kind {have['kind']!r} vs {given['kind']!r}"
-    if have["kind"] != "perception":
+    if have["kind"] not in ("perception", "views"):
         return None
     a, b = have.get("perception_digest"), given.get("perception_digest")
     if a and b and a != b:
@@ -105,10 +106,13 @@ def check_source(path, recorded: dict | None, given: dict, what: str, fix: str) 
 
 
 def check_shape(path, agent_cfg, shape, what: str) -> None:
-    """The features' (C, Z, Y, X) against the agent's (feat_dim, volume_shape)."""
-    want = (int(agent_cfg.feat_dim), *map(int, agent_cfg.volume_shape))
+    """The features' (C, Z, Y, X) against the agent's (feat_dim, volume_shape); a views agent's (V, C)."""
+    if getattr(agent_cfg, "representation", "volume") == "views":
+        want, axes = (len(agent_cfg.view_headings), int(agent_cfg.feat_dim)), "(V, C)"
+    else:
+        want, axes = (int(agent_cfg.feat_dim), *map(int, agent_cfg.volume_shape)), "(C, Z, Y, X)"
     if shape is not None and tuple(map(int, shape)) != want:
-        raise CheckpointError(f"{path}: the agent reads features of (C, Z, Y, X) {want}, {what} features of "
+        raise CheckpointError(f"{path}: the agent reads features of {axes} {want}, {what} features of "
                               f"{tuple(map(int, shape))}: give features of the channels and grid it was trained on")
 
 

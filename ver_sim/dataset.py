@@ -344,8 +344,17 @@ def feature_file_record(path: str | Path) -> dict:
 
 def source_of(rec: dict) -> dict:
     """The source one feature file records: {"kind": "perception" (with perception_digest, perception_ckpt and level
-    where recorded), "oracle", "oracle_share", "oracle+rooms", or None (unknown)}."""
+    where recorded), "oracle", "oracle_share", "oracle+rooms", "views" (with perception_digest and perception_ckpt),
+    "views_oracle", or None (unknown)}; a views cache (ver_cli/export_views.py) also gives its views' view_headings
+    and view_elevations (radians)."""
     a = rec["attrs"]
+    if a.get("kind") in ("views", "views_oracle"):
+        src = {"kind": a["kind"], "views_version": a.get("views_version"),
+               "view_headings": [float(x) for x in np.ravel(a.get("view_headings", []))],
+               "view_elevations": [float(x) for x in np.ravel(a.get("view_elevations", []))]}
+        if a["kind"] == "views":
+            src.update(perception_digest=a.get("perception_digest"), perception_ckpt=a.get("perception_ckpt"))
+        return src
     if "oracle_version" in a:
         kind = "oracle_share" if a.get("encoding") == "share" else ("oracle+rooms" if a.get("rooms") else "oracle")
         return {"kind": kind, "oracle_version": a["oracle_version"]}

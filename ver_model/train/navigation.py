@@ -398,12 +398,14 @@ def teacher_replay(agent, venv, episodes: list[int], amp: bool = False) -> dict:
             "w_g": float(torch.sigmoid(agent.global_head.w_g))}
 
 
-def feature_stats(cache, scans_viewpoints: dict[str, list[str]], scale: str = "channel") -> tuple[np.ndarray, np.ndarray]:
+def feature_stats(cache, scans_viewpoints: dict[str, list[str]], scale: str = "channel",
+                  channel_axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Mean and standard deviation (C, Z, Y, X) of a feature cache over the given viewpoints. The mean is
     per (channel, cell); the scale is per channel (`scale="channel"`: the root of the mean over cells of
     each cell's variance, the same at every cell) or per (channel, cell) (`"cell"`, the form of before:
     a class of the oracle VER that training never saw at a cell has a std of 0 there, clamped to 1e-3,
-    so one such cell in an unseen house enters the agent as 1000)."""
+    so one such cell in an unseen house enters the agent as 1000). `channel_axis`: where the channels are (0 for the
+    VER's (C, Z, Y, X); -1 for a views cache's (V, C), whose views take the place of the cells)."""
     if scale not in ("channel", "cell"):
         raise ValueError(f"feature_stats: scale must be 'channel' or 'cell', got {scale!r}")
     s = s2 = None
@@ -419,5 +421,7 @@ def feature_stats(cache, scans_viewpoints: dict[str, list[str]], scale: str = "c
     mean = s / n
     var = np.maximum(s2 / n - mean * mean, 0.0)
     if scale == "channel":
-        var = np.broadcast_to(var.reshape(len(var), -1).mean(1).reshape(-1, *([1] * (var.ndim - 1))), var.shape)
+        v = np.moveaxis(var, channel_axis, 0)
+        v = np.broadcast_to(v.reshape(len(v), -1).mean(1).reshape(-1, *([1] * (v.ndim - 1))), v.shape)
+        var = np.moveaxis(v, 0, channel_axis)
     return mean.astype(np.float32), np.sqrt(var).astype(np.float32)

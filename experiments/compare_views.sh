@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# The views arms of the comparison "does the volume beat the views?": the views agent (ver_model/views.py) trained by
+# the learned-VER row's recipe (R2R, SAP, the `small` preset, 40 procedural training houses, 2285 updates by step)
+# on the views of the same perception model (learned views) and on each view's rendered classes (oracle views), for
+# each seed of SEEDS; scored on R2R val_unseen (6 houses, 306 instructions). The learned views come from the
+# perception checkpoint experiments/nav_learned_ver.sh trains, which this script runs first where it is missing.
+# Not yet measured at full size: no figures of it are on a results page.
+# Time on 2 CPU cores: the learned-VER chain first (about 2.5 hours, once), the view exports 10 minutes, each arm and
+# seed 60-100 minutes of training (1.6-2.6 s an update) and 2 minutes of evaluation.
+#
+#   bash experiments/compare_views.sh                  # seeds 0 1 2
+#   SEEDS=0 bash experiments/compare_views.sh          # one seed
+#   SMOKE=1 bash experiments/compare_views.sh          # the whole chain at tiny sizes, 5-8 minutes
+source "$(dirname "$0")/lib.sh"
+BENCH=${BENCH:-$(smoke out/smoke/bench out/bench/nav40)}
+DATA=${DATA:-$(smoke out/smoke/data_all out/data/nav40_96)}
+OUT=${OUT:-$(smoke out/smoke/compare_views out/experiments/compare_views)}
+VER_OUT=${VER_OUT:-$(smoke out/smoke/nav_learned_ver out/experiments/nav_learned_ver)}
+SEEDS=${SEEDS:-$(smoke 0 "0 1 2")}
+STEPS=${STEPS:-$(smoke 10 2285)}
+PERCEPTION=$VER_OUT/perception/checkpoint.pt
+[ -f "$VER_OUT/navigation/eval/ver_metrics.json" ] || BENCH=$BENCH DATA=$DATA OUT=$VER_OUT \
+    bash "$(dirname "$0")/nav_learned_ver.sh"
+for split in train val_unseen; do
+  step "the views of $split: learned ($PERCEPTION) and oracle"
+  [ -f $OUT/views/$split/export.json ] || $PY -m ver_cli.export_views --data $DATA/$split --out $OUT/views/$split \
+      --ckpt $PERCEPTION
+  [ -f $OUT/views_oracle/$split/export.json ] || $PY -m ver_cli.export_views --data $DATA/$split \
+      --out $OUT/views_oracle/$split --oracle
+done
+for seed in $SEEDS; do
+  for arm in views views_oracle; do
+    run=$OUT/${arm}_s$seed
+    step "training $run ($STEPS updates)"
+    [ -f $run/checkpoint.pt ] || $PY -m ver_cli.train_nav --data $BENCH --dataset r2r --tasks sap \
+        --features $OUT/$arm/train --pretrain-steps $STEPS --steps 0 --seed $seed --out $run
+    nav_eval $BENCH $run $OUT/$arm/val_unseen $arm
+  done
+done
+step "done: $OUT/*_s*/eval/*_metrics.md"
