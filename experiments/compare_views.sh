@@ -33,7 +33,7 @@ for seed in $SEEDS; do
     run=$OUT/${arm}_s$seed
     step "training $run ($STEPS updates)"
     [ -f $run/checkpoint.pt ] || $PY -m ver_cli.train_nav --data $BENCH --dataset r2r --tasks sap \
-        --features $OUT/$arm/train --pretrain-steps $STEPS --steps 0 --seed $seed --out $run
+        --features $OUT/$arm/train --pretrain-steps $STEPS --steps 0 --threads 1 --seed $seed --out $run
     nav_eval $BENCH $run $OUT/$arm/val_unseen $arm
   done
 done
