@@ -43,10 +43,15 @@ def agent_config(env: VLNEnv, args, perception=None, max_tokens: int | None = No
                  source: dict | None = None) -> AgentConfig:
     """max_tokens: the longest instruction the agent trains on (default the env's); the text encoder gets
     at least 128 positions, more where the training instructions are longer (R4R's joined ones). source
-    (ver_source): a views cache (kind views or views_oracle) makes a views agent of its views' directions."""
+    (ver_source; default: that of env's feature cache): a views cache (kind views or views_oracle) makes a views agent
+    of its views' directions."""
     from ver_model.views import VIEW_KINDS
 
     shape = feature_shape(env, perception, getattr(args, "level", 0))
+    if source is None and getattr(env, "_features", None) is not None:
+        from ver_sim.dataset import feature_source
+
+        source = feature_source(env._features.path)
     views = bool(source) and source.get("kind") in VIEW_KINDS
     if views:
         (n_views, c), z, y, x = shape, 4, 15, 15
