@@ -2,7 +2,7 @@
 # The views arms of the comparison "does the volume beat the views?": the views agent (ver_model/views.py) trained by
 # the learned-VER row's recipe (R2R, SAP, the `small` preset, 40 procedural training houses, 2285 updates by step)
 # on the views of the same perception model (learned views) and on each view's rendered classes (oracle views), for
-# each seed of SEEDS; scored on R2R val_unseen (6 houses, 306 instructions). The learned views come from the
+# each seed of SEEDS; scored on R2R val_unseen (6 houses, 306 instructions), and with its features zeroed. The learned views come from the
 # perception checkpoint experiments/nav_learned_ver.sh trains, which this script runs first where it is missing.
 # Not yet measured at full size: no figures of it are on a results page.
 # Time on 2 CPU cores: the learned-VER chain first (about 2.5 hours, once), the view exports 10 minutes, each arm and
@@ -35,6 +35,7 @@ for seed in $SEEDS; do
     [ -f $run/checkpoint.pt ] || $PY -m ver_cli.train_nav --data $BENCH --dataset r2r --tasks sap \
         --features $OUT/$arm/train --pretrain-steps $STEPS --steps 0 --threads 1 --seed $seed --out $run
     nav_eval $BENCH $run $OUT/$arm/val_unseen $arm
+    nav_eval $BENCH $run $OUT/$arm/val_unseen ${arm}_zero_visual --zero-visual
   done
 done
 step "done: $OUT/*_s*/eval/*_metrics.md"
