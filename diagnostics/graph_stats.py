@@ -1,11 +1,19 @@
 """Navigation-graph statistics of procedural houses against the real Matterport3D graphs of ../shared/data/mp3d.
 
     python diagnostics/graph_stats.py [--houses 20] [--seed 0] [--bench out/nav40] [--pass-through 0.1]
+    python diagnostics/graph_stats.py --compare REAL_CONNECTIVITY GENERATED_CONNECTIVITY
 
 Per source: viewpoints per scan, mean degree (and the lowest scan's), the share of pass-through edges (an edge
 walking within 0.1 m / 0.3 m of a viewpoint joined to both its ends), edge length, and, from R2R episode files, the
 reference paths' hops and metres and the share of tied steps (also on 300 random shortest paths of 3-6 hops) (another neighbour on a path to the goal at most
 5 cm longer: an ambiguous teacher) (the real R2R train subset beside the procedural benchmark's train split).
+
+`--compare` prints the shape of two folders of connectivity files side by side instead (the real ones, say all 90
+of the Matterport3D Simulator's `connectivity/`, against a generated benchmark's): over the included viewpoints and
+the unobstructed pairs between them, viewpoints per scan (mean, median, max); the share of scans whose viewpoint
+heights span more than 2.5 m (more than one storey) and more than 5 m; the share of edges climbing more than 0.5 m
+(stairs); the mean degree (twice the edges over the viewpoints, every scan pooled); the mean edge length; and the
+ratio generated / real.
 """
 from __future__ import annotations
 
@@ -16,6 +24,47 @@ from pathlib import Path
 import numpy as np
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "mp3d"
+
+ROWS = (("viewpoints per scan, mean", "vp_mean"), ("viewpoints per scan, median", "vp_median"),
+        ("viewpoints per scan, max", "vp_max"), ("scans spanning more than 2.5 m of height (%)", "span_2.5"),
+        ("scans spanning more than 5 m of height (%)", "span_5"), ("edges climbing more than 0.5 m (%)", "climb"),
+        ("mean degree", "degree"), ("mean edge length (m)", "edge_m"))
+
+
+def shape_stats(folder: str | Path) -> dict:
+    """The statistics of every `<scan>_connectivity.json` in folder (see the module text)."""
+    from ver_sim.graph import NavGraph
+
+    files = sorted(Path(folder).glob("*_connectivity.json"))
+    if not files:
+        raise FileNotFoundError(f"{folder}: no <scan>_connectivity.json files: give a connectivity folder")
+    counts, spans, lengths, climbs = [], [], [], []
+    nodes = edges = 0
+    for f in files:
+        g = NavGraph.from_file(f, f.name.split("_")[0]).graph
+        z = np.array([g.nodes[v]["position"][2] for v in g.nodes])
+        counts.append(g.number_of_nodes())
+        spans.append(float(z.max() - z.min()) if len(z) else 0.0)
+        for a, b, w in g.edges(data="weight"):
+            lengths.append(w)
+            climbs.append(abs(float(g.nodes[a]["position"][2] - g.nodes[b]["position"][2])))
+        nodes, edges = nodes + g.number_of_nodes(), edges + g.number_of_edges()
+    spans, climbs = np.array(spans), np.array(climbs)
+    return {"scans": len(files), "vp_mean": float(np.mean(counts)), "vp_median": float(np.median(counts)),
+            "vp_max": int(np.max(counts)), "span_2.5": 100.0 * float((spans > 2.5).mean()),
+            "span_5": 100.0 * float((spans > 5.0).mean()),
+            "climb": 100.0 * float((climbs > 0.5).mean()) if len(climbs) else 0.0,
+            "degree": 2.0 * edges / max(nodes, 1), "edge_m": float(np.mean(lengths)) if lengths else 0.0}
+
+
+def table(real: dict, gen: dict) -> str:
+    lines = [f"| statistic | real ({real['scans']} scans) | generated ({gen['scans']} scans) | generated / real |",
+             "|---|---|---|---|"]
+    for name, key in ROWS:
+        r, g = real[key], gen[key]
+        ratio = f"{g / r:.2f}" if r else "-"
+        lines.append(f"| {name} | {r:.2f} | {g:.2f} | {ratio} |")
+    return "\n".join(lines) + "\n"
 
 
 def pass_through_share(g, radius: float) -> float:
@@ -86,14 +135,26 @@ def path_row(records, graphs) -> dict:
             "tied_steps": f"{100 * tied_steps(records, graphs):.1f}%"}
 
 
-def main(argv=None) -> None:
+def main(argv=None) -> dict | None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--houses", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--bench", default="out/nav40", help="a procedural benchmark for the R2R path statistics")
     ap.add_argument("--pass-through", type=float, help="the generator's pass-through radius, metres (default "
                                                          "viewpoints.PASS_THROUGH; 0 keeps every edge)")
+    ap.add_argument("--compare", nargs=2, metavar=("REAL", "GENERATED"),
+                    help="two folders of <scan>_connectivity.json: their shape side by side (see above), nothing else")
     args = ap.parse_args(argv)
+    if args.compare:
+        import sys
+
+        try:
+            real, gen = (shape_stats(d) for d in args.compare)
+        except FileNotFoundError as e:
+            print(f"error: {e}", file=sys.stderr)
+            raise SystemExit(2)
+        print(table(real, gen), end="")
+        return {"real": real, "generated": gen}
     if args.pass_through is not None:
         import ver_sim.scene.procedural as procedural
         from ver_sim.scene.viewpoints import pass_through
