@@ -25,48 +25,6 @@ import numpy as np
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "mp3d"
 
-ROWS = (("viewpoints per scan, mean", "vp_mean"), ("viewpoints per scan, median", "vp_median"),
-        ("viewpoints per scan, max", "vp_max"), ("scans spanning more than 2.5 m of height (%)", "span_2.5"),
-        ("scans spanning more than 5 m of height (%)", "span_5"), ("edges climbing more than 0.5 m (%)", "climb"),
-        ("mean degree", "degree"), ("mean edge length (m)", "edge_m"))
-
-
-def shape_stats(folder: str | Path) -> dict:
-    """The statistics of every `<scan>_connectivity.json` in folder (see the module text)."""
-    from ver_sim.graph import NavGraph
-
-    files = sorted(Path(folder).glob("*_connectivity.json"))
-    if not files:
-        raise FileNotFoundError(f"{folder}: no <scan>_connectivity.json files: give a connectivity folder")
-    counts, spans, lengths, climbs = [], [], [], []
-    nodes = edges = 0
-    for f in files:
-        g = NavGraph.from_file(f, f.name.split("_")[0]).graph
-        z = np.array([g.nodes[v]["position"][2] for v in g.nodes])
-        counts.append(g.number_of_nodes())
-        spans.append(float(z.max() - z.min()) if len(z) else 0.0)
-        for a, b, w in g.edges(data="weight"):
-            lengths.append(w)
-            climbs.append(abs(float(g.nodes[a]["position"][2] - g.nodes[b]["position"][2])))
-        nodes, edges = nodes + g.number_of_nodes(), edges + g.number_of_edges()
-    spans, climbs = np.array(spans), np.array(climbs)
-    return {"scans": len(files), "vp_mean": float(np.mean(counts)), "vp_median": float(np.median(counts)),
-            "vp_max": int(np.max(counts)), "span_2.5": 100.0 * float((spans > 2.5).mean()),
-            "span_5": 100.0 * float((spans > 5.0).mean()),
-            "climb": 100.0 * float((climbs > 0.5).mean()) if len(climbs) else 0.0,
-            "degree": 2.0 * edges / max(nodes, 1), "edge_m": float(np.mean(lengths)) if lengths else 0.0}
-
-
-def table(real: dict, gen: dict) -> str:
-    lines = [f"| statistic | real ({real['scans']} scans) | generated ({gen['scans']} scans) | generated / real |",
-             "|---|---|---|---|"]
-    for name, key in ROWS:
-        r, g = real[key], gen[key]
-        ratio = f"{g / r:.2f}" if r else "-"
-        lines.append(f"| {name} | {r:.2f} | {g:.2f} | {ratio} |")
-    return "\n".join(lines) + "\n"
-
-
 def pass_through_share(g, radius: float) -> float:
     """Share of a graph's edges that walk within `radius` of a common neighbour (viewpoints.pass_through)."""
     from ver_sim.scene.viewpoints import pass_through
@@ -148,12 +106,14 @@ def main(argv=None) -> dict | None:
     if args.compare:
         import sys
 
+        from ver_sim.graph import shape_stats, shape_table
+
         try:
             real, gen = (shape_stats(d) for d in args.compare)
         except FileNotFoundError as e:
             print(f"error: {e}", file=sys.stderr)
             raise SystemExit(2)
-        print(table(real, gen), end="")
+        print(shape_table(real, gen), end="")
         return {"real": real, "generated": gen}
     if args.pass_through is not None:
         import ver_sim.scene.procedural as procedural

@@ -1,13 +1,16 @@
-"""diagnostics/graph_stats.py --compare: the statistics of known graphs, and the three real Matterport3D graphs beside the
-procedural ones."""
+"""The graphs' shape (ver_sim.graph.shape_stats, printed by diagnostics/graph_stats.py --compare): the statistics of
+known graphs, and the three real Matterport3D graphs beside the procedural ones."""
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from diagnostics.graph_stats import main, shape_stats
+from ver_sim.graph import shape_stats
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "mp3d" / "connectivity"
+REPO = Path(__file__).resolve().parents[1]
+REAL = REPO.parent / "shared" / "data" / "mp3d" / "connectivity"
 
 
 def _write(folder: Path, scan: str, xyz: list, edges: set, excluded=()) -> None:
@@ -35,17 +38,22 @@ def test_the_statistics_of_two_known_graphs(tmp_path):
     assert s["edge_m"] == pytest.approx((2 + 3 + 1.5 + stair + landing) / 5)
 
 
-def test_the_real_graphs_beside_the_procedural_ones(benchmark_dir, capsys):
+def _compare(a, b):
+    return subprocess.run([sys.executable, str(REPO / "diagnostics" / "graph_stats.py"), "--compare", str(a), str(b)],
+                          capture_output=True, text=True, timeout=300, cwd=REPO)
+
+
+def test_the_real_graphs_beside_the_procedural_ones(benchmark_dir):
     if not REAL.is_dir():
         pytest.skip(f"{REAL}: the real Matterport3D graphs are not beside the repository")
-    res = main(["--compare", str(REAL), str(benchmark_dir / "connectivity")])
-    out = capsys.readouterr().out
-    assert res["real"]["scans"] == 3 and "| mean degree |" in out and "generated / real" in out
-    assert res["generated"]["climb"] == 0.0 and res["generated"]["span_2.5"] == 0.0     # one floor by construction
-    assert res["real"]["degree"] > 2 and 1 < res["real"]["edge_m"] < 4
+    real, gen = shape_stats(REAL), shape_stats(benchmark_dir / "connectivity")
+    assert real["scans"] == 3 and real["degree"] > 2 and 1 < real["edge_m"] < 4
+    assert gen["climb"] == 0.0 and gen["span_2.5"] == 0.0                  # one floor by construction
+    r = _compare(REAL, benchmark_dir / "connectivity")
+    assert r.returncode == 0, r.stderr
+    assert "| statistic | real (3 scans) |" in r.stdout and f"| mean degree | {real['degree']:.2f} |" in r.stdout
 
 
-def test_a_folder_without_graphs_is_named(tmp_path, capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["--compare", str(tmp_path), str(tmp_path)])
-    assert e.value.code == 2 and str(tmp_path) in capsys.readouterr().err
+def test_a_folder_without_graphs_is_named(tmp_path):
+    r = _compare(tmp_path, tmp_path)
+    assert r.returncode == 2 and str(tmp_path) in r.stderr and "Traceback" not in r.stderr

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 
 import networkx as nx
 import numpy as np
@@ -106,3 +107,48 @@ class NavGraph:
     def mean_degree(self) -> float:
         n = self.graph.number_of_nodes()
         return 2.0 * self.graph.number_of_edges() / n if n else 0.0
+
+
+SHAPE_ROWS = (("viewpoints per scan, mean", "vp_mean"), ("viewpoints per scan, median", "vp_median"),
+        ("viewpoints per scan, max", "vp_max"), ("scans spanning more than 2.5 m of height (%)", "span_2.5"),
+        ("scans spanning more than 5 m of height (%)", "span_5"), ("edges climbing more than 0.5 m (%)", "climb"),
+        ("mean degree", "degree"), ("mean edge length (m)", "edge_m"))
+
+
+def shape_stats(folder: str | Path) -> dict:
+    """The shape of the graphs of every `<scan>_connectivity.json` in folder, over the included viewpoints and the
+    unobstructed pairs between them: viewpoints per scan (vp_mean, vp_median, vp_max); the share of scans whose
+    viewpoint heights span more than 2.5 m (span_2.5: more than one storey) and 5 m (span_5); the share of edges
+    climbing more than 0.5 m (climb: stairs); the mean degree (twice the edges over the viewpoints, every scan
+    pooled); the mean edge length in metres (diagnostics/graph_stats.py --compare prints two folders side by side)."""
+    files = sorted(Path(folder).glob("*_connectivity.json"))
+    if not files:
+        raise FileNotFoundError(f"{folder}: no <scan>_connectivity.json files: give a connectivity folder")
+    counts, spans, lengths, climbs = [], [], [], []
+    nodes = edges = 0
+    for f in files:
+        g = NavGraph.from_file(f, f.name.split("_")[0]).graph
+        z = np.array([g.nodes[v]["position"][2] for v in g.nodes])
+        counts.append(g.number_of_nodes())
+        spans.append(float(z.max() - z.min()) if len(z) else 0.0)
+        for a, b, w in g.edges(data="weight"):
+            lengths.append(w)
+            climbs.append(abs(float(g.nodes[a]["position"][2] - g.nodes[b]["position"][2])))
+        nodes, edges = nodes + g.number_of_nodes(), edges + g.number_of_edges()
+    spans, climbs = np.array(spans), np.array(climbs)
+    return {"scans": len(files), "vp_mean": float(np.mean(counts)), "vp_median": float(np.median(counts)),
+            "vp_max": int(np.max(counts)), "span_2.5": 100.0 * float((spans > 2.5).mean()),
+            "span_5": 100.0 * float((spans > 5.0).mean()),
+            "climb": 100.0 * float((climbs > 0.5).mean()) if len(climbs) else 0.0,
+            "degree": 2.0 * edges / max(nodes, 1), "edge_m": float(np.mean(lengths)) if lengths else 0.0}
+
+
+def shape_table(real: dict, gen: dict) -> str:
+    """shape_stats of two sets as a markdown table, with the ratio generated / real."""
+    lines = [f"| statistic | real ({real['scans']} scans) | generated ({gen['scans']} scans) | generated / real |",
+             "|---|---|---|---|"]
+    for name, key in SHAPE_ROWS:
+        r, g = real[key], gen[key]
+        ratio = f"{g / r:.2f}" if r else "-"
+        lines.append(f"| {name} | {r:.2f} | {g:.2f} | {ratio} |")
+    return "\n".join(lines) + "\n"
