@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from tests.nav_helpers import tiny_agent
+from tests.nav_helpers import teacher_forced_fit, tiny_agent
 from ver_model.agent import AgentConfig, VERAgent
-from ver_model.train.navigation import LossConfig, action_total, mlm_loss, rollout, teacher_replay, train_nav
+from ver_model.train.navigation import LossConfig, action_total, mlm_loss, rollout, train_nav
 from ver_sim.env import VLNEnv
 from ver_sim.vector_env import VectorVLNEnv
 
@@ -45,18 +45,7 @@ def test_the_agent_overfits_sixteen_episodes(benchmark_dir, oracle_train):
                                  text_layers=1, heads=2, dropout=0.0, node_features="duet"))   # the preset's
     vps = {s: e.graph(s).viewpoints for s in {x.scan for x in e.episodes}}
     agent.set_feature_stats(*feature_stats(e._features, vps))
-    venv = VectorVLNEnv(e, 16)
-    opt = torch.optim.AdamW(agent.parameters(), lr=3e-3)
-    lc = LossConfig(focal_weight=0.1, sigma=1.0)
-    before = teacher_replay(agent, venv, list(range(16)))["teacher_accuracy"]
-    agent.train()
-    for _ in range(100):
-        loss = action_total(rollout(agent, venv, list(range(16)), "teacher", lc)[0])
-        opt.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(agent.parameters(), 10.0)
-        opt.step()
-    fit = teacher_replay(agent, venv, list(range(16)))
+    before, fit = teacher_forced_fit(agent, VectorVLNEnv(e, 16), list(range(16)))
     assert before < 0.6 and fit["teacher_accuracy"] >= 0.95, (before, fit)
     assert fit["p_stop_at_goal"] > 0.5 > fit["p_stop_elsewhere"]
 

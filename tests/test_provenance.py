@@ -9,10 +9,7 @@ The feature sets of the navigation rows carry the attributes of real exports of 
 viewpoints rendered, and the checks read the attributes alone. The export rows run real exports."""
 from __future__ import annotations
 
-import contextlib
 import hashlib
-import importlib
-import io
 import json
 import shutil
 import socket
@@ -24,24 +21,11 @@ import h5py
 import numpy as np
 import pytest
 
+from tests.nav_helpers import call
 from ver_model.train import checkpoint
-from ver_sim.cli import run
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["--dim", "16", "--layers", "1", "--text-layers", "1", "--heads", "2", "--device", "cpu"]
-
-
-def call(cmd: str, argv: list) -> tuple[int, str, str]:
-    """ver_cli.<cmd>.main(argv) as its console command runs it -> (exit code, stdout, stderr)."""
-    main = importlib.import_module(f"ver_cli.{cmd}").main
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            run(main, [str(a) for a in argv])
-            rc = 0
-        except SystemExit as e:
-            rc = e.code
-    return rc, out.getvalue(), err.getvalue()
 
 
 def digest(path: Path):

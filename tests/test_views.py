@@ -2,9 +2,6 @@
 maps, the same maps that make the VER), its geometry picks the view a candidate lies in, it trains and evaluates
 through the VER agent's batched code, refuses a VER cache and is refused by a VER agent by kind, gives a row of a
 batch what that row alone gets, and overfits sixteen training episodes."""
-import contextlib
-import importlib
-import io
 import json
 import math
 
@@ -13,26 +10,13 @@ import numpy as np
 import pytest
 import torch
 
+from tests.nav_helpers import call, teacher_forced_fit
 from ver_model.agent import AgentConfig, VERAgent
 from ver_model.views import angle_features, bearing_elevation, class_shares, directions, facing_views
-from ver_sim.cli import run
 from ver_sim.geometry import view_angles
 
 TINY = ["--dim", "16", "--layers", "1", "--text-layers", "1", "--heads", "2", "--device", "cpu"]
 RIG36 = view_angles(12, tuple(np.deg2rad([-30.0, 0.0, 30.0])))
-
-
-def call(cmd: str, argv: list) -> tuple[int, str, str]:
-    """ver_cli.<cmd>.main(argv) as its console command runs it -> (exit code, stdout, stderr)."""
-    main = importlib.import_module(f"ver_cli.{cmd}").main
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            run(main, [str(a) for a in argv])
-            rc = 0
-        except SystemExit as e:
-            rc = e.code
-    return rc, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
@@ -174,7 +158,7 @@ def test_the_views_agent_overfits_sixteen_episodes(benchmark_dir, tmp_path):
     """The views agent's model and loss can learn: teacher forcing on 16 training episodes (random view features,
     one fixed (36, 8) array a viewpoint) reaches at least 95% agreement with the teacher, as the VER agent's own test
     asks of it."""
-    from ver_model.train.navigation import LossConfig, action_total, feature_stats, rollout, teacher_replay
+    from ver_model.train.navigation import feature_stats
     from ver_sim.env import VLNEnv
     from ver_sim.vector_env import VectorVLNEnv
 
@@ -192,18 +176,7 @@ def test_the_views_agent_overfits_sixteen_episodes(benchmark_dir, tmp_path):
                                  view_headings=tuple(RIG36[0]), view_elevations=tuple(RIG36[1])))
     vps = {s: e.graph(s).viewpoints for s in {x.scan for x in e.episodes}}
     agent.set_feature_stats(*feature_stats(e._features, vps, channel_axis=-1))
-    venv = VectorVLNEnv(e, 16)
-    opt = torch.optim.AdamW(agent.parameters(), lr=3e-3)
-    lc = LossConfig(focal_weight=0.1, sigma=1.0)
-    before = teacher_replay(agent, venv, list(range(16)))["teacher_accuracy"]
-    agent.train()
-    for _ in range(100):
-        loss = action_total(rollout(agent, venv, list(range(16)), "teacher", lc)[0])
-        opt.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(agent.parameters(), 10.0)
-        opt.step()
-    fit = teacher_replay(agent, venv, list(range(16)))
+    before, fit = teacher_forced_fit(agent, VectorVLNEnv(e, 16), list(range(16)))
     assert before < 0.6 and fit["teacher_accuracy"] >= 0.95, (before, fit)
     assert fit["p_stop_at_goal"] > 0.5 > fit["p_stop_elsewhere"]
 
