@@ -1,6 +1,7 @@
 """A procedural VLN benchmark in the real layout: houses, R2R / REVERIE / R4R episodes, splits.
 
     python scripts/make_benchmark.py --out DIR --seed S --train-houses N --val-unseen-houses M --test-houses K [--workers W]
+        [--shape mp3d]
 
 writes DIR/v1/scans/..., DIR/connectivity/... (houses), DIR/R2R/R2R_<split>.json,
 DIR/REVERIE/REVERIE_<split>.json with DIR/REVERIE/BBoxes.json, DIR/R4R/R4R_<split>.json,
@@ -28,7 +29,8 @@ from ver_sim.io import atomic_write_json
 from ver_sim.labels import LabelMaker
 from ver_sim.outputs import add_overwrite_flag, claim, command
 from ver_sim.progress import progress
-from ver_sim.scene.procedural import generate_house, update_scans_txt, write_house_files
+from ver_sim.scene.procedural import update_scans_txt, write_house_files
+from ver_sim.scene.shapes import SHAPES, generate
 from ver_sim.scene.scan import Scan
 
 
@@ -48,6 +50,9 @@ def main(argv=None) -> dict:
                     help="training houses added after the test houses (val_unseen and test unchanged)")
     ap.add_argument("--workers", type=arg.positive_int, default=1,
                     help="processes that build the houses (their files, label grids and boxes); the same files for any count")
+    ap.add_argument("--shape", choices=SHAPES, default="small",
+                    help="small: one floor of 3-8 rooms (the benchmarks of the results); mp3d: one to three storeys "
+                         "joined by stairs, 8-40 rooms, about a hundred viewpoints (ver_sim/scene/storeys.py)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     counts = {"train": args.train_houses, "val_unseen": args.val_unseen_houses, "test": args.test_houses}
@@ -66,7 +71,7 @@ def main(argv=None) -> dict:
     graphs = {}
     next_id = {"r2r": 0}
     claim(out, "benchmark", args.overwrite)
-    houses = _build_houses(args.seed, index, out, args.workers)
+    houses = _build_houses(args.seed, index, out, args.workers, args.shape)
     for i, (scan_id, house_bboxes) in enumerate(progress(houses, total=index, desc="benchmark houses", unit="house")):
         scan = Scan.load(out, scan_id)
         graphs[scan.id] = scan.graph
@@ -103,26 +108,26 @@ def main(argv=None) -> dict:
     return summary
 
 
-def _build_house(seed: int, i: int, out: Path) -> tuple[str, dict]:
+def _build_house(seed: int, i: int, out: Path, shape: str = "small") -> tuple[str, dict]:
     """House i's files and label grid (into out/cache), and the REVERIE boxes of its viewpoints: the part of a
     house that depends on no other house, so that workers can build houses side by side."""
-    h = generate_house(seed, i)
+    h = generate(seed, i, shape)
     write_house_files(h, out)
     scan = Scan.load(out, h.scan)
     grid = LabelMaker(scan, cache_dir=out / "cache").grid
     return scan.id, {f"{scan.id}_{vid}": object_bboxes(scan, grid, vid) for vid in scan.graph.viewpoints}
 
 
-def _build_houses(seed: int, count: int, out: Path, workers: int):
+def _build_houses(seed: int, count: int, out: Path, workers: int, shape: str = "small"):
     """_build_house for houses 0..count-1, yielded in house order (with `workers` processes where above 1)."""
     if workers == 1:
-        yield from (_build_house(seed, i, out) for i in range(count))
+        yield from (_build_house(seed, i, out, shape) for i in range(count))
         return
     import multiprocessing
     from functools import partial
 
     with multiprocessing.get_context("spawn").Pool(workers) as pool:
-        yield from pool.imap(partial(_build_house, seed, out=out), range(count), chunksize=4)
+        yield from pool.imap(partial(_build_house, seed, out=out, shape=shape), range(count), chunksize=4)
 
 
 def cli() -> None:

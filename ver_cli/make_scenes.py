@@ -1,6 +1,6 @@
 """Write N procedural houses in the real Matterport3D layout.
 
-    python scripts/make_scenes.py --out DIR --houses N --seed S
+    python scripts/make_scenes.py --out DIR --houses N --seed S [--shape mp3d]
 
 writes DIR/v1/scans/<scan>/house_segmentations/<scan>.house and .ply,
 DIR/connectivity/<scan>_connectivity.json and DIR/connectivity/scans.txt.
@@ -14,7 +14,8 @@ import time
 from ver_sim import cli as arg
 from ver_sim.outputs import add_overwrite_flag, claim, command
 from ver_sim.progress import progress
-from ver_sim.scene.procedural import generate_house, update_scans_txt, write_house_files
+from ver_sim.scene.procedural import update_scans_txt, write_house_files
+from ver_sim.scene.shapes import SHAPES, generate
 
 
 @command
@@ -25,13 +26,16 @@ def main(argv=None) -> list[str]:
     ap.add_argument("--seed", type=arg.seed, default=0)
     ap.add_argument("--first", type=arg.non_negative_int, default=0,
                     help="index of the first house (houses are numbered per seed from 0)")
+    ap.add_argument("--shape", choices=SHAPES, default="small",
+                    help="small: one floor of 3-8 rooms, 20-60 viewpoints (the benchmarks' houses); mp3d: one to "
+                         "three storeys joined by stairs, 8-40 rooms, about a hundred viewpoints (ver_sim/scene/storeys.py)")
     add_overwrite_flag(ap)
     args = ap.parse_args(argv)
     claim(args.out, "scenes", args.overwrite)
     t0 = time.time()
     scans = []
     for i in progress(range(args.first, args.first + args.houses), desc="houses", unit="house"):
-        h = generate_house(args.seed, i)
+        h = generate(args.seed, i, args.shape)
         write_house_files(h, args.out)
         scans.append(h.scan)
     update_scans_txt(args.out, scans)

@@ -20,8 +20,9 @@ from ..scene.scan import Scan
 
 ROOM_WORDS = {
     "a": "bathroom", "b": "bedroom", "c": "closet", "d": "dining room", "e": "entryway", "f": "family room",
-    "h": "hallway", "k": "kitchen", "l": "living room", "o": "office", "t": "toilet", "z": "room",
+    "h": "hallway", "k": "kitchen", "l": "living room", "o": "office", "s": "staircase", "t": "toilet", "z": "room",
 }
+CLIMB = 0.5            # an edge rising or falling more than this (metres) is on the stairs (ver_sim/graph.py: shape_stats)
 OBJECT_WORDS = {n: n.replace("_", " ") for n in CLASS_NAMES}
 OBJECT_WORDS.update({"tv_monitor": "tv", "counter": "kitchen counter", "cabinet": "cabinet"})
 
@@ -73,6 +74,7 @@ class PathFacts:
     first_turn: str                        # from the start heading to the first edge
     landmarks: list[str | None]            # an object seen near each viewpoint (after the start)
     goal_object: str | None
+    climbs: list[int] | None = None        # each edge: +1 up a flight of stairs, -1 down, 0 level (None: all level)
 
 
 def _turn(delta: float) -> str:
@@ -106,7 +108,9 @@ def path_facts(scan: Scan, grid: SceneGrid, path: list[str], heading: float) -> 
     goal_seen = visible_objects(scan, grid, pos[-1], 3.0)
     goal_seen.sort(key=lambda i: np.linalg.norm(scan.objects[i].box[:3] - pos[-1]))
     goal_obj = OBJECT_WORDS[CLASS_NAMES[scan.objects[goal_seen[0]].class_id]] if goal_seen else None
-    return PathFacts(rooms, turns, first, landmarks, goal_obj)
+    dz = [float(b[2] - a[2]) for a, b in zip(pos[:-1], pos[1:])]
+    climbs = [int(np.sign(d)) if abs(d) > CLIMB else 0 for d in dz]
+    return PathFacts(rooms, turns, first, landmarks, goal_obj, climbs if any(climbs) else None)
 
 
 _START = {
@@ -122,6 +126,8 @@ _TURN = {
 }
 _ENTER = ["walk into the {r}", "enter the {r}", "go into the {r}", "continue into the {r}", "step into the {r}"]
 _EXIT = ["leave the {r}", "exit the {r}", "walk out of the {r}", "go out of the {r}"]
+_UP = ["go up the stairs", "walk up the stairs", "climb the stairs", "take the stairs up"]
+_DOWN = ["go down the stairs", "walk down the stairs", "take the stairs down", "head downstairs"]
 _PASS = ["pass the {o}", "walk past the {o}", "go by the {o}", "continue past the {o}"]
 _STOP = ["stop next to the {o} in the {r}.", "wait by the {o} in the {r}.", "stop near the {o} in the {r}.",
          "stop in the {r} beside the {o}."]
@@ -135,6 +141,12 @@ def compose(facts: PathFacts, rng: np.random.Generator) -> str:
     prev_room = start_room
     for k in range(1, len(facts.rooms)):
         room = facts.rooms[k]
+        climb = facts.climbs[k - 1] if facts.climbs else 0
+        if climb:                              # on the stairs: one clause a flight, up or down
+            if k == 1 or facts.climbs[k - 2] != climb:
+                clauses.append(pick(_UP if climb > 0 else _DOWN))
+            prev_room = room
+            continue
         if room != prev_room:
             if rng.random() < 0.5:
                 clauses.append(pick(_EXIT).format(r=prev_room))

@@ -27,6 +27,8 @@ class Room:
     y0: float
     x1: float
     y1: float
+    level: int = 0             # the storey (Matterport3D-shaped houses, scene/storeys.py)
+    z0: float = 0.0            # its floor's height
 
     @property
     def size(self) -> tuple[float, float]:
@@ -148,6 +150,12 @@ def make_plan(rng: np.random.Generator) -> Plan:
     _add_windows(rng, rooms, walls)
     height = float(np.round(rng.uniform(2.6, 3.0), 2))
     origin = np.round(rng.uniform(-8, 8, size=2), 2)
+    shift(rooms, walls, origin)
+    return Plan(rooms, walls, height, origin)
+
+
+def shift(rooms: list[Room], walls: list[Wall], origin: np.ndarray) -> None:
+    """Move rooms and walls (with their openings) by `origin` (xy), in place."""
     for r in rooms:
         r.x0, r.x1, r.y0, r.y1 = r.x0 + origin[0], r.x1 + origin[0], r.y0 + origin[1], r.y1 + origin[1]
     for wl in walls:
@@ -158,7 +166,6 @@ def make_plan(rng: np.random.Generator) -> Plan:
         for o in wl.openings:
             o.u0 += off_u
             o.u1 += off_u
-    return Plan(rooms, walls, height, origin)
 
 
 def _walls(rooms: list[Room], w: float, d: float) -> list[Wall]:
@@ -194,11 +201,13 @@ def _walls(rooms: list[Room], w: float, d: float) -> list[Wall]:
     return walls
 
 
-def _add_doors(rng, rooms: list[Room], walls: list[Wall]) -> None:
+def _add_doors(rng, rooms: list[Room], walls: list[Wall], exclude: frozenset = frozenset(), start: int | None = None) -> None:
     """A random spanning tree of doors grown from the living room (a bathroom is a leaf where it
-    can be), then a few extra doors between rooms that are not bathrooms."""
-    cand = [w for w in walls if w.other >= 0 and w.b - w.a >= DOOR_W + 0.85]
-    start = next((r.index for r in rooms if r.label == "l"), 0)
+    can be), then a few extra doors between rooms that are not bathrooms. Rooms in `exclude` get none
+    (the stairs rooms of scene/storeys.py, whose doors face their landings)."""
+    cand = [w for w in walls if w.other >= 0 and w.b - w.a >= DOOR_W + 0.85 and not {w.room, w.other} & exclude]
+    if start is None:
+        start = next((r.index for r in rooms if r.label == "l"), 0)
     seen, chosen = {start}, []
     while True:
         cut = [w for w in cand if (w.room in seen) != (w.other in seen)]

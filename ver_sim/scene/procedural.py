@@ -20,12 +20,12 @@ from .house import Category, House, HouseObject, Level, Panorama, Portal, Region
 from .layout import WALL_T, Plan, Room, make_plan, structure
 from .ply import SegmentationMesh, write_ply
 from .primitives import Part, part_area, part_mesh
-from .viewpoints import Maps, _bridge, _connected, _edges, _Retry, _thin, _viewpoints, pass_through
+from .viewpoints import MAX_EDGE, Maps, _bridge, _connected, _edges, _Retry, _thin, _viewpoints, pass_through
 
 # Our category_mapping.tsv: raw category name -> mapping index (stable; real scans use theirs).
 CATEGORY_MAPPING = {name: i + 1 for i, name in enumerate((
     "wall", "floor", "ceiling", "door", "window", "chair", "table", "sofa", "bed", "cabinet", "plant",
-    "sink", "toilet", "tv_monitor", "bathtub", "counter"))}
+    "sink", "toilet", "tv_monitor", "bathtub", "counter", "stairs"))}
 
 
 @dataclass
@@ -82,6 +82,7 @@ class ProceduralHouse:
     unobstructed: np.ndarray    # [N,N]
     visible: np.ndarray         # [N,N]
     pose_yaws: np.ndarray       # [N]
+    floor_z: np.ndarray | None = None   # [N] the floor under each viewpoint (storeyed houses; None: 0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -232,8 +233,32 @@ def _random_id(rng, n: int, alphabet: str) -> str:
     return "".join(alphabet[k] for k in rng.integers(len(alphabet), size=n))
 
 
+def storey_graph(rng, plan: Plan, maps: Maps, spacings: tuple[float, ...], count: tuple[int, int], max_edge: float = MAX_EDGE):
+    """The viewpoints and graph of one floor (scene/viewpoints.py): Poisson-disc viewpoints at the first of `spacings`
+    (radii chosen for the real graphs' degree, diagnostics/graph_stats.py) that gives a count within `count`, edges,
+    components bridged, close pairs thinned, and an edge through a common neighbour (its two hops made one) dropped.
+    Returns (xy [N, 2], rooms, unobstructed [N, N], visible [N, N]); raises _Retry."""
+    for spacing in spacings:
+        xy, vrooms = _viewpoints(rng, plan, maps, spacing)
+        if count[0] <= len(xy) <= count[1]:
+            break
+    else:
+        raise _Retry(f"{len(xy)} viewpoints")
+    unob, vis = _edges(maps, xy, max_edge)
+    if not _connected(unob):
+        xy, vrooms = _bridge(plan, maps, xy, vrooms, unob)
+        unob, vis = _edges(maps, xy, max_edge)
+    if _connected(unob):
+        xy, vrooms, unob, vis = _thin(plan, maps, xy, vrooms, unob, vis, n_fixed=len(plan.doors()))
+    if _connected(unob):
+        unob = unob & ~pass_through(xy, unob)
+    if not _connected(unob) or not count[0] <= len(xy) <= count[1]:
+        raise _Retry("navigation graph not connected")
+    return xy, vrooms, unob, vis
+
+
 def generate_house(seed: int, index: int = 0, max_tries: int = 30) -> ProceduralHouse:
-    """The `index`-th house of `seed`: deterministic."""
+    """The `index`-th house of `seed`: deterministic (one floor; scene/shapes.py names the other shape)."""
     rng = np.random.default_rng([seed, index])
     scan = _random_id(rng, 11, string.ascii_letters + string.digits)
     last = ""
@@ -247,25 +272,9 @@ def generate_house(seed: int, index: int = 0, max_tries: int = 30) -> Procedural
         cam_z = float(np.round(rng.uniform(1.42, 1.5), 3))
         maps = Maps(plan, objects, cam_z)
         try:
-            for spacing in (1.3, 1.4, 1.55, 1.8, 2.05):      # Poisson-disc radius: real-graph degree (diagnostics/graph_stats.py)
-                xy, vrooms = _viewpoints(rng, plan, maps, spacing)
-                if 20 <= len(xy) <= 60:
-                    break
-            else:
-                raise _Retry(f"{len(xy)} viewpoints")
+            xy, vrooms, unob, vis = storey_graph(rng, plan, maps, (1.3, 1.4, 1.55, 1.8, 2.05), (20, 60))
         except _Retry as e:
             last = str(e)
-            continue
-        unob, vis = _edges(maps, xy)
-        if not _connected(unob):
-            xy, vrooms = _bridge(plan, maps, xy, vrooms, unob)
-            unob, vis = _edges(maps, xy)
-        if _connected(unob):
-            xy, vrooms, unob, vis = _thin(plan, maps, xy, vrooms, unob, vis, n_fixed=len(plan.doors()))
-        if _connected(unob):              # an edge through a common neighbour: its two hops made one (diagnostics/graph_stats.py)
-            unob = unob & ~pass_through(xy, unob)
-        if not _connected(unob) or not 20 <= len(xy) <= 60:
-            last = "navigation graph not connected"
             continue
         n = len(xy)
         z = cam_z + np.round(rng.uniform(-0.01, 0.01, size=n), 3)
@@ -326,27 +335,34 @@ def to_formats(h: ProceduralHouse) -> tuple[House, SegmentationMesh, Connectivit
     hgt = plan.height
     regions, surfaces, vertices = [], [], []
     for r in plan.rooms:
-        regions.append(Region(r.index, 0, r.label, np.array([*r.centre, 0.0]),
-                              np.array([r.x0, r.y0, 0.0, r.x1, r.y1, hgt]), hgt))
-        surfaces.append(Surface(r.index, r.index, "floor", np.array([*r.centre, 0.0]), np.array([0, 0, 1.0]),
-                                np.array([r.x0, r.y0, 0.0, r.x1, r.y1, 0.0])))
+        regions.append(Region(r.index, r.level, r.label, np.array([*r.centre, r.z0]),
+                              np.array([r.x0, r.y0, r.z0, r.x1, r.y1, r.z0 + hgt]), hgt))
+        surfaces.append(Surface(r.index, r.index, "floor", np.array([*r.centre, r.z0]), np.array([0, 0, 1.0]),
+                                np.array([r.x0, r.y0, r.z0, r.x1, r.y1, r.z0])))
         for x, y in ((r.x0, r.y0), (r.x1, r.y0), (r.x1, r.y1), (r.x0, r.y1)):
-            vertices.append(Vertex(len(vertices), r.index, "floor", np.array([x, y, 0.0]), np.array([0, 0, 1.0])))
+            vertices.append(Vertex(len(vertices), r.index, "floor", np.array([x, y, r.z0]), np.array([0, 0, 1.0])))
     portals = []
     for w, o in plan.doors():
         a, b = w.point(o.u0, -WALL_T / 2), w.point(o.u1, WALL_T / 2)
+        z0 = plan.rooms[w.room].z0
         portals.append(Portal(len(portals), w.room, w.other, "door",
-                              np.array([min(a[0], b[0]), min(a[1], b[1]), 0.0, max(a[0], b[0]), max(a[1], b[1]), o.z1])))
+                              np.array([min(a[0], b[0]), min(a[1], b[1]), z0, max(a[0], b[0]), max(a[1], b[1]), z0 + o.z1])))
     panos = [Panorama(vid, i, h.viewpoint_rooms[i], h.positions[i]) for i, vid in enumerate(h.viewpoint_ids)]
-    lo = np.array([min(r.x0 for r in plan.rooms), min(r.y0 for r in plan.rooms), -0.1]) - [WALL_T / 2, WALL_T / 2, 0]
-    hi = np.array([max(r.x1 for r in plan.rooms), max(r.y1 for r in plan.rooms), hgt + 0.1]) + [WALL_T / 2, WALL_T / 2, 0]
-    bbox = np.concatenate([lo, hi])
-    house = House(h.scan, "house", bbox, levels=[Level(0, len(regions), "-", np.array([*((lo[:2] + hi[:2]) / 2), 0.0]), bbox)],
+    levels = []
+    for k in sorted({r.level for r in plan.rooms}):                   # one `L` line a storey
+        rs = [r for r in plan.rooms if r.level == k]
+        z0 = rs[0].z0
+        lo = np.array([min(r.x0 for r in rs), min(r.y0 for r in rs), z0 - 0.1]) - [WALL_T / 2, WALL_T / 2, 0]
+        hi = np.array([max(r.x1 for r in rs), max(r.y1 for r in rs), z0 + hgt + 0.1]) + [WALL_T / 2, WALL_T / 2, 0]
+        levels.append(Level(k, len(rs), "-", np.array([*((lo[:2] + hi[:2]) / 2), z0]), np.concatenate([lo, hi])))
+    bbox = np.concatenate([np.min([lv.bbox[:3] for lv in levels], 0), np.max([lv.bbox[3:] for lv in levels], 0)])
+    house = House(h.scan, "house", bbox, levels=levels,
                   regions=regions, portals=portals, surfaces=surfaces, vertices=vertices, panoramas=panos,
                   categories=categories, objects=objects, segments=segments)
     poses = np.stack([geometry.pose_from_position(p, y) for p, y in zip(h.positions, h.pose_yaws)])
+    floor_z = np.zeros(len(h.positions)) if h.floor_z is None else h.floor_z
     conn = Connectivity(list(h.viewpoint_ids), poses, np.ones(len(poses), bool), h.visible.copy(),
-                        h.unobstructed.copy(), h.positions[:, 2].copy())
+                        h.unobstructed.copy(), h.positions[:, 2] - floor_z)   # height: above the viewpoint's floor
     return house, mesh, conn
 
 

@@ -138,7 +138,7 @@ def _viewpoints(rng, plan: Plan, maps: Maps, spacing: float) -> tuple[np.ndarray
     return np.array(pts), rooms
 
 
-def _edges(maps: Maps, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _edges(maps: Maps, xy: np.ndarray, max_edge: float = MAX_EDGE) -> tuple[np.ndarray, np.ndarray]:
     n = len(xy)
     d = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
     walk = maps.clearance > AGENT_RADIUS
@@ -148,7 +148,7 @@ def _edges(maps: Maps, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         for j in range(i + 1, n):
             if maps.sample(maps.sight_free, xy[i], xy[j]).all():
                 visible[i, j] = visible[j, i] = True
-            if d[i, j] <= MAX_EDGE - 0.03 and maps.sample(walk, xy[i], xy[j]).all():   # 3D: z differs by 2 cm at most
+            if d[i, j] <= max_edge - 0.03 and maps.sample(walk, xy[i], xy[j]).all():   # 3D: z differs by 2 cm at most
                 base[i, j] = base[j, i] = True
     return base, visible
 
