@@ -1,16 +1,17 @@
 #!/usr/bin/env bash
-# The views arms of the comparison "does the volume beat the views?": the views agent (ver_model/views.py) trained by
-# the learned-VER row's recipe (R2R, SAP, the `small` preset, 40 procedural training houses, 2285 updates by step)
-# on the views of the same perception model (learned views) and on each view's rendered classes (oracle views), for
-# each seed of SEEDS; scored on R2R val_unseen (6 houses, 306 instructions), and with its features zeroed. The
-# learned views come from the perception checkpoint experiments/nav_learned_ver.sh trains, which this script runs
-# first where it is missing (ARMS picks the arms).
-# Measured (docs/results/navigation.md, "The volume against the views"): the oracle views, seeds 0 / 1 / 2,
-# SR 46.08 / 46.73 / 40.52. The learned views are not yet measured.
-# Time on 2 CPU cores: the learned-VER chain first (about 2.5 hours, once), the view exports 10 minutes, each arm and
-# seed 11-13 minutes of training (0.3 s an update on one thread) and a minute of evaluation.
+# The comparison "does the volume beat the views?": agents of the learned-VER row's recipe (R2R, SAP, the `small`
+# preset, 40 procedural training houses, 2285 updates by step, no volume state: the views agent has none), for each
+# seed of SEEDS, scored on R2R val_unseen (6 houses, 306 instructions) and with their features zeroed. The arms
+# (ARMS): `views`, the views agent (ver_model/views.py) on the 36 views of the learned-VER row's perception model;
+# `ver`, the VER agent on the VER of the same model; `views_oracle`, the views agent on each view's rendered classes.
+# The perception model and its VER come from experiments/nav_learned_ver.sh (FEATURES_ONLY=1), run first where
+# missing. The oracle VER arm is experiments/nav_oracle_ver.sh at these updates (docs/results/navigation.md).
+# Measured (docs/results/navigation.md, "The volume against the views"): SR, seeds 0 / 1 / 2, the oracle views
+# 46.08 / 46.73 / 40.52; the learned views and the learned VER are on that page.
+# Time on 2 CPU cores: the perception model and its VER about 60 minutes (once), the view exports 10 minutes, each arm
+# and seed 11-13 minutes of training (0.3 s an update on one thread) and a minute of evaluation.
 #
-#   bash experiments/compare_views.sh                  # seeds 0 1 2
+#   bash experiments/compare_views.sh                  # seeds 0 1 2, the arms views, ver and views_oracle
 #   SEEDS=0 bash experiments/compare_views.sh          # one seed
 #   ARMS=views_oracle bash experiments/compare_views.sh    # the oracle views alone (no perception model needed)
 #   SMOKE=1 bash experiments/compare_views.sh          # the whole chain at tiny sizes, 5-8 minutes
@@ -20,23 +21,30 @@ DATA=${DATA:-$(smoke out/smoke/data_all out/data/nav40_96)}
 OUT=${OUT:-$(smoke out/smoke/compare_views out/experiments/compare_views)}
 VER_OUT=${VER_OUT:-$(smoke out/smoke/nav_learned_ver out/experiments/nav_learned_ver)}
 SEEDS=${SEEDS:-$(smoke 0 "0 1 2")}
-ARMS=${ARMS:-views views_oracle}
+ARMS=${ARMS:-views ver views_oracle}
 STEPS=${STEPS:-$(smoke 10 2285)}
 PERCEPTION=$VER_OUT/perception/checkpoint.pt
 case " $ARMS " in
-  *" views "*) [ -f "$VER_OUT/navigation/eval/ver_metrics.json" ] || BENCH=$BENCH DATA=$DATA OUT=$VER_OUT \
-      bash "$(dirname "$0")/nav_learned_ver.sh" ;;
+  *" views "*|*" ver "*) [ -f "$VER_OUT/features/val_unseen/export.json" ] || BENCH=$BENCH DATA=$DATA OUT=$VER_OUT \
+      FEATURES_ONLY=1 bash "$(dirname "$0")/nav_learned_ver.sh" ;;
   *) bench $BENCH
      render $BENCH $DATA all ;;
 esac
+features() {  # ARM SPLIT: the feature cache an arm reads
+  case $1 in
+    ver) echo $VER_OUT/features/$2 ;;
+    *) echo $OUT/$1/$2 ;;
+  esac
+}
 for split in train val_unseen; do
   for arm in $ARMS; do
-    step "the $arm of $split"
     case $arm in
       views) source_flag="--ckpt $PERCEPTION" ;;
       views_oracle) source_flag="--oracle" ;;
-      *) echo "ARMS: views or views_oracle, not $arm" >&2; exit 2 ;;
+      ver) continue ;;
+      *) echo "ARMS: views, ver or views_oracle, not $arm" >&2; exit 2 ;;
     esac
+    step "the $arm of $split"
     [ -f $OUT/$arm/$split/export.json ] || $PY -m ver_cli.export_views --data $DATA/$split --out $OUT/$arm/$split \
         $source_flag
   done
@@ -44,11 +52,13 @@ done
 for seed in $SEEDS; do
   for arm in $ARMS; do
     run=$OUT/${arm}_s$seed
+    state=""                      # the VER agent without its volume state (views agents have no such option)
+    [ $arm = ver ] && state="--no-volume-state"
     step "training $run ($STEPS updates)"
     [ -f $run/checkpoint.pt ] || $PY -m ver_cli.train_nav --data $BENCH --dataset r2r --tasks sap \
-        --features $OUT/$arm/train --pretrain-steps $STEPS --steps 0 --threads 1 --seed $seed --out $run
-    nav_eval $BENCH $run $OUT/$arm/val_unseen $arm
-    nav_eval $BENCH $run $OUT/$arm/val_unseen ${arm}_zero_visual --zero-visual
+        --features $(features $arm train) $state --pretrain-steps $STEPS --steps 0 --threads 1 --seed $seed --out $run
+    nav_eval $BENCH $run $(features $arm val_unseen) $arm
+    nav_eval $BENCH $run $(features $arm val_unseen) ${arm}_zero_visual --zero-visual
   done
 done
 step "done: $OUT/*_s*/eval/*_metrics.md"

@@ -13,6 +13,7 @@
 #
 #   bash experiments/nav_learned_ver.sh
 #   SMOKE=1 bash experiments/nav_learned_ver.sh        # the whole chain at tiny sizes, 3-5 minutes
+#   FEATURES_ONLY=1 bash experiments/nav_learned_ver.sh  # the perception model and its VER, no navigation
 source "$(dirname "$0")/lib.sh"
 BENCH=${BENCH:-$(smoke out/smoke/bench out/bench/nav40)}
 DATA=${DATA:-$(smoke out/smoke/data_all out/data/nav40_96)}
@@ -34,6 +35,7 @@ for split in train val_unseen; do
   [ -f $OUT/features/$split/export.json ] || $PY -m ver_cli.eval_perception --ckpt $OUT/perception/checkpoint.pt \
       --data $DATA/$split --out $OUT/features/$split --export-features
 done
+[ "${FEATURES_ONLY:-0}" = 1 ] && { step "done: the perception model and the VER of $OUT (FEATURES_ONLY=1)"; exit 0; }
 step "navigation $OUT/navigation ($STEPS updates)"
 [ -f $OUT/navigation/checkpoint.pt ] || $PY -m ver_cli.train_nav --data $BENCH --dataset r2r --tasks sap \
     --features $OUT/features/train --pretrain-steps $STEPS --steps 0 --seed 0 --out $OUT/navigation
