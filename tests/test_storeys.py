@@ -166,3 +166,17 @@ def test_a_bad_storey_count_is_refused():
 
     with pytest.raises(ValueError, match="storeys: 1, 2 or 3"):
         generate_storeyed_house(0, 0, storeys=4)
+
+
+def test_a_top_down_map_a_storey(tower, label_maker):
+    from ver_sim.viz import storey_ranges, topdown_map
+
+    _, scan = tower
+    ranges = storey_ranges(scan)
+    assert len(ranges) == 3 and all(a < b for a, b in ranges)
+    maps = [np.asarray(topdown_map(scan, label_maker.grid, scale=1, storey=k)) for k in range(3)]
+    assert all(m.shape == maps[0].shape for m in maps)
+    # each storey is its own plan: their maps differ
+    assert (maps[0] != maps[1]).any() and (maps[1] != maps[2]).any()
+    with pytest.raises(ValueError, match="storey 3 of 3"):
+        topdown_map(scan, label_maker.grid, storey=3)
