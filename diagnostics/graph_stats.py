@@ -2,6 +2,7 @@
 
     python diagnostics/graph_stats.py [--houses 20] [--seed 0] [--bench out/nav40] [--pass-through 0.1]
     python diagnostics/graph_stats.py --compare REAL_CONNECTIVITY GENERATED_CONNECTIVITY
+    python diagnostics/graph_stats.py --compare REAL_CONNECTIVITY --shape mp3d --houses 90 --seed 2
 
 Per source: viewpoints per scan, mean degree (and the lowest scan's), the share of pass-through edges (an edge
 walking within 0.1 m / 0.3 m of a viewpoint joined to both its ends), edge length, and, from R2R episode files, the
@@ -10,7 +11,8 @@ reference paths' hops and metres and the share of tied steps (also on 300 random
 
 `--compare` prints the shape of two folders of connectivity files side by side instead (the real ones, say all 90
 of the Matterport3D Simulator's `connectivity/`, against a generated benchmark's): over the included viewpoints and
-the unobstructed pairs between them, viewpoints per scan (mean, median, max); the share of scans whose viewpoint
+the unobstructed pairs between them (with one folder, against `--houses` procedural houses of `--shape` and
+`--seed`, made in memory), viewpoints per scan (mean, median, max); the share of scans whose viewpoint
 heights span more than 2.5 m (more than one storey) and more than 5 m; the share of edges climbing more than 0.5 m
 (stairs); the mean degree (twice the edges over the viewpoints, every scan pooled); the mean edge length; and the
 ratio generated / real.
@@ -100,16 +102,25 @@ def main(argv=None) -> dict | None:
     ap.add_argument("--bench", default="out/nav40", help="a procedural benchmark for the R2R path statistics")
     ap.add_argument("--pass-through", type=float, help="the generator's pass-through radius, metres (default "
                                                          "viewpoints.PASS_THROUGH; 0 keeps every edge)")
-    ap.add_argument("--compare", nargs=2, metavar=("REAL", "GENERATED"),
-                    help="two folders of <scan>_connectivity.json: their shape side by side (see above), nothing else")
+    ap.add_argument("--compare", nargs="+", metavar="FOLDER",
+                    help="REAL [GENERATED]: folders of <scan>_connectivity.json, their shape side by side (see above), "
+                         "nothing else; without GENERATED, --houses houses of --shape and --seed")
+    ap.add_argument("--shape", choices=("small", "mp3d"), default="small",
+                    help="the procedural houses' shape (ver_sim/scene/shapes.py)")
     args = ap.parse_args(argv)
     if args.compare:
         import sys
 
-        from ver_sim.graph import shape_stats, shape_table
+        from ver_sim.graph import NavGraph, shape_stats, shape_stats_of, shape_table
+        from ver_sim.scene.procedural import to_formats
+        from ver_sim.scene.shapes import generate
 
+        if len(args.compare) > 2:
+            ap.error("--compare takes one or two folders (REAL [GENERATED])")
         try:
-            real, gen = (shape_stats(d) for d in args.compare)
+            real = shape_stats(args.compare[0])
+            gen = (shape_stats(args.compare[1]) if len(args.compare) == 2 else shape_stats_of(
+                NavGraph(to_formats(h)[2], h.scan) for h in (generate(args.seed, i, args.shape) for i in range(args.houses))))
         except FileNotFoundError as e:
             print(f"error: {e}", file=sys.stderr)
             raise SystemExit(2)
@@ -122,7 +133,8 @@ def main(argv=None) -> dict | None:
         procedural.pass_through = lambda pos, adj: pass_through(pos, adj, args.pass_through)
     from ver_sim.graph import NavGraph
     from ver_sim.scene.connectivity import read_connectivity
-    from ver_sim.scene.procedural import generate_house, to_formats
+    from ver_sim.scene.procedural import to_formats
+    from ver_sim.scene.shapes import generate
 
     rows = {}
     if (REAL / "connectivity").is_dir():
@@ -132,7 +144,7 @@ def main(argv=None) -> dict | None:
         sub = REAL / "r2r" / "R2R_train_subset.json"
         if sub.exists():
             rows["Matterport3D (3 real scans)"].update(path_row(json.loads(sub.read_text()), real))
-    houses = [generate_house(args.seed, i) for i in range(args.houses)]
+    houses = [generate(args.seed, i, args.shape) for i in range(args.houses)]
     procedural = [NavGraph(to_formats(h)[2], h.scan) for h in houses]
     rows[f"procedural, {args.houses} houses of seed {args.seed}"] = graph_row(procedural)
     bench = Path(args.bench)

@@ -57,3 +57,14 @@ def test_the_real_graphs_beside_the_procedural_ones(benchmark_dir):
 def test_a_folder_without_graphs_is_named(tmp_path):
     r = _compare(tmp_path, tmp_path)
     assert r.returncode == 2 and str(tmp_path) in r.stderr and "Traceback" not in r.stderr
+
+
+def test_one_folder_is_compared_with_houses_made_in_memory(tmp_path):
+    _write(tmp_path, "a", [(0, 0, 1.5), (2, 0, 1.5), (2, 3, 1.5)], {(0, 1), (1, 2)})
+    r = subprocess.run([sys.executable, str(REPO / "diagnostics" / "graph_stats.py"), "--compare", str(tmp_path),
+                        "--shape", "mp3d", "--houses", "2", "--seed", "0"],
+                       capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    assert "| statistic | real (1 scans) | generated (2 scans) |" in r.stdout
+    vp = float(r.stdout.split("| viewpoints per scan, mean | 3.00 | ")[1].split(" |")[0])
+    assert vp > 20                                       # Matterport3D-shaped houses, not the 3-viewpoint folder

@@ -180,3 +180,32 @@ def test_a_top_down_map_a_storey(tower, label_maker):
     assert (maps[0] != maps[1]).any() and (maps[1] != maps[2]).any()
     with pytest.raises(ValueError, match="storey 3 of 3"):
         topdown_map(scan, label_maker.grid, storey=3)
+
+
+def test_the_viewer_shows_a_storey_and_those_below(tower):
+    viser = pytest.importorskip("viser")
+    import socket
+
+    from ver_sim.viewer import SceneViewer
+
+    h, scan = tower
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    try:
+        v = SceneViewer(server, scan.root, scan.id)
+        nodes = set(server.scene._handle_from_node_name)
+        assert {f"/mesh/colour/storey{k}" for k in range(3)} <= nodes
+        assert sorted(set(v.viewpoint_storey.values())) == [0, 1, 2]
+        v.g_storey.value = "1"
+        v._update_mesh()
+        assert [m.visible for m in v.mesh_colour] == [True, True, False]
+        shown = {vid for vid, n in v.viewpoint_nodes.items() if n.visible}
+        assert shown == {vid for vid, k in v.viewpoint_storey.items() if k == 1}
+        v.g_storey.value = "all"
+        v._update_mesh()
+        assert all(m.visible for m in v.mesh_colour) and all(n.visible for n in v.viewpoint_nodes.values())
+        v.close()
+    finally:
+        server.stop()

@@ -124,10 +124,15 @@ def shape_stats(folder: str | Path) -> dict:
     files = sorted(Path(folder).glob("*_connectivity.json"))
     if not files:
         raise FileNotFoundError(f"{folder}: no <scan>_connectivity.json files: give a connectivity folder")
+    return shape_stats_of(NavGraph.from_file(f, f.name.split("_")[0]) for f in files)
+
+
+def shape_stats_of(graphs) -> dict:
+    """shape_stats of NavGraphs (an iterable)."""
     counts, spans, lengths, climbs = [], [], [], []
     nodes = edges = 0
-    for f in files:
-        g = NavGraph.from_file(f, f.name.split("_")[0]).graph
+    for ng in graphs:
+        g = ng.graph
         z = np.array([g.nodes[v]["position"][2] for v in g.nodes])
         counts.append(g.number_of_nodes())
         spans.append(float(z.max() - z.min()) if len(z) else 0.0)
@@ -136,7 +141,7 @@ def shape_stats(folder: str | Path) -> dict:
             climbs.append(abs(float(g.nodes[a]["position"][2] - g.nodes[b]["position"][2])))
         nodes, edges = nodes + g.number_of_nodes(), edges + g.number_of_edges()
     spans, climbs = np.array(spans), np.array(climbs)
-    return {"scans": len(files), "vp_mean": float(np.mean(counts)), "vp_median": float(np.median(counts)),
+    return {"scans": len(counts), "vp_mean": float(np.mean(counts)), "vp_median": float(np.median(counts)),
             "vp_max": int(np.max(counts)), "span_2.5": 100.0 * float((spans > 2.5).mean()),
             "span_5": 100.0 * float((spans > 5.0).mean()),
             "climb": 100.0 * float((climbs > 0.5).mean()) if len(climbs) else 0.0,

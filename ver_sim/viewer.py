@@ -174,12 +174,25 @@ class SceneViewer:
         m = self.scan.mesh
         cls = self.scan.face_classes
         keep = cls != CEILING                  # a doll's house: without ceilings the rooms are seen from above
-        colour = trimesh.Trimesh(m.vertices, m.faces[keep], vertex_colors=m.colors, process=False)
-        self.mesh_colour = sc.add_mesh_trimesh("/mesh/colour", colour)
-        classes = trimesh.Trimesh(m.vertices, m.faces[keep], face_colors=CLASS_COLORS[cls[keep]], process=False)
-        self.mesh_classes = sc.add_mesh_trimesh("/mesh/classes", classes, visible=False)
+        # one mesh a storey (the .house L lines; a face belongs to the storey its centre stands in, lifted 0.15 m so
+        # that the underside of a floor goes with the floor), so that the storey selector can hide those above
+        from .viz import storey_ranges
+
+        self.storeys = storey_ranges(self.scan) if len(self.scan.house.levels) > 1 else [(-np.inf, np.inf)]
+        floors = np.array([lo for lo, _ in self.storeys])
+        face_storey = np.clip(np.searchsorted(floors, m.vertices[m.faces].mean(1)[:, 2] + 0.15, side="right") - 1, 0, None)
+        self.mesh_colour, self.mesh_classes = [], []
+        for k in range(len(self.storeys)):
+            sel = keep & (face_storey == k)
+            suffix = "" if len(self.storeys) == 1 else f"/storey{k}"
+            colour = trimesh.Trimesh(m.vertices, m.faces[sel], vertex_colors=m.colors, process=False)
+            self.mesh_colour.append(sc.add_mesh_trimesh("/mesh/colour" + suffix, colour))
+            classes = trimesh.Trimesh(m.vertices, m.faces[sel], face_colors=CLASS_COLORS[cls[sel]], process=False)
+            self.mesh_classes.append(sc.add_mesh_trimesh("/mesh/classes" + suffix, classes, visible=False))
         g = self.scan.graph.graph
         pos = {v: np.asarray(g.nodes[v]["position"], np.float32) for v in g.nodes}
+        self.viewpoint_storey = {v: int(np.clip(np.searchsorted(floors, p[2] - 0.5, side="right") - 1, 0, None))
+                                 for v, p in pos.items()}
         segs = np.array([[pos[u], pos[v]] for u, v in g.edges], np.float32).reshape(-1, 2, 3)
         sc.add_line_segments("/graph/edges", segs, (30, 30, 30), thickness=0.03)
         self.viewpoint_nodes = {}
@@ -207,6 +220,10 @@ class SceneViewer:
         gui.add_markdown(f"**VER-Sim** · scan `{self.scan.id}` · {len(self.positions)} viewpoints")
         self.g_mesh = gui.add_dropdown("mesh", ("colour", "classes", "hidden"), initial_value="colour")
         self.g_mesh.on_update(lambda _: self._update_mesh())
+        self.g_storey = None
+        if len(self.storeys) > 1:              # show a storey and those below it, with its viewpoints
+            self.g_storey = gui.add_dropdown("storey", ("all", *map(str, range(len(self.storeys)))), initial_value="all")
+            self.g_storey.on_update(lambda _: self._update_mesh())
         self.g_vp = gui.add_dropdown("viewpoint", tuple(sorted(self.positions)), initial_value=sorted(self.positions)[0])
         self.g_vp.on_update(lambda _: self.select(self.g_vp.value))
         n_views = 36
@@ -235,8 +252,13 @@ class SceneViewer:
             self.show_episode(self.episodes[0]["instr_id"], 0)
 
     def _update_mesh(self):
-        self.mesh_colour.visible = self.g_mesh.value == "colour"
-        self.mesh_classes.visible = self.g_mesh.value == "classes"
+        top = len(self.storeys) - 1 if self.g_storey is None or self.g_storey.value == "all" else int(self.g_storey.value)
+        for k, (colour, classes) in enumerate(zip(self.mesh_colour, self.mesh_classes)):
+            colour.visible = self.g_mesh.value == "colour" and k <= top
+            classes.visible = self.g_mesh.value == "classes" and k <= top
+        every = self.g_storey is None or self.g_storey.value == "all"
+        for v, h in self.viewpoint_nodes.items():
+            h.visible = every or self.viewpoint_storey[v] == top
 
     # ---- a viewpoint --------------------------------------------------------------------
     def select(self, vid: str):
