@@ -29,6 +29,9 @@ def main(argv=None) -> list[str]:
     ap.add_argument("--shape", choices=SHAPES, default="small",
                     help="small: one floor of 3-8 rooms, 20-60 viewpoints (the benchmarks' houses); mp3d: one to "
                          "three storeys joined by stairs, 8-40 rooms, about a hundred viewpoints (ver_sim/scene/storeys.py)")
+    ap.add_argument("--mesh-edge", type=arg.float_range(0.01, 1.0, hint="a scan's density is 0.02-0.05"), default=None, metavar="M",
+                    help="cut every surface into cells about M metres long, with 2 mm of noise, for a scan's face "
+                         "count (0.035: about a million faces a one-floor house); default: the parts' own triangles")
     add_overwrite_flag(ap)
     args = ap.parse_args(argv)
     claim(args.out, "scenes", args.overwrite)
@@ -36,7 +39,7 @@ def main(argv=None) -> list[str]:
     scans = []
     for i in progress(range(args.first, args.first + args.houses), desc="houses", unit="house"):
         h = generate(args.seed, i, args.shape)
-        write_house_files(h, args.out)
+        write_house_files(h, args.out, edge=args.mesh_edge)
         scans.append(h.scan)
     update_scans_txt(args.out, scans)
     print(f"wrote {len(scans)} houses to {args.out} in {time.time() - t0:.1f} s: {' '.join(scans)}")

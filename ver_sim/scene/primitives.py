@@ -50,19 +50,21 @@ def _box(size) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.array(verts), np.array(norms), np.array(faces)
 
 
-def _cylinder(size, segments: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _cylinder(size, segments: int = 16, rows: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     r, h = size[0] / 2, size[2] / 2
     a = np.arange(segments) * 2 * np.pi / segments
     ring = np.stack([np.cos(a), np.sin(a)], 1) * r
     verts, norms, faces = [], [], []
-    # side: 2 vertices per segment edge, smooth normals
+    # side: rows + 1 vertices per segment edge, smooth normals
+    zs = np.linspace(-h, h, rows + 1)
     for k in range(segments):
         n = np.array([np.cos(a[k]), np.sin(a[k]), 0.0])
-        verts += [(*ring[k], -h), (*ring[k], h)]
-        norms += [n, n]
+        verts += [(*ring[k], z) for z in zs]
+        norms += [n] * (rows + 1)
     for k in range(segments):
-        i0, i1 = 2 * k, 2 * ((k + 1) % segments)
-        faces += [(i0, i1, i1 + 1), (i0, i1 + 1, i0 + 1)]
+        i0, i1 = (rows + 1) * k, (rows + 1) * ((k + 1) % segments)
+        for m in range(rows):
+            faces += [(i0 + m, i1 + m, i1 + m + 1), (i0 + m, i1 + m + 1, i0 + m + 1)]
     for zs, sign in ((-h, -1.0), (h, 1.0)):
         c = len(verts)
         verts.append((0.0, 0.0, zs))
@@ -108,9 +110,44 @@ def _outward(v: np.ndarray, n: np.ndarray, f: np.ndarray):
 _BUILDERS = {"box": _box, "cylinder": _cylinder, "sphere": _sphere}
 
 
-def part_mesh(part: Part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(vertices [V,3], normals [V,3], faces [F,3]) of a part, in the frame of its centre."""
-    v, n, f = _outward(*_BUILDERS[part.kind](part.size))
+def _box_grid(v: np.ndarray, n: np.ndarray, edge: float, rng, noise: float):
+    """A box's six quads (_box's vertex order) as grids of cells at most `edge` on a side; the grid's inner vertices
+    moved along the normal by up to `noise`. Two quads meeting at a box edge split it alike (the count of cells
+    depends on its length alone) and its vertices do not move, so the box stays closed."""
+    verts, norms, faces = [], [], []
+    for q in range(6):
+        q0, q1, _, q3 = v[4 * q:4 * q + 4]
+        nu = max(1, int(np.ceil(np.linalg.norm(q1 - q0) / edge - 1e-9)))
+        nv = max(1, int(np.ceil(np.linalg.norm(q3 - q0) / edge - 1e-9)))
+        i, j = np.meshgrid(np.arange(nu + 1), np.arange(nv + 1), indexing="ij")
+        pts = q0 + (q1 - q0) * (i / nu)[..., None] + (q3 - q0) * (j / nv)[..., None]
+        if noise > 0:
+            inner = (i > 0) & (i < nu) & (j > 0) & (j < nv)
+            pts = pts + inner[..., None] * rng.uniform(-noise, noise, size=inner.shape)[..., None] * n[4 * q]
+        base = len(verts) and sum(len(x) for x in verts)
+        idx = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1) + base
+        a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+        faces.append(np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)]))
+        verts.append(pts.reshape(-1, 3))
+        norms.append(np.tile(n[4 * q], (len(verts[-1]), 1)))
+    return np.concatenate(verts), np.concatenate(norms), np.concatenate(faces)
+
+
+def part_mesh(part: Part, edge: float | None = None, rng: np.random.Generator | None = None,
+              noise: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vertices [V,3], normals [V,3], faces [F,3]) of a part, in the frame of its centre. `edge` (metres): cells
+    about that long, a scan's density (a box's faces as grids whose inner vertices move up to `noise` along the
+    normal, drawn from `rng`; a curved part with more segments and rows); None: the part's own triangles."""
+    if edge is None:
+        v, n, f = _BUILDERS[part.kind](part.size)
+    elif part.kind == "box":
+        v, n, f = _box_grid(*_box(part.size)[:2], edge, rng if rng is not None else np.random.default_rng(0), noise)
+    else:                                       # curved parts: more segments (and rows) on the same surface
+        r, ht = max(part.size[:2]) / 2, part.size[2]
+        around = max(16 if part.kind == "cylinder" else 12, int(np.ceil(2 * np.pi * r / edge)))
+        v, n, f = (_cylinder(part.size, around, max(1, int(np.ceil(ht / edge)))) if part.kind == "cylinder"
+                   else _sphere(part.size, max(8, int(np.ceil(np.pi * r / edge))), around))
+    v, n, f = _outward(v, n, f)
     c, s = np.cos(part.yaw), np.sin(part.yaw)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return v @ rot.T + np.asarray(part.centre), n @ rot.T, f

@@ -289,8 +289,17 @@ def generate_house(seed: int, index: int = 0, max_tries: int = 30) -> Procedural
 # To the Matterport3D formats
 
 
-def to_formats(h: ProceduralHouse) -> tuple[House, SegmentationMesh, Connectivity]:
+MESH_NOISE = 0.002        # metres: how far a dense mesh's inner vertices move off their flat faces (a scan's surfaces are not flat)
+
+
+def to_formats(h: ProceduralHouse, edge: float | None = None) -> tuple[House, SegmentationMesh, Connectivity]:
+    """The house as the release's records: .house, segmentation mesh, connectivity. `edge` (metres): every part's
+    triangles cut to cells about that long, with MESH_NOISE on the faces (primitives.part_mesh; the same noise for
+    the same scan), for the face counts of a scan; None: the parts' own few triangles."""
+    import hashlib
+
     plan = h.plan
+    noise_rng = np.random.default_rng(int(hashlib.sha256(h.scan.encode()).hexdigest()[:8], 16)) if edge else None
     cats = sorted({o.category for o in h.objects}, key=lambda c: CATEGORY_MAPPING[c])
     cat_index = {c: i for i, c in enumerate(cats)}
     categories = [Category(i, CATEGORY_MAPPING[c], c, MPCAT40_INDEX[c], c) for i, c in enumerate(cats)]
@@ -305,7 +314,7 @@ def to_formats(h: ProceduralHouse) -> tuple[House, SegmentationMesh, Connectivit
         for p in obj.parts:
             sid = len(segments)
             seg_id = 100000 + sid
-            v, n, f = part_mesh(p)
+            v, n, f = part_mesh(p, edge, noise_rng, MESH_NOISE) if edge else part_mesh(p)
             plo, phi = p.bounds()
             segments.append(Segment(sid, oi, seg_id, part_area(p), np.asarray(p.centre, float), np.concatenate([plo, phi])))
             verts.append(v)
@@ -366,11 +375,11 @@ def to_formats(h: ProceduralHouse) -> tuple[House, SegmentationMesh, Connectivit
     return house, mesh, conn
 
 
-def write_house_files(h: ProceduralHouse, root: str | Path, textured: bool = True) -> None:
+def write_house_files(h: ProceduralHouse, root: str | Path, textured: bool = True, edge: float | None = None) -> None:
     """Write one house in the real layout under `root`: .house, .ply, connectivity and (`textured`) the
-    textured mesh `matterport_mesh/<mesh id>/` (scene/textured.py)."""
+    textured mesh `matterport_mesh/<mesh id>/` (scene/textured.py); `edge`: a scan's mesh density (to_formats)."""
     root = Path(root)
-    house, mesh, conn = to_formats(h)
+    house, mesh, conn = to_formats(h, edge)
     seg_dir = root / "v1" / "scans" / h.scan / "house_segmentations"
     write_house(house, seg_dir / f"{h.scan}.house")
     write_ply(mesh, seg_dir / f"{h.scan}.ply")
