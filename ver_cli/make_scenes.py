@@ -31,7 +31,7 @@ def main(argv=None) -> list[str]:
                          "three storeys joined by stairs, 8-40 rooms, about a hundred viewpoints (ver_sim/scene/storeys.py)")
     ap.add_argument("--mesh-edge", type=arg.float_range(0.01, 1.0, hint="a scan's density is 0.02-0.05"), default=None, metavar="M",
                     help="cut every surface into cells about M metres long, with 2 mm of noise, for a scan's face "
-                         "count (0.035: about a million faces a one-floor house); default: the parts' own triangles")
+                         "count (a one-floor house: 0.1 about 0.26 M faces, 0.05 about 1 M); default: the parts' own triangles")
     add_overwrite_flag(ap)
     args = ap.parse_args(argv)
     claim(args.out, "scenes", args.overwrite)

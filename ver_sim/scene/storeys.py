@@ -39,7 +39,7 @@ from .viewpoints import MAP_RES, Maps, _connected, _Retry, pass_through
 STOREYS_P = (0.33, 0.35, 0.32)      # 1, 2, 3 storeys: 67% of the real scans span > 2.5 m of height, 32% > 5 m
 SECOND_FLIGHT_P = 0.7               # a two-storey house with a second stair
 ROOMS_PER_STOREY = (6, 16)          # the range a storey, with 8 at least and MAX_ROOMS at most in a house
-ROOMS_MEDIAN, SIZE_SIGMA = 9.5, 0.45  # a storey's rooms: ROOMS_MEDIAN times a house's lognormal size, +-1.5
+ROOMS_MEDIAN, SIZE_SIGMA = 9.5, 0.35  # a storey's rooms: ROOMS_MEDIAN times a house's lognormal size, +-1.5
 MAX_ROOMS = 40
 ROOM_AREA = (18.0, 28.0)            # m2 a room, for the footprint
 STRIP = 2.4                         # the stairs strip's width (wall centre to wall centre)
