@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from ver_sim.categories import CLASS_ID, IGNORE
+from ver_sim.scene.storeys import ON_RUN
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +71,7 @@ def test_the_graph_climbs_the_stairs_and_only_the_stairs(tower):
     assert z[-1] - z[0] > 2 * h.plan.height
     stairs_regions = {r.index for r in scan.house.regions if r.label == "s"}
     climbs = [(a, b) for a, b in g.graph.edges if abs(g.position(a)[2] - g.position(b)[2]) > 0.5]
-    assert len(climbs) >= 2 * 9                       # each flight's run and landings, joined to the next along it
+    assert len(climbs) >= 2 * (2 * ON_RUN - 1)        # each flight's run and landings, joined to the next along it
     region = {p.name: p.region for p in scan.house.panoramas}
     for a, b in climbs:                               # a climbing edge joins viewpoints of the stairs rooms (P lines)
         assert {region[a], region[b]} <= stairs_regions
@@ -101,7 +102,7 @@ def test_the_volume_on_a_flight_holds_the_treads_and_both_storeys(tower, label_m
     pitch = h.plan.height + 0.2
     # a viewpoint on a run (its floor a tread, between two storeys): its volume holds treads, floor and ceiling
     on_run = [v for v, f in zip(h.viewpoint_ids, h.floor_z) if 0.01 < f % pitch < pitch - 0.01]
-    assert len(on_run) == 2 * 5
+    assert len(on_run) == 2 * ON_RUN
     labels = label_maker.viewpoint(on_run[0])
     occ = next(iter(labels.occupancy.values()))
     assert (occ == IGNORE).any()              # mpcat40 `stairs` is not one of the 16 classes: ignored, as in real scans

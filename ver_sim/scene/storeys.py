@@ -48,7 +48,7 @@ GOING, MAX_RISE = 0.26, 0.19
 SLAB = 0.2
 SPACING = (1.7,)                    # the Poisson radius of every storey's viewpoints
 LONGEST = 4.0                       # the longest edge (Matterport3D: 15% of edges are longer than 3.5 m, 1% than 4.9 m)
-ON_RUN = 5                          # viewpoints on a flight's run
+ON_RUN = 4                          # viewpoints on a flight's run
 JOIN = 3                            # each joined to the next JOIN along it; the landings' to the nearest JOIN - 1
 UPPER_LABELS = {"l": "f", "k": "b", "d": "o"}   # an upper storey's largest rooms: a family room, bedrooms, an office
 
