@@ -48,11 +48,24 @@ def test_a_bad_card_is_refused_by_name(tmp_path, benchmark_dir):
 
 @pytest.mark.parametrize("card", zoo.entries(zoo.repo_zoo()), ids=lambda c: c["name"])
 def test_every_committed_entry_loads_and_matches_its_card(card):
-    from ver_model.train.closed_loop import load_agent
+    assert card["kind"] in ("navigation", "perception")
+    if card["kind"] == "navigation":
+        from ver_model.train.closed_loop import load_agent
 
-    agent, words, ck = load_agent(card["checkpoint"], "cpu")
-    assert card["kind"] == "navigation" and words
-    assert ck["config"]["features"] == card["features"], "the card's features are not the checkpoint's"
-    assert ck["step"] >= 0 and card["expected"]
+        agent, words, ck = load_agent(card["checkpoint"], "cpu")
+        assert words
+        assert ck["config"]["features"] == card["features"], "the card's features are not the checkpoint's"
+        assert ck["step"] >= 0
+    else:                                     # a perception model: it loads, and reads the views of its card
+        import torch
+
+        from ver_model.perception import load_perception
+
+        model = load_perception(card["checkpoint"])
+        assert sum(p.numel() for p in model.parameters()) > 0
+        ck = torch.load(card["checkpoint"], map_location="cpu", weights_only=False)
+        assert "optimizer" not in ck, "a zoo entry keeps the weights, not the optimizer's state"
+        assert card["features"] == "rgbd"            # it reads rendered RGB-D views
+    assert card["expected"]
     assert len(card["train_scans"]) == len(card["train_ply_sha256"]) > 0
     assert (zoo.repo_zoo().parent / card["recipe"]).is_file()

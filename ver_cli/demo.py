@@ -121,6 +121,9 @@ def score_zoo(args, bench: Path, splits: dict, common: list[str], ev: Path) -> l
     rows = []
     for card in zoo.entries(folder):
         name = f"zoo_{card['name']}"
+        if card["kind"] != "navigation":
+            print(f"  zoo/{card['name']}: a {card['kind']} model, not an agent: not scored here")
+            continue
         if card["features"] != "oracle":
             print(f"  zoo/{card['name']}: reads a learned VER ({card['features']}), which the demo does not export: skipped")
             continue
