@@ -69,3 +69,14 @@ def test_every_committed_entry_loads_and_matches_its_card(card):
     assert card["expected"]
     assert len(card["train_scans"]) == len(card["train_ply_sha256"]) > 0
     assert (zoo.repo_zoo().parent / card["recipe"]).is_file()
+
+
+def test_the_demo_names_a_perception_entry_and_scores_none(tmp_path, capsys, benchmark_dir):
+    import argparse
+
+    from ver_cli.demo import score_zoo
+
+    folder = tmp_path / "zoo"
+    shutil.copytree(zoo.repo_zoo() / "learned_ver_perception", folder / "learned_ver_perception")
+    rows = score_zoo(argparse.Namespace(zoo=str(folder)), benchmark_dir, {"val_unseen": []}, [], tmp_path)
+    assert rows == [] and "a perception model, not an agent: not scored" in capsys.readouterr().out
