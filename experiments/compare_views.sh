@@ -7,7 +7,7 @@
 # The perception model and its VER come from experiments/nav_learned_ver.sh (FEATURES_ONLY=1), run first where
 # missing. The oracle VER arm is experiments/nav_oracle_ver.sh at these updates (docs/results/navigation.md).
 # Measured (docs/results/navigation.md, "The volume against the views"): SR, seeds 0 / 1 / 2, the oracle views
-# 46.08 / 46.73 / 40.52; the learned views and the learned VER are on that page.
+# 46.08 / 46.73 / 40.52; the learned VER 52.61 / 51.63 / 58.50; the learned views (seeds 0, 1) 48.04 / 46.08.
 # Time on 2 CPU cores: the perception model and its VER about 60 minutes (once), the view exports 10 minutes, each arm
 # and seed 11-13 minutes of training (0.3 s an update on one thread) and a minute of evaluation.
 #
