@@ -161,7 +161,7 @@ def _treads(rng, f: Flight, region: int):
     return "stairs", region, _lifted(parts, f.z0)
 
 
-def _stairwell(parts_of, plan: Plan, f: Flight, lower: int, upper: int, height: float):
+def _stairwell(parts_of, f: Flight, lower: int, upper: int, height: float):
     """Storey k's stairs room open above (its ceiling over the top landing only, its walls carried up through the
     slab), storey k + 1's floored over the top landing only."""
     _, b = f.run
@@ -266,10 +266,10 @@ def _build(rng, n_storeys, counts, height, pitch, treads, length, strips, w, d, 
             if k == lvl:
                 flights[(side, lvl)] = f
                 parts_of.append(_treads(rng, Flight(lvl, f.x0, f.y0, f.x1, f.y1, 0.0, pitch, treads), i))
-                parts_of = _stairwell(parts_of, plan, f, i, -1, height)
+                parts_of = _stairwell(parts_of, f, i, -1, height)
                 parts_of += _shaft(lw, i, height, pitch)
             else:
-                parts_of = _stairwell(parts_of, plan, f, -1, i, height)
+                parts_of = _stairwell(parts_of, f, -1, i, height)
         placed = [PlacedObject(c, r, parts) for c, r, parts in parts_of]
         placed += _furnish(rng, plan)
         maps = Maps(plan, placed, cam_z)
