@@ -2,7 +2,7 @@
 
     python diagnostics/graph_stats.py [--houses 20] [--seed 0] [--bench out/nav40] [--pass-through 0.1]
     python diagnostics/graph_stats.py --compare REAL_CONNECTIVITY GENERATED_CONNECTIVITY
-    python diagnostics/graph_stats.py --compare REAL_CONNECTIVITY --shape mp3d --houses 90 --seed 2
+    python diagnostics/graph_stats.py --compare REAL_CONNECTIVITY --shape mp3d --houses 90 --seed 2 [--spread]
 
 Per source: viewpoints per scan, mean degree (and the lowest scan's), the share of pass-through edges (an edge
 walking within 0.1 m / 0.3 m of a viewpoint joined to both its ends), edge length, and, from R2R episode files, the
@@ -15,7 +15,8 @@ the unobstructed pairs between them (with one folder, against `--houses` procedu
 `--seed`, made in memory), viewpoints per scan (mean, median, max); the share of scans whose viewpoint
 heights span more than 2.5 m (more than one storey) and more than 5 m; the share of edges climbing more than 0.5 m
 (stairs); the mean degree (twice the edges over the viewpoints, every scan pooled); the mean edge length; and the
-ratio generated / real.
+ratio generated / real; with `--spread`, each set's 90% bootstrap interval (its scans drawn again with
+replacement): how far another draw of as many scans of the same kind could fall.
 """
 from __future__ import annotations
 
@@ -107,25 +108,29 @@ def main(argv=None) -> dict | None:
                          "nothing else; without GENERATED, --houses houses of --shape and --seed")
     ap.add_argument("--shape", choices=("small", "mp3d"), default="small",
                     help="the procedural houses' shape (ver_sim/scene/shapes.py)")
+    ap.add_argument("--spread", action="store_true",
+                    help="with --compare: each set's 90%% bootstrap interval over the draw of its scans (2000 draws)")
     args = ap.parse_args(argv)
     if args.compare:
         import sys
 
-        from ver_sim.graph import NavGraph, shape_stats, shape_stats_of, shape_table
+        from ver_sim.graph import NavGraph, scan_shapes, shape_spread, shape_stats, shape_table, stats_of_shapes
         from ver_sim.scene.procedural import to_formats
         from ver_sim.scene.shapes import generate
 
         if len(args.compare) > 2:
             ap.error("--compare takes one or two folders (REAL [GENERATED])")
         try:
-            real = shape_stats(args.compare[0])
-            gen = (shape_stats(args.compare[1]) if len(args.compare) == 2 else shape_stats_of(
+            real = shape_stats(args.compare[0], rows=True)
+            gen = (shape_stats(args.compare[1], rows=True) if len(args.compare) == 2 else scan_shapes(
                 NavGraph(to_formats(h)[2], h.scan) for h in (generate(args.seed, i, args.shape) for i in range(args.houses))))
         except FileNotFoundError as e:
             print(f"error: {e}", file=sys.stderr)
             raise SystemExit(2)
-        print(shape_table(real, gen), end="")
-        return {"real": real, "generated": gen}
+        spread = (shape_spread(real), shape_spread(gen)) if args.spread else None
+        real, gen = stats_of_shapes(real), stats_of_shapes(gen)
+        print(shape_table(real, gen, spread), end="")
+        return {"real": real, "generated": gen, "spread": spread}
     if args.pass_through is not None:
         import ver_sim.scene.procedural as procedural
         from ver_sim.scene.viewpoints import pass_through

@@ -68,3 +68,25 @@ def test_one_folder_is_compared_with_houses_made_in_memory(tmp_path):
     assert "| statistic | real (1 scans) | generated (2 scans) |" in r.stdout
     vp = float(r.stdout.split("| viewpoints per scan, mean | 3.00 | ")[1].split(" |")[0])
     assert vp > 20                                       # Matterport3D-shaped houses, not the 3-viewpoint folder
+
+
+def test_the_bootstrap_spread_of_a_set_of_scans(tmp_path):
+    """shape_spread: a set of identical scans has no spread; a set of one stair scan among flat ones has an interval
+    around its climbing share that reaches both no climbing (the stair scan never drawn) and more than the set's."""
+    from ver_sim.graph import scan_shapes, shape_spread, stats_of_shapes
+
+    for k in range(4):
+        _write(tmp_path, f"f{k}", [(0, 0, 1.5), (2, 0, 1.5), (2, 3, 1.5)], {(0, 1), (1, 2)})
+    rows = shape_stats(tmp_path, rows=True)
+    assert rows.shape == (4, 5) and all(lo == hi for lo, hi in shape_spread(rows, draws=50).values())
+    _write(tmp_path, "stair", [(0, 0, 1.5), (1.5, 0, 1.5), (1.5, 1.5, 4.0), (0, 1.5, 4.5)], {(0, 1), (1, 2), (2, 3)})
+    rows = shape_stats(tmp_path, rows=True)
+    s, spread = stats_of_shapes(rows), shape_spread(rows, draws=400)
+    assert s == shape_stats(tmp_path) and s["climb"] == pytest.approx(100 / 11)
+    lo, hi = spread["climb"]
+    assert lo == 0.0 and hi > s["climb"]
+    assert scan_shapes([]).shape == (0, 5)
+    r = subprocess.run([sys.executable, str(REPO / "diagnostics" / "graph_stats.py"), "--compare", str(tmp_path),
+                        str(tmp_path), "--spread"], capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    assert "real, 90% over its scans' draw" in r.stdout and f"| 0.00-{hi:.2f} |" in r.stdout

@@ -115,45 +115,70 @@ SHAPE_ROWS = (("viewpoints per scan, mean", "vp_mean"), ("viewpoints per scan, m
         ("mean degree", "degree"), ("mean edge length (m)", "edge_m"))
 
 
-def shape_stats(folder: str | Path) -> dict:
+def shape_stats(folder: str | Path, rows: bool = False):
     """The shape of the graphs of every `<scan>_connectivity.json` in folder, over the included viewpoints and the
     unobstructed pairs between them: viewpoints per scan (vp_mean, vp_median, vp_max); the share of scans whose
     viewpoint heights span more than 2.5 m (span_2.5: more than one storey) and 5 m (span_5); the share of edges
     climbing more than 0.5 m (climb: stairs); the mean degree (twice the edges over the viewpoints, every scan
-    pooled); the mean edge length in metres (diagnostics/graph_stats.py --compare prints two folders side by side)."""
+    pooled); the mean edge length in metres (diagnostics/graph_stats.py --compare prints two folders side by side).
+    `rows`: the per-scan rows (scan_shapes) instead, for shape_spread."""
     files = sorted(Path(folder).glob("*_connectivity.json"))
     if not files:
         raise FileNotFoundError(f"{folder}: no <scan>_connectivity.json files: give a connectivity folder")
-    return shape_stats_of(NavGraph.from_file(f, f.name.split("_")[0]) for f in files)
+    out = scan_shapes(NavGraph.from_file(f, f.name.split("_")[0]) for f in files)
+    return out if rows else stats_of_shapes(out)
+
+
+def scan_shapes(graphs) -> np.ndarray:
+    """(scans, 5) float64, a row a NavGraph: viewpoints, height span (m), edges, edges climbing more than 0.5 m,
+    the edges' summed length (m). Every statistic of shape_stats is a function of these rows."""
+    out = []
+    for ng in graphs:
+        g = ng.graph
+        z = np.array([g.nodes[v]["position"][2] for v in g.nodes])
+        climb = sum(abs(float(g.nodes[a]["position"][2] - g.nodes[b]["position"][2])) > 0.5 for a, b in g.edges)
+        out.append((g.number_of_nodes(), float(z.max() - z.min()) if len(z) else 0.0, g.number_of_edges(), climb,
+                    sum(w for _, _, w in g.edges(data="weight"))))
+    return np.array(out, dtype=np.float64).reshape(-1, 5)
+
+
+def stats_of_shapes(rows: np.ndarray) -> dict:
+    """shape_stats from scan_shapes' rows."""
+    n, span, edges, climb, length = rows.T
+    e = edges.sum()
+    return {"scans": len(rows), "vp_mean": float(n.mean()), "vp_median": float(np.median(n)), "vp_max": int(n.max()),
+            "span_2.5": 100.0 * float((span > 2.5).mean()), "span_5": 100.0 * float((span > 5.0).mean()),
+            "climb": 100.0 * float(climb.sum() / e) if e else 0.0, "degree": 2.0 * float(e / max(n.sum(), 1)),
+            "edge_m": float(length.sum() / e) if e else 0.0}
 
 
 def shape_stats_of(graphs) -> dict:
     """shape_stats of NavGraphs (an iterable)."""
-    counts, spans, lengths, climbs = [], [], [], []
-    nodes = edges = 0
-    for ng in graphs:
-        g = ng.graph
-        z = np.array([g.nodes[v]["position"][2] for v in g.nodes])
-        counts.append(g.number_of_nodes())
-        spans.append(float(z.max() - z.min()) if len(z) else 0.0)
-        for a, b, w in g.edges(data="weight"):
-            lengths.append(w)
-            climbs.append(abs(float(g.nodes[a]["position"][2] - g.nodes[b]["position"][2])))
-        nodes, edges = nodes + g.number_of_nodes(), edges + g.number_of_edges()
-    spans, climbs = np.array(spans), np.array(climbs)
-    return {"scans": len(counts), "vp_mean": float(np.mean(counts)), "vp_median": float(np.median(counts)),
-            "vp_max": int(np.max(counts)), "span_2.5": 100.0 * float((spans > 2.5).mean()),
-            "span_5": 100.0 * float((spans > 5.0).mean()),
-            "climb": 100.0 * float((climbs > 0.5).mean()) if len(climbs) else 0.0,
-            "degree": 2.0 * edges / max(nodes, 1), "edge_m": float(np.mean(lengths)) if lengths else 0.0}
+    return stats_of_shapes(scan_shapes(graphs))
 
 
-def shape_table(real: dict, gen: dict) -> str:
-    """shape_stats of two sets as a markdown table, with the ratio generated / real."""
-    lines = [f"| statistic | real ({real['scans']} scans) | generated ({gen['scans']} scans) | generated / real |",
-             "|---|---|---|---|"]
+def shape_spread(rows: np.ndarray, draws: int = 2000, seed: int = 0, level: float = 0.9) -> dict:
+    """{statistic: (low, high)}: the central `level` interval of each shape statistic over `draws` bootstrap
+    resamples of the scans (drawn with replacement, as many as there are): how far a set of this many scans of the
+    same kind can fall from this one by the draw of its scans alone."""
+    rng = np.random.default_rng(seed)
+    picks = [stats_of_shapes(rows[rng.integers(0, len(rows), len(rows))]) for _ in range(draws)]
+    q = (100 * (1 - level) / 2, 100 * (1 + level) / 2)
+    return {key: tuple(float(v) for v in np.percentile([p[key] for p in picks], q)) for _, key in SHAPE_ROWS}
+
+
+def shape_table(real: dict, gen: dict, spread: tuple[dict, dict] | None = None) -> str:
+    """shape_stats of two sets as a markdown table, with the ratio generated / real; with `spread` (shape_spread of
+    each set), each set's 90% bootstrap interval beside its figure."""
+    head = f"| statistic | real ({real['scans']} scans) | generated ({gen['scans']} scans) | generated / real |"
+    if spread:
+        head += " real, 90% over its scans' draw | generated, 90% |"
+    lines = [head, "|---|---|---|---|" + ("---|---|" if spread else "")]
     for name, key in SHAPE_ROWS:
         r, g = real[key], gen[key]
         ratio = f"{g / r:.2f}" if r else "-"
-        lines.append(f"| {name} | {r:.2f} | {g:.2f} | {ratio} |")
+        line = f"| {name} | {r:.2f} | {g:.2f} | {ratio} |"
+        if spread:
+            line += "".join(f" {lo:.2f}-{hi:.2f} |" for lo, hi in (spread[0][key], spread[1][key]))
+        lines.append(line)
     return "\n".join(lines) + "\n"
