@@ -6,6 +6,9 @@
 # `ver`, the VER agent on the VER of the same model; `views_oracle`, the views agent on each view's rendered classes.
 # The perception model and its VER come from experiments/nav_learned_ver.sh (FEATURES_ONLY=1), run first where
 # missing. The oracle VER arm is experiments/nav_oracle_ver.sh at these updates (docs/results/navigation.md).
+# DATASET=reverie trains each arm's REVERIE agent instead (one agent a dataset, as the paper: `--dataset reverie`,
+# SAP and OG, the same updates), scored on REVERIE val_unseen (279 instructions: SR and RGS); there the arms
+# `oracle_ver` (nav_oracle_ver.sh's flags) and `blind` (nav_vision_free.sh's) run here too.
 # Measured (docs/results/navigation.md, "The volume against the views"): SR, seeds 0 / 1 / 2, the oracle views
 # 46.08 / 46.73 / 40.52; the learned VER 52.61 / 51.63 / 58.50; the learned views (seeds 0, 1) 48.04 / 46.08.
 # Time on 2 CPU cores: the perception model and its VER about 60 minutes (once), the view exports 10 minutes, each arm
@@ -14,6 +17,7 @@
 #   bash experiments/compare_views.sh                  # seeds 0 1 2, the arms views, ver and views_oracle
 #   SEEDS=0 bash experiments/compare_views.sh          # one seed
 #   ARMS=views_oracle bash experiments/compare_views.sh    # the oracle views alone (no perception model needed)
+#   DATASET=reverie ARMS="ver views views_oracle oracle_ver blind" SEEDS=0 bash experiments/compare_views.sh
 #   SMOKE=1 bash experiments/compare_views.sh          # the whole chain at tiny sizes, 5-8 minutes
 source "$(dirname "$0")/lib.sh"
 BENCH=${BENCH:-$(smoke out/smoke/bench out/bench/nav40)}
@@ -23,16 +27,28 @@ VER_OUT=${VER_OUT:-$(smoke out/smoke/nav_learned_ver out/experiments/nav_learned
 SEEDS=${SEEDS:-$(smoke 0 "0 1 2")}
 ARMS=${ARMS:-views ver views_oracle}
 STEPS=${STEPS:-$(smoke 10 2285)}
+DATASET=${DATASET:-r2r}
+case $DATASET in
+  r2r) tasks="sap"; tag="" ;;
+  reverie) tasks="sap og"; tag="_reverie" ;;
+  *) echo "DATASET: r2r or reverie, not $DATASET" >&2; exit 2 ;;
+esac
+export NAV_DATASET=$DATASET       # nav_eval's dataset
 PERCEPTION=$VER_OUT/perception/checkpoint.pt
 case " $ARMS " in
   *" views "*|*" ver "*) [ -f "$VER_OUT/features/val_unseen/export.json" ] || BENCH=$BENCH DATA=$DATA OUT=$VER_OUT \
       FEATURES_ONLY=1 bash "$(dirname "$0")/nav_learned_ver.sh" ;;
-  *) bench $BENCH
+  *" views_oracle "*) bench $BENCH
      render $BENCH $DATA all ;;
+esac
+case " $ARMS " in
+  *" oracle_ver "*|*" blind "*) bench $BENCH
+     prefill_oracle $BENCH ;;
 esac
 features() {  # ARM SPLIT: the feature cache an arm reads
   case $1 in
     ver) echo $VER_OUT/features/$2 ;;
+    oracle_ver|blind) echo oracle ;;
     *) echo $OUT/$1/$2 ;;
   esac
 }
@@ -41,8 +57,8 @@ for split in train val_unseen; do
     case $arm in
       views) source_flag="--ckpt $PERCEPTION" ;;
       views_oracle) source_flag="--oracle" ;;
-      ver) continue ;;
-      *) echo "ARMS: views, ver or views_oracle, not $arm" >&2; exit 2 ;;
+      ver|oracle_ver|blind) continue ;;
+      *) echo "ARMS: views, ver, views_oracle, oracle_ver or blind, not $arm" >&2; exit 2 ;;
     esac
     step "the $arm of $split"
     [ -f $OUT/$arm/$split/export.json ] || $PY -m ver_cli.export_views --data $DATA/$split --out $OUT/$arm/$split \
@@ -51,12 +67,19 @@ for split in train val_unseen; do
 done
 for seed in $SEEDS; do
   for arm in $ARMS; do
-    run=$OUT/${arm}_s$seed
+    run=$OUT/${arm}${tag}_s$seed
     state=""                      # the VER agent without its volume state (views agents have no such option)
-    [ $arm = ver ] && state="--no-volume-state"
+    case $arm in
+      ver|oracle_ver) state="--no-volume-state" ;;
+      blind) state="--zero-visual" ;;
+    esac
     step "training $run ($STEPS updates)"
-    [ -f $run/checkpoint.pt ] || $PY -m ver_cli.train_nav --data $BENCH --dataset r2r --tasks sap \
+    [ -f $run/checkpoint.pt ] || $PY -m ver_cli.train_nav --data $BENCH --dataset $DATASET --tasks $tasks \
         --features $(features $arm train) $state --pretrain-steps $STEPS --steps 0 --threads 1 --seed $seed --out $run
+    if [ $arm = blind ]; then     # trained and scored with zeros in place of the VER
+      nav_eval $BENCH $run oracle ver_blind --zero-visual
+      continue
+    fi
     nav_eval $BENCH $run $(features $arm val_unseen) $arm
     nav_eval $BENCH $run $(features $arm val_unseen) ${arm}_zero_visual --zero-visual
   done

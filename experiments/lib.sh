@@ -60,8 +60,9 @@ PYEOF
   done
   wait
 }
-nav_eval() {  # BENCH RUN FEATURES NAME [FLAGS]: the agent of RUN on R2R val_unseen, into RUN/eval/NAME_metrics.*
+nav_eval() {  # BENCH RUN FEATURES NAME [FLAGS]: the agent of RUN on val_unseen of NAV_DATASET (R2R unless set), into
+            # RUN/eval/NAME_metrics.*
   step "evaluating $2 as $4"
-  [ -f "$2/eval/$4_metrics.json" ] || $PY -m ver_cli.evaluate --data "$1" --dataset r2r --split val_unseen \
+  [ -f "$2/eval/$4_metrics.json" ] || $PY -m ver_cli.evaluate --data "$1" --dataset "${NAV_DATASET:-r2r}" --split val_unseen \
       --agent ver --ckpt "$2/checkpoint.pt" --features "$3" --out "$2/eval" --name "$4" "${@:5}"
 }

@@ -230,13 +230,16 @@ class Shell:
             for m in _ASSIGN.finditer(line):
                 value = m.group(2)
                 quoted = value[:1] in "\"'" and value[-1:] == value[:1] and len(value) > 1
-                self.env[m.group(1)].append(value[1:-1] if quoted else value)
+                value = value[1:-1] if quoted else value
+                if value in (f"${m.group(1)}", f"${{{m.group(1)}}}"):
+                    continue                 # `X=$X cmd`: X passed on to a command as it is, no new value
+                self.env[m.group(1)].append(value)
         for line in lines:                                    # `for X in a b c`: each word a value of X
             for m in _FOR.finditer(line):
                 for text in self.expand(m.group(2)):
                     self.env[m.group(1)].extend(_words(text))
 
-    def expand(self, text: str, stack: tuple[str, ...] = (), limit: int = 256) -> list[str]:
+    def expand(self, text: str, stack: tuple[str, ...] = (), limit: int = 4096) -> list[str]:
         """Every text `text` can become: each value of a variable with several, each echo of a function."""
         m = _REF.search(text)
         if m is None:
