@@ -161,16 +161,19 @@ def _quat_wxyz(r: np.ndarray) -> np.ndarray:
 class Renderer:
     """Renders the views of a rig at any viewpoint of a scan."""
 
-    def __init__(self, scan: Scan, rig: CameraRig = CameraRig(), ambient: float = 0.3, mesh: str = "segmentation"):
+    def __init__(self, scan: Scan, rig: CameraRig = CameraRig(), ambient: float = 0.3, mesh: str = "segmentation",
+                 cull: bool = True):
         """`mesh`: what the colour pictures show. "segmentation": the house-segmentation PLY's vertex colours;
         "textured": the scan's `matterport_mesh/` OBJ with its textures, drawn in a second scene from the
         same cameras (depth, classes and instances always come from the segmentation mesh, which is
-        what the labels are made of)."""
+        what the labels are made of). `cull`: each view draws only the objects whose box meets its frustum
+        (`in_frustum`); the others could give no pixel, so the pictures are the same, in less time on a big
+        mesh (benchmarks/bench_scale.py). The textured mesh is one body and is drawn whole."""
         import sapien
 
         if mesh not in MESH_SOURCES:
             raise ValueError(f"mesh must be one of {MESH_SOURCES}, got {mesh!r}")
-        self.scan, self.rig, self.mesh = scan, rig, mesh
+        self.scan, self.rig, self.mesh, self.cull = scan, rig, mesh, cull
         self.textured_obj = None
         if mesh == "textured":
             from .scene.textured import find_textured_mesh
@@ -190,7 +193,7 @@ class Renderer:
                 raise RenderDeviceError(f"{NO_DEVICE_HELP} (SAPIEN said: {e})") from None
             raise
         self._tmp = Path(tempfile.mkdtemp(prefix=f"ver_sim_{scan.id}_"))
-        self._build(ambient)
+        self._build(ambient, cull)
         args = ("rig", rig.width, rig.height, float(np.deg2rad(rig.vfov)), rig.near, rig.far)
         self.camera = self.scene.add_camera(*args)
         self.tex_camera = None
@@ -219,7 +222,7 @@ class Renderer:
             c = r.layout()[:2]
             scene.add_point_light([float(c[0]), float(c[1]), float(top - 0.3)], [1.2, 1.15, 1.05], shadow=False)
 
-    def _build(self, ambient: float) -> None:
+    def _build(self, ambient: float, cull: bool) -> None:
         import sapien
 
         scan = self.scan
@@ -228,20 +231,28 @@ class Renderer:
         # entity per_scene_id -> instance / class (lights take ids too, so we keep our own map)
         max_id = 0
         entries = []
+        self._bodies, lo, hi = [], [], []
         white = sapien.render.RenderMaterial(base_color=[1.0, 1.0, 1.0, 1.0], roughness=0.9, specular=0.1)
-        for inst, m in scan.object_meshes().items():
-            path = self._tmp / f"obj_{inst + 1}.ply"
+        pieces = [(inst, j, p) for inst, m in scan.object_meshes().items()
+                  for j, p in enumerate(chunks(m) if cull else [m])]
+        for inst, j, m in pieces:
+            path = self._tmp / f"obj_{inst + 1}_{j}.ply"
             path.write_bytes(_render_ply(m))
             body = sapien.render.RenderBodyComponent()
             body.attach(sapien.render.RenderShapeTriangleMesh(str(path), [1.0, 1.0, 1.0], white))
             e = sapien.Entity()
-            e.name = f"object_{inst}"
+            e.name = f"object_{inst}_{j}"
             e.add_component(body)
             self.scene.add_entity(e)
             entries.append((e.per_scene_id, inst))
+            self._bodies.append(body)
+            lo.append(np.asarray(m["vertices"]).min(0))
+            hi.append(np.asarray(m["vertices"]).max(0))
             max_id = max(max_id, e.per_scene_id)
         # lookup tables from the segmentation picture's entity id (0 = background; the last slot
         # catches ids of entities that are not objects, such as lights)
+        self._lo, self._hi = np.array(lo, np.float64).reshape(-1, 3), np.array(hi, np.float64).reshape(-1, 3)
+        self._shown = np.ones(len(self._bodies), bool)
         self._inst_lut = np.full(max_id + 2, -1, dtype=np.int32)
         self._cls_lut = np.zeros(max_id + 2, dtype=np.uint8)
         self._cls_lut[-1] = IGNORE
@@ -281,6 +292,8 @@ class Renderer:
             extra["depth_textured"] = np.empty((v, h, w), np.float32)
         for i in range(v):
             pose = _sapien_pose(mats["cam2world_gl"][i] @ np.diag([1.0, -1.0, -1.0, 1.0]))
+            if self.cull:
+                self._show(in_frustum(self._lo, self._hi, mats["cam2world_gl"][i], self.rig))
             self.camera.entity.set_pose(pose)
             self.scene.update_render()           # a re-posed camera needs it (sim_render.md §1.4)
             self.camera.take_picture()
@@ -299,6 +312,12 @@ class Renderer:
             np.take(self._cls_lut, ids, out=semantic[i])   # entity id -> our class (0 -> 0)
         return {"rgb": rgb, "depth": depth, "semantic": semantic, "instance": inst, **mats, **extra}
 
+    def _show(self, keep: np.ndarray) -> None:
+        """Draw the objects in `keep` (bool, one an object body) and none of the others."""
+        for k in np.flatnonzero(keep != self._shown):
+            self._bodies[k].visibility = 1.0 if keep[k] else 0.0     # 0: svulkan2 draws nothing of the body
+        self._shown = keep
+
     def sapien_camera_matrices(self) -> dict[str, np.ndarray]:
         """SAPIEN's own matrices of the camera as last posed (for checking our conventions)."""
         return {"intrinsic_cv": self.camera.get_intrinsic_matrix(), "extrinsic_cv": self.camera.get_extrinsic_matrix(),
@@ -312,6 +331,47 @@ class Renderer:
             self.close()
         except Exception:
             pass
+
+
+CHUNK, CHUNK_FACES = 2.0, 2048     # culled meshes: an object of more faces is cut into pieces of CHUNK metres
+
+
+def chunks(m: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
+    """An object's mesh (Scan.object_meshes' form) as pieces that a frustum can cull one by one: its faces grouped
+    by the CHUNK-metre cell of their centroid, where it has more than CHUNK_FACES faces and spans more than a cell;
+    else the mesh itself. The pieces hold every face once, with its own vertices, normals and colours."""
+    v, f = m["vertices"], m["faces"]
+    if len(f) <= CHUNK_FACES or np.ptp(v, axis=0).max() <= CHUNK:
+        return [m]
+    cell = np.floor(v[f].mean(1) / CHUNK).astype(np.int64)
+    _, group = np.unique(cell, axis=0, return_inverse=True)
+    out = []
+    for g in np.unique(group.ravel()):
+        faces = f[group.ravel() == g]
+        used, inv = np.unique(faces, return_inverse=True)
+        out.append({"vertices": v[used], "normals": m["normals"][used], "colors": m["colors"][used],
+                    "faces": inv.reshape(-1, 3).astype(np.int32)})
+    return out
+
+
+CULL_MARGIN = np.deg2rad(1.0)       # each side of the frustum widened by this angle: never cull what a pixel shows
+
+
+def in_frustum(lo: np.ndarray, hi: np.ndarray, cam2world_gl: np.ndarray, rig: CameraRig) -> np.ndarray:
+    """(N,) bool: which axis-aligned boxes [lo, hi] (N, 3) meet the view frustum of a camera (OpenGL axes: looking
+    along -z, y up) with the rig's field of view, widened by CULL_MARGIN, from the near plane on. A box outside
+    one of the five planes (its corner furthest along the plane's inward normal is behind it) cannot be seen."""
+    k = rig.intrinsic
+    ax = np.arctan(rig.width / 2 / k[0, 0]) + CULL_MARGIN       # half-angles, horizontal and vertical
+    ay = np.arctan(rig.height / 2 / k[1, 1]) + CULL_MARGIN
+    inward = np.array([[np.cos(ax), 0, -np.sin(ax)], [-np.cos(ax), 0, -np.sin(ax)],
+                       [0, np.cos(ay), -np.sin(ay)], [0, -np.cos(ay), -np.sin(ay)], [0, 0, -1.0]])
+    r, t = cam2world_gl[:3, :3], cam2world_gl[:3, 3]
+    n = inward @ r.T                                             # the normals in the world
+    d = -(n @ t)
+    d[4] -= rig.near                                             # the near plane is rig.near ahead of the camera
+    far_corner = np.where(n[None] > 0, hi[:, None], lo[:, None])    # (N, 5, 3): each plane's furthest corner
+    return ((far_corner * n[None]).sum(-1) + d[None] >= 0).all(1)
 
 
 def pictures_digest(scene_digest: str, textured_obj: Path | None) -> str:
