@@ -9,7 +9,8 @@ viewpoints, among the first of that seed's houses and a few of set storeys and r
 same house written with `make_scenes.py --mesh-edge`'s dense mesh at the edge that gives about that many faces (the
 lowest target: the house's own primitives, a few thousand to a few tens of thousands of faces; its row says how
 many). Each (house, faces) pair runs in a fresh process (python benchmarks/bench_scale.py --child ...), so that its
-peak memory (ru_maxrss) is its own: a worker of render_dataset.py does the same work for its scans.
+peak memory (ru_maxrss) is its own. Its first task is a render_dataset.py worker's (the scene grid, one
+segmentation renderer, dataset.write_scan): the peak then is a worker's; the bench's own renderers come after.
 
 Per pair, on --sample viewpoints spread over the graph (36 views at --size, the dataset's rig), after a warm-up:
 - once per scan: writing the house files, Scan.load, the scene grid (labels.build_scene_grid), the segmentation and
@@ -51,7 +52,7 @@ def pick_houses(targets: list[int], seed: int = 0) -> dict[int, int]:
     """{viewpoint target: candidate index}: the candidate nearest each target in viewpoints."""
     counts = []
     for i in range(len(CANDIDATES)):
-        counts.append(len(_house(seed, i).viewpoints))
+        counts.append(len(_house(seed, i).viewpoint_ids))
     return {t: int(np.argmin([abs(c - t) for c in counts])) for t in targets}
 
 
@@ -94,19 +95,24 @@ def child(seed: int, index: int, edge: float | None, sample: int, size: int) -> 
     once["scene_grid"] = time.perf_counter() - t
     rig = CameraRig(width=size, height=size)
     t = time.perf_counter()
-    seg = Renderer(scan, rig)
+    seg = Renderer(scan, rig, cull=True)
     once["renderer"] = time.perf_counter() - t
+    vids = scan.graph.viewpoints
+    picks = [vids[int(k)] for k in np.linspace(0, len(vids) - 1, sample + 1).round()]
+    warm, picks = picks[0], picks[1:]
+    seg.render(warm)                                                    # shaders compiled, caches warm
+    times = {k: 0.0 for k in ("render", "render_unculled", "render_textured", "mesh_labels", "accumulated_labels",
+                              "write")}
+    t = time.perf_counter()                 # a render_dataset.py worker's work: one renderer, the scene grid, HDF5
+    write_scan(scan, seg, labels, DEFAULT_LABEL_GRIDS, root / "ds", picks)
+    times["write"] = time.perf_counter() - t
+    out["worker_peak_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     t = time.perf_counter()
     tex = Renderer(scan, rig, mesh="textured")
     once["textured_renderer"] = time.perf_counter() - t
     plain = Renderer(scan, rig, cull=False)
     acc = LabelMaker(scan, method="accumulate")
-    vids = scan.graph.viewpoints
-    picks = [vids[int(k)] for k in np.linspace(0, len(vids) - 1, sample + 1).round()]
-    warm, picks = picks[0], picks[1:]
-    seg.render(warm), tex.render(warm), plain.render(warm)              # shaders compiled, caches warm
-    times = {k: 0.0 for k in ("render", "render_unculled", "render_textured", "mesh_labels", "accumulated_labels",
-                              "write")}
+    tex.render(warm), plain.render(warm)
     for vid in picks:
         t = time.perf_counter()
         views = seg.render(vid)
@@ -123,9 +129,6 @@ def child(seed: int, index: int, edge: float | None, sample: int, size: int) -> 
         t = time.perf_counter()
         acc.viewpoint(vid, DEFAULT_LABEL_GRIDS, views)
         times["accumulated_labels"] += time.perf_counter() - t
-    t = time.perf_counter()
-    write_scan(scan, seg, labels, DEFAULT_LABEL_GRIDS, root / "ds", picks)
-    times["write"] = time.perf_counter() - t
     out.update({k: v / len(picks) for k, v in times.items()})
     out.update(once)
     out.update({"scan": h.scan, "viewpoints": len(vids), "faces": int(len(scan.mesh.faces)), "edge": edge,
@@ -140,7 +143,7 @@ COLUMNS = [("viewpoints", "vps", "{:d}"), ("faces", "faces", "{:,d}"), ("render"
            ("render_textured", "textured s/vp", "{:.3f}"), ("mesh_labels", "mesh labels s/vp", "{:.3f}"),
            ("accumulated_labels", "accumulated s/vp", "{:.3f}"), ("write", "dataset s/vp", "{:.3f}"),
            ("scene_grid", "scene grid s", "{:.1f}"), ("renderer", "renderers s", "{:.1f}"),
-           ("peak_rss_gb", "peak GB", "{:.2f}")]
+           ("worker_peak_gb", "worker peak GB", "{:.2f}"), ("peak_rss_gb", "bench peak GB", "{:.2f}")]
 PER_VP = ("render", "render_unculled", "render_textured", "mesh_labels", "accumulated_labels", "write")
 
 

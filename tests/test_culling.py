@@ -85,7 +85,7 @@ def test_culled_pictures_are_the_pictures(dense_scan):
     from ver_sim.render import Renderer
 
     rig = CameraRig(headings=12, elevations=(-30.0, 0.0, 30.0), width=64, height=48)
-    plain, culled = Renderer(dense_scan, rig, cull=False), Renderer(dense_scan, rig)
+    plain, culled = Renderer(dense_scan, rig, cull=False), Renderer(dense_scan, rig, cull=True)
     assert len(culled._bodies) > len(plain._bodies)
     hidden = 0
     for vid in dense_scan.graph.viewpoints[:3]:
@@ -95,3 +95,13 @@ def test_culled_pictures_are_the_pictures(dense_scan):
             np.testing.assert_array_equal(a[key], b[key], err_msg=f"{vid} {key}")
     assert hidden > 0
     plain.close(), culled.close()
+
+
+def test_culling_by_default_only_on_big_meshes(dense_scan, scan):
+    from ver_sim.render import CULL_FACES, Renderer
+
+    rig = CameraRig(headings=2, elevations=(0.0,), width=8, height=8)
+    assert len(scan.mesh.faces) < CULL_FACES and not Renderer(scan, rig).cull
+    assert Renderer(scan, rig, cull=True).cull
+    big = len(dense_scan.mesh.faces) > CULL_FACES
+    assert Renderer(dense_scan, rig).cull == big

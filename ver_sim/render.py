@@ -162,18 +162,20 @@ class Renderer:
     """Renders the views of a rig at any viewpoint of a scan."""
 
     def __init__(self, scan: Scan, rig: CameraRig = CameraRig(), ambient: float = 0.3, mesh: str = "segmentation",
-                 cull: bool = True):
+                 cull: bool | None = None):
         """`mesh`: what the colour pictures show. "segmentation": the house-segmentation PLY's vertex colours;
         "textured": the scan's `matterport_mesh/` OBJ with its textures, drawn in a second scene from the
         same cameras (depth, classes and instances always come from the segmentation mesh, which is
         what the labels are made of). `cull`: each view draws only the objects whose box meets its frustum
         (`in_frustum`); the others could give no pixel, so the pictures are the same, in less time on a big
-        mesh (benchmarks/bench_scale.py). The textured mesh is one body and is drawn whole."""
+        mesh (benchmarks/bench_scale.py). None: culling where the mesh has more than CULL_FACES faces (below,
+        it buys nothing). The textured mesh is one body and is drawn whole."""
         import sapien
 
         if mesh not in MESH_SOURCES:
             raise ValueError(f"mesh must be one of {MESH_SOURCES}, got {mesh!r}")
-        self.scan, self.rig, self.mesh, self.cull = scan, rig, mesh, cull
+        self.scan, self.rig, self.mesh = scan, rig, mesh
+        self.cull = bool(cull) if cull is not None else len(scan.mesh.faces) > CULL_FACES
         self.textured_obj = None
         if mesh == "textured":
             from .scene.textured import find_textured_mesh
@@ -193,7 +195,7 @@ class Renderer:
                 raise RenderDeviceError(f"{NO_DEVICE_HELP} (SAPIEN said: {e})") from None
             raise
         self._tmp = Path(tempfile.mkdtemp(prefix=f"ver_sim_{scan.id}_"))
-        self._build(ambient, cull)
+        self._build(ambient, self.cull)
         args = ("rig", rig.width, rig.height, float(np.deg2rad(rig.vfov)), rig.near, rig.far)
         self.camera = self.scene.add_camera(*args)
         self.tex_camera = None
@@ -334,6 +336,8 @@ class Renderer:
 
 
 CHUNK, CHUNK_FACES = 2.0, 2048     # culled meshes: an object of more faces is cut into pieces of CHUNK metres
+CULL_FACES = 100_000                # Renderer(cull=None) culls meshes of more faces (bench_scale.py: at 100 k faces
+                                    # culled and unculled views cost the same)
 
 
 def chunks(m: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
