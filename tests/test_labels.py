@@ -148,3 +148,17 @@ def test_categories_outside_our_classes_are_ignored(tmp_path):
     lm = LabelMaker(scan, cache_dir=tmp_path / "cache")
     again = LabelMaker(scan, cache_dir=tmp_path / "cache")        # read back from the cache
     assert np.array_equal(lm.grid.labels, again.grid.labels) and list((tmp_path / "cache").glob("*.npz"))
+
+
+def test_the_scene_grid_is_the_same_counted_in_small_chunks(scan, monkeypatch):
+    """build_scene_grid votes a chunk of samples at a time and sums the counts: with chunks of a few thousand
+    samples (hundreds of them) it is the grid of chunks of two million."""
+    from ver_sim import labels
+
+    whole = labels.build_scene_grid(scan)
+    chunks = labels.surface_chunks
+    monkeypatch.setattr(labels, "surface_chunks", lambda v, f, spacing: chunks(v, f, spacing, size=5000))
+    assert sum(1 for _ in labels.surface_chunks(scan.mesh.vertices, scan.mesh.faces, 0.025)) > 100
+    parts = labels.build_scene_grid(scan)
+    np.testing.assert_array_equal(parts.labels, whole.labels)
+    assert (whole.labels != 0).sum() > 1000

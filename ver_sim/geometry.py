@@ -407,8 +407,14 @@ def box3d_iou(a: np.ndarray, b: np.ndarray, generalized: bool = False) -> np.nda
 def majority(keys: np.ndarray, values: np.ndarray, n_values: int) -> tuple[np.ndarray, np.ndarray]:
     """For each distinct key, the most frequent value (ties: the smaller value): a voxel's class from the classes
     of the samples in it (the labels' scene grid, fusion's point clouds). Returns (keys sorted, values)."""
-    comb = keys.astype(np.int64) * n_values + values
-    u, cnt = np.unique(comb, return_counts=True)
+    u, cnt = np.unique(keys.astype(np.int64) * n_values + values, return_counts=True)
+    return majority_of_counts(u, cnt, n_values)
+
+
+def majority_of_counts(pairs: np.ndarray, counts: np.ndarray, n_values: int) -> tuple[np.ndarray, np.ndarray]:
+    """`majority` from distinct (key * n_values + value) pairs, sorted, and the count of each: the same answer for
+    samples counted in parts and summed (the labels' scene grid, built a chunk of samples at a time)."""
+    u, cnt = pairs, counts
     k, v = u // n_values, u % n_values
     order = np.lexsort((v, -cnt, k))           # per key: highest count first, then smaller value
     k, v = k[order], v[order]

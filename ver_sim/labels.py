@@ -77,18 +77,21 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> t
 
     Returns (points [P, 3], face index [P]). Deterministic (no random sampling).
     """
+    parts = list(surface_chunks(vertices, faces, spacing))
+    return np.concatenate([p for p, _ in parts]), np.concatenate([f for _, f in parts])
+
+
+def surface_chunks(vertices: np.ndarray, faces: np.ndarray, spacing: float, size: int = 2_000_000):
+    """sample_surface's points a chunk of about `size` at a time: (points [p, 3], face index [p]), in its order."""
     tri = vertices[faces].astype(np.float64)                                 # [F, 3, 3]
     edge = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=-1), axis=1)
     steps = np.maximum(1, np.ceil(edge / spacing)).astype(np.int64)
-    pts, fid = [], []
     for n in np.unique(steps):
         sel = np.flatnonzero(steps == n)
         w = _lattice(int(n))                                                  # [K, 3]
-        for chunk in np.array_split(sel, max(1, len(sel) * len(w) // 2_000_000 + 1)):
+        for chunk in np.array_split(sel, max(1, len(sel) * len(w) // size + 1)):
             p = np.einsum("kv,fvc->fkc", w, tri[chunk])
-            pts.append(p.reshape(-1, 3))
-            fid.append(np.repeat(chunk, len(w)))
-    return np.concatenate(pts), np.concatenate(fid)
+            yield p.reshape(-1, 3), np.repeat(chunk, len(w))
 
 
 def _lattice_lo(p: np.ndarray, res: float) -> np.ndarray:
@@ -106,22 +109,31 @@ def build_scene_grid(scan: Scan, res: float = 0.05) -> SceneGrid:
     lo = _lattice_lo(lo_w, res)
     shape_xyz = np.ceil((hi_w - lo) / res).astype(np.int64) + 2
     nx, ny, nz = (int(s) for s in shape_xyz)
-    pts, fid = sample_surface(v, f, res / 2)
-    cls = scan.face_classes[fid].astype(np.int64)
-    inst = scan.mesh.segment_id[fid].astype(np.int64)
-    ijk = np.floor((pts - lo) / res).astype(np.int64)
-    flat = (ijk[:, 2] * ny + ijk[:, 1]) * nx + ijk[:, 0]
-    labels = np.zeros(nz * ny * nx, dtype=np.uint8)
-    k, c = geometry.majority(flat, cls, 256)
+    # the samples a chunk at a time, each reduced to its distinct (voxel, class) pairs with their counts and its
+    # distinct (object, voxel) pairs, so that memory holds the voxels, not the samples (a scan-sized mesh has
+    # hundreds of millions); the majority of the summed counts is that of all samples at once
+    n_vox = nz * ny * nx
+    obj_cls = np.array([o.class_id for o in scan.objects], dtype=np.int64)
+    pairs, counts, objects = [], [], []
+    for pts, fid in surface_chunks(v, f, res / 2):
+        cls = scan.face_classes[fid].astype(np.int64)
+        inst = scan.mesh.segment_id[fid].astype(np.int64)
+        ijk = np.floor((pts - lo) / res).astype(np.int64)
+        flat = (ijk[:, 2] * ny + ijk[:, 1]) * nx + ijk[:, 0]
+        u, cnt = np.unique(flat * 256 + cls, return_counts=True)
+        pairs.append(u), counts.append(cnt)
+        is_obj = (inst >= 0)
+        is_obj[is_obj] = np.isin(obj_cls[inst[is_obj]], OBJECT_CLASSES)
+        objects.append(np.unique(inst[is_obj] * n_vox + flat[is_obj]))
+    u, where = np.unique(np.concatenate(pairs), return_inverse=True)
+    cnt = np.bincount(where.ravel(), weights=np.concatenate(counts)).astype(np.int64)
+    labels = np.zeros(n_vox, dtype=np.uint8)
+    k, c = geometry.majority_of_counts(u, cnt, 256)
     labels[k] = c
     labels = labels.reshape(nz, ny, nx)
     # 2. amodal objects: fill each object's own columns between its lowest and highest voxel
-    obj_cls = np.array([o.class_id for o in scan.objects], dtype=np.int64)
-    is_obj = (inst >= 0)
-    is_obj[is_obj] = np.isin(obj_cls[inst[is_obj]], OBJECT_CLASSES)
-    if is_obj.any():
-        ok, oinst = flat[is_obj], inst[is_obj]
-        u = np.unique(oinst * (nz * ny * nx) + ok)
+    u = np.unique(np.concatenate(objects))
+    if len(u):
         oid, vox = u // (nz * ny * nx), u % (nz * ny * nx)
         col = vox % (ny * nx)
         z = vox // (ny * nx)
@@ -147,7 +159,7 @@ def build_scene_grid(scan: Scan, res: float = 0.05) -> SceneGrid:
     if unl.any():
         known = (labels != EMPTY) & ~unl
         if known.any():
-            _, idx = ndimage.distance_transform_edt(~known, return_indices=True)
+            idx = ndimage.distance_transform_edt(~known, return_distances=False, return_indices=True)
             labels[unl] = labels[tuple(i[unl] for i in idx)]
         else:
             labels[unl] = IGNORE
