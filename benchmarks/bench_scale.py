@@ -4,8 +4,9 @@ mesh's faces and the house's viewpoints, in one run.
     python benchmarks/bench_scale.py [--faces 4e3 1e5 1e6 3e6] [--viewpoints 40 120 350] [--sample 2] [--size 224]
                                      [--json FILE]
 
-Houses: for each --viewpoints target the Matterport3D-shaped house (scene/storeys.py, seed 0) nearest it in
-viewpoints, among the first of that seed's houses and a few of set storeys and rooms; for each --faces target the
+Houses: for each --viewpoints target the Matterport3D-shaped house (`--shape mp3d`, seed 0) nearest it in
+viewpoints among CANDIDATES (the first twelve houses of the seed, and its house 138, of 376 viewpoints, the first
+above 350 of the seed's houses); for each --faces target the
 same house written with `make_scenes.py --mesh-edge`'s dense mesh at the edge that gives about that many faces (the
 lowest target: the house's own primitives, a few thousand to a few tens of thousands of faces; its row says how
 many). Each (house, faces) pair runs in a fresh process (python benchmarks/bench_scale.py --child ...), so that its
@@ -36,16 +37,13 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve()
-CANDIDATES = [(None, None)] * 12 + [(1, (6, 7)), (2, (9, 10)), (3, (12, 14)), (3, (15, 16))]   # (storeys, rooms)
+CANDIDATES = [*range(12), 138]     # houses of seed 0: the first twelve (37-275 viewpoints) and one of 376
 
 
 def _house(seed: int, i: int):
     from ver_sim.scene.storeys import generate_storeyed_house
 
-    storeys, rooms = CANDIDATES[i]
-    if storeys is None:
-        return generate_storeyed_house(seed, i)
-    return generate_storeyed_house(seed, i, storeys=storeys, rooms=rooms)
+    return generate_storeyed_house(seed, CANDIDATES[i])
 
 
 def pick_houses(targets: list[int], seed: int = 0) -> dict[int, int]:
