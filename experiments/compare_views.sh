@@ -8,7 +8,8 @@
 # missing. The oracle VER arm is experiments/nav_oracle_ver.sh at these updates (docs/results/navigation.md).
 # DATASET=reverie trains each arm's REVERIE agent instead (one agent a dataset, as the paper: `--dataset reverie`,
 # SAP and OG, the same updates), scored on REVERIE val_unseen (279 instructions: SR and RGS); there the arms
-# `oracle_ver` (nav_oracle_ver.sh's flags) and `blind` (nav_vision_free.sh's) run here too.
+# `oracle_ver` (nav_oracle_ver.sh's flags) and `blind` (nav_vision_free.sh's zeroed VER, without the volume state as
+# the other arms) run here too.
 # Measured (docs/results/navigation.md, "The volume against the views"): SR, seeds 0 / 1 / 2, the oracle views
 # 46.08 / 46.73 / 40.52; the learned VER 52.61 / 51.63 / 58.50; the learned views (seeds 0, 1) 48.04 / 46.08.
 # Time on 2 CPU cores: the perception model and its VER about 60 minutes (once), the view exports 10 minutes, each arm
@@ -71,7 +72,7 @@ for seed in $SEEDS; do
     state=""                      # the VER agent without its volume state (views agents have no such option)
     case $arm in
       ver|oracle_ver) state="--no-volume-state" ;;
-      blind) state="--zero-visual" ;;
+      blind) state="--zero-visual --no-volume-state" ;;   # the VER arms' agent with zeros for its VER
     esac
     step "training $run ($STEPS updates)"
     [ -f $run/checkpoint.pt ] || $PY -m ver_cli.train_nav --data $BENCH --dataset $DATASET --tasks $tasks \

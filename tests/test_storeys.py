@@ -210,3 +210,39 @@ def test_the_viewer_shows_a_storey_and_those_below(tower):
         v.close()
     finally:
         server.stop()
+
+
+def test_a_house_of_many_rooms_lights_the_nearest_ones(tower, scan, tmp_path):
+    """SAPIEN's shader draws MAX_POINT_LIGHTS point lights: a viewpoint of a bigger house turns on its nearest
+    rooms' lights (not the first rooms'), a small house keeps every light on, and a dataset file of a big house
+    rendered without the rule is not taken as done."""
+    import h5py
+
+    from ver_sim.dataset import request, request_mismatch
+    from ver_sim.render import MAX_POINT_LIGHTS, CameraRig, Renderer
+
+    _, big = tower
+    assert len(big.regions) > MAX_POINT_LIGHTS
+    rig = CameraRig(headings=2, elevations=(0.0,), width=16, height=12)
+    r = Renderer(big, rig)
+    lights, where = r._point_lights[0]
+    for vid in (big.graph.viewpoints[0], big.graph.viewpoints[-1]):
+        r.render(vid)
+        on = np.array([light.is_enabled for light in lights])
+        assert on.sum() == MAX_POINT_LIGHTS
+        d = np.linalg.norm(where - big.viewpoint_position(vid), axis=1)
+        assert d[on].max() <= d[~on].min()
+    assert r.lights == f"nearest {MAX_POINT_LIGHTS}"
+    r.close()
+    small = Renderer(scan, rig)
+    small.render(scan.graph.viewpoints[0])
+    assert small.lights == "all" and all(light.is_enabled for light in small._point_lights[0][0])
+    small.close()
+    args = (big.id, "d" * 64, rig, (), ["a"])
+    assert "lights" not in request(*args) and request(*args, lights="nearest 10")["lights"] == "nearest 10"
+    with h5py.File(tmp_path / "old.h5", "w") as f:
+        f.attrs["config"] = __import__("json").dumps(request(*args))
+        f.attrs["complete"] = True
+    diff = request_mismatch(tmp_path / "old.h5", request(*args, lights=r.lights))
+    assert len(diff) == 1 and diff[0].startswith("lights")
+    assert request_mismatch(tmp_path / "old.h5", request(*args)) == []

@@ -137,9 +137,10 @@ def plan(data: Path, scans: list[str], out: Path, rig: CameraRig, limit: int | N
     recorded request (rig, grids, label version and method, picture source, viewpoints, scene files' digest)
     matches this one; and the complete files made otherwise, each with the fields that differ (re-rendered
     only with --overwrite)."""
-    from ver_sim.render import pictures_digest
+    from ver_sim.render import lights_mode, pictures_digest
+    from ver_sim.scene.house import read_house
     from ver_sim.scene.connectivity import connectivity_path, read_connectivity
-    from ver_sim.scene.scan import scene_digest
+    from ver_sim.scene.scan import scene_digest, source_files
     from ver_sim.scene.textured import find_textured_mesh, mesh_dir
 
     todo, skipped, mismatched = [], [], []
@@ -158,7 +159,7 @@ def plan(data: Path, scans: list[str], out: Path, rig: CameraRig, limit: int | N
             check_file(path, "dataset file", overwrite)
         if is_complete(path):
             want = request(s, pictures_digest(scene_digest(data, s), textured), rig, DEFAULT_LABEL_GRIDS, vids,
-                           label_method, mesh)
+                           label_method, mesh, lights_mode(len(read_house(source_files(data, s)[0]).regions)))
             diff = request_mismatch(path, want)
             if not diff:
                 skipped.append(s)

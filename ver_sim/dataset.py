@@ -60,23 +60,29 @@ def is_complete(path: str | Path) -> bool:
         return False
 
 
-REQUEST_DEFAULTS = {"labels": "mesh", "mesh": "segmentation"}     # of files made before these fields were recorded
+REQUEST_DEFAULTS = {"labels": "mesh", "mesh": "segmentation",      # of files made before these fields were recorded
+                    "lights": "the first 10 regions"}
 
 
 def request(scan_id: str, scene_digest: str, rig, grids: tuple[GridSpec, ...], vids: list[str],
-            labels: str = "mesh", mesh: str = "segmentation") -> dict:
+            labels: str = "mesh", mesh: str = "segmentation", lights: str = "all") -> dict:
     """What a dataset file is made from and how: stored in the file (attribute `config`) and compared on
     every re-run, so a file made with other settings or from other scene files is never kept as 'done'.
     `labels`: the LabelMaker method (mesh | accumulate); `mesh`: what the pictures are rendered from
-    (segmentation: the house-segmentation PLY's vertex colours; textured: matterport_mesh/)."""
+    (segmentation: the house-segmentation PLY's vertex colours; textured: matterport_mesh/); `lights`: how the
+    point lights are chosen (render.lights_mode), recorded where it is not 'all', so that the files of a scan
+    of more regions than the shader draws, rendered before the nearest were chosen, are made again."""
     from .labels import LABEL_VERSION
 
-    return {"scan": scan_id, "format_version": FORMAT_VERSION, "label_version": LABEL_VERSION,
-            "labels": labels, "mesh": mesh,
-            "rig": json.loads(json.dumps(asdict(rig))),
-            "grids": [{"lo": list(g.lo), "hi": list(g.hi), "shape": list(g.shape)} for g in grids],
-            "viewpoints": len(vids), "viewpoint_ids": hashlib.sha256("\n".join(vids).encode()).hexdigest(),
-            "scene_digest": scene_digest}
+    out = {"scan": scan_id, "format_version": FORMAT_VERSION, "label_version": LABEL_VERSION,
+           "labels": labels, "mesh": mesh,
+           "rig": json.loads(json.dumps(asdict(rig))),
+           "grids": [{"lo": list(g.lo), "hi": list(g.hi), "shape": list(g.shape)} for g in grids],
+           "viewpoints": len(vids), "viewpoint_ids": hashlib.sha256("\n".join(vids).encode()).hexdigest(),
+           "scene_digest": scene_digest}
+    if lights != "all":
+        out["lights"] = lights
+    return out
 
 
 def request_mismatch(path: str | Path, want: dict) -> list[str]:
@@ -112,7 +118,8 @@ def write_scan(scan, renderer, label_maker, grids: tuple[GridSpec, ...], out: st
     final = out / f"{scan.id}.h5"
     tmp = out / f".{scan.id}.h5.{tmp_tag()}.tmp"
     vids = viewpoints if viewpoints is not None else scan.graph.viewpoints
-    config = request(scan.id, renderer.scene_digest, renderer.rig, grids, vids, label_maker.method, renderer.mesh)
+    config = request(scan.id, renderer.scene_digest, renderer.rig, grids, vids, label_maker.method, renderer.mesh,
+                     renderer.lights)
 
     def put(f, vid, views):
         lab = label_maker.viewpoint(vid, grids, views)

@@ -175,7 +175,6 @@ class Renderer:
         if mesh not in MESH_SOURCES:
             raise ValueError(f"mesh must be one of {MESH_SOURCES}, got {mesh!r}")
         self.scan, self.rig, self.mesh = scan, rig, mesh
-        self.cull = bool(cull) if cull is not None else len(scan.mesh.faces) > CULL_FACES
         self.textured_obj = None
         if mesh == "textured":
             from .scene.textured import find_textured_mesh
@@ -195,6 +194,8 @@ class Renderer:
                 raise RenderDeviceError(f"{NO_DEVICE_HELP} (SAPIEN said: {e})") from None
             raise
         self._tmp = Path(tempfile.mkdtemp(prefix=f"ver_sim_{scan.id}_"))
+        self._point_lights = []
+        self.cull = bool(cull) if cull is not None else len(scan.mesh.faces) > CULL_FACES
         self._build(ambient, self.cull)
         args = ("rig", rig.width, rig.height, float(np.deg2rad(rig.vfov)), rig.near, rig.far)
         self.camera = self.scene.add_camera(*args)
@@ -216,13 +217,35 @@ class Renderer:
 
     # ---- scene ------------------------------------------------------------------------
     def _add_lights(self, scene, ambient: float) -> None:
+        """Ambient and two directional lights, and a point light under each region's ceiling; where there are more
+        regions than the shader's MAX_POINT_LIGHTS, each viewpoint lights the nearest of them (`_light_near`)."""
         scene.set_ambient_light([ambient] * 3)
         scene.add_directional_light([0.3, 0.2, -1.0], [0.55, 0.55, 0.52], shadow=False)
         scene.add_directional_light([-0.4, -0.3, -0.6], [0.2, 0.2, 0.22], shadow=False)
+        lights, where = [], []
         for r in self.scan.regions:
             top = r.floor_z + (r.height if r.height > 0 else 2.5)
             c = r.layout()[:2]
-            scene.add_point_light([float(c[0]), float(c[1]), float(top - 0.3)], [1.2, 1.15, 1.05], shadow=False)
+            where.append([float(c[0]), float(c[1]), float(top - 0.3)])
+            lights.append(scene.add_point_light(where[-1], [1.2, 1.15, 1.05], shadow=False))
+        self._point_lights.append((lights, np.array(where, np.float64).reshape(-1, 3)))
+
+    @property
+    def lights(self) -> str:
+        """How the point lights are chosen (`lights_mode`), recorded in a dataset file's request."""
+        return lights_mode(len(self.scan.regions))
+
+    def _light_near(self, pos: np.ndarray) -> None:
+        """Of more than MAX_POINT_LIGHTS point lights, turn on the nearest to `pos` and off the others (svulkan2
+        would drop those past its limit in the scene's order, leaving the last rooms of a big house dark)."""
+        for lights, where in self._point_lights:
+            if len(lights) <= MAX_POINT_LIGHTS:
+                continue
+            on = np.zeros(len(lights), bool)
+            on[np.argsort(np.linalg.norm(where - pos, axis=1), kind="stable")[:MAX_POINT_LIGHTS]] = True
+            for light, want in zip(lights, on):
+                if light.is_enabled != want:
+                    light.enable() if want else light.disable()
 
     def _build(self, ambient: float, cull: bool) -> None:
         import sapien
@@ -281,6 +304,7 @@ class Renderer:
         heads, elevs = self.rig.angles()
         heads = heads + heading_offset
         mats = geometry.camera_matrices(pos, heads, elevs, self.rig.intrinsic)
+        self._light_near(pos)
         v, h, w = len(heads), self.rig.height, self.rig.width
         rgb = np.empty((v, h, w, 3), np.uint8)
         depth = np.empty((v, h, w), np.float32)
@@ -356,6 +380,14 @@ def chunks(m: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
         out.append({"vertices": v[used], "normals": m["normals"][used], "colors": m["colors"][used],
                     "faces": inv.reshape(-1, 3).astype(np.int32)})
     return out
+
+
+MAX_POINT_LIGHTS = 10              # the point lights SAPIEN 3.0's default shader draws (NUM_POINT_LIGHTS)
+
+
+def lights_mode(regions: int) -> str:
+    """'all' where a scan's regions' point lights fit the shader, else each viewpoint's nearest MAX_POINT_LIGHTS."""
+    return "all" if regions <= MAX_POINT_LIGHTS else f"nearest {MAX_POINT_LIGHTS}"
 
 
 CULL_MARGIN = np.deg2rad(1.0)       # each side of the frustum widened by this angle: never cull what a pixel shows
