@@ -11,9 +11,10 @@
 # `oracle_ver` (nav_oracle_ver.sh's flags) and `blind` (nav_vision_free.sh's zeroed VER, without the volume state as
 # the other arms) run here too.
 # Measured (docs/results/navigation.md, "The volume against the views"): SR, seeds 0 / 1 / 2, the oracle views
-# 46.08 / 46.73 / 40.52; the learned VER 52.61 / 51.63 / 58.50; the learned views (seeds 0, 1) 48.04 / 46.08.
+# 46.08 / 46.73 / 40.52; the learned VER 52.61 / 51.63 / 58.50; the learned views 48.04 / 46.08 / 48.04. REVERIE
+# SR and RGS are on the same page.
 # Time on 2 CPU cores: the perception model and its VER about 60 minutes (once), the view exports 10 minutes, each arm
-# and seed 11-13 minutes of training (0.3 s an update on one thread) and a minute of evaluation.
+# and seed 11-13 minutes of training (0.3 s an update on one thread; REVERIE's 9-12) and a minute of evaluation.
 #
 #   bash experiments/compare_views.sh                  # seeds 0 1 2, the arms views, ver and views_oracle
 #   SEEDS=0 bash experiments/compare_views.sh          # one seed
