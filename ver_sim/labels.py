@@ -134,7 +134,7 @@ def build_scene_grid(scan: Scan, res: float = 0.05) -> SceneGrid:
     # 2. amodal objects: fill each object's own columns between its lowest and highest voxel
     u = np.unique(np.concatenate(objects))
     if len(u):
-        oid, vox = u // (nz * ny * nx), u % (nz * ny * nx)
+        oid, vox = u // n_vox, u % n_vox
         col = vox % (ny * nx)
         z = vox // (ny * nx)
         key = oid * (ny * nx) + col

@@ -24,7 +24,7 @@ import numpy as np
 from . import geometry
 from .categories import IGNORE, UNLABELED
 from .scene.errors import InputError
-from .scene.scan import Scan
+from .scene.scan import Scan, split_mesh
 
 
 MESH_SOURCES = ("segmentation", "textured")
@@ -373,13 +373,7 @@ def chunks(m: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
         return [m]
     cell = np.floor(v[f].mean(1) / CHUNK).astype(np.int64)
     _, group = np.unique(cell, axis=0, return_inverse=True)
-    out = []
-    for g in np.unique(group.ravel()):
-        faces = f[group.ravel() == g]
-        used, inv = np.unique(faces, return_inverse=True)
-        out.append({"vertices": v[used], "normals": m["normals"][used], "colors": m["colors"][used],
-                    "faces": inv.reshape(-1, 3).astype(np.int32)})
-    return out
+    return list(split_mesh(m, group.ravel()).values())
 
 
 MAX_POINT_LIGHTS = 10              # the point lights SAPIEN 3.0's default shader draws (NUM_POINT_LIGHTS)

@@ -234,20 +234,24 @@ class Scan:
 
     def object_meshes(self) -> dict[int, dict[str, np.ndarray]]:
         """The .ply split by instance: {object index (-1 = no object): vertices, normals, colors, faces}."""
-        out = {}
-        seg = self.mesh.segment_id
-        order = np.argsort(seg, kind="stable")
-        bounds = np.flatnonzero(np.diff(seg[order])) + 1
-        for group in np.split(order, bounds):
-            if not len(group):
-                continue
-            faces = self.mesh.faces[group]
-            used, inv = np.unique(faces, return_inverse=True)
-            out[int(seg[group[0]])] = {
-                "vertices": self.mesh.vertices[used], "normals": self.mesh.normals[used],
-                "colors": self.mesh.colors[used], "faces": inv.reshape(-1, 3).astype(np.int32),
-            }
-        return out
+        m = self.mesh
+        return split_mesh({"vertices": m.vertices, "normals": m.normals, "colors": m.colors, "faces": m.faces},
+                          m.segment_id)
 
     def viewpoint_position(self, vid: str) -> np.ndarray:
         return self.graph.position(vid)
+
+
+def split_mesh(m: dict[str, np.ndarray], key: np.ndarray) -> dict[int, dict[str, np.ndarray]]:
+    """A mesh {vertices, normals, colors, faces} split by an integer `key` a face: {key: the mesh of its faces, in
+    their order, with only the vertices they use}, keys ascending."""
+    out = {}
+    order = np.argsort(key, kind="stable")
+    bounds = np.flatnonzero(np.diff(key[order])) + 1
+    for group in np.split(order, bounds):
+        if not len(group):
+            continue
+        used, inv = np.unique(m["faces"][group], return_inverse=True)
+        out[int(key[group[0]])] = {"vertices": m["vertices"][used], "normals": m["normals"][used],
+                                   "colors": m["colors"][used], "faces": inv.reshape(-1, 3).astype(np.int32)}
+    return out
