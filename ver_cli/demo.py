@@ -13,7 +13,8 @@
    each, so that the table is the same on every machine;
 6. closed-loop evaluation on val_unseen: both VER agents, the learned one with its features zeroed,
    next to the random and shortest-path agents, and the model zoo's agents (zoo/: trained for an hour by the
-   recipes of docs/results/navigation.md, on houses that do not include the demo's, which is checked);
+   recipes of docs/results/navigation.md, on houses that do not include the demo's, which is checked; an agent that
+   reads a learned VER reads its zoo perception model's VER of the demo's val_unseen views, exported here);
 7. a top-down PNG of a few episodes (reference green, agent red, graph) and a standalone HTML scene
    of the viewer with those episodes.
 Every step keeps its output; re-running reuses what is already done. The demo's own agents are minutes old:
@@ -111,10 +112,51 @@ def train_side_by_side(runs: dict, bench: Path, args) -> None:
         raise SystemExit("demo.py: navigation training failed: " + "\n".join(failed))
 
 
-def score_zoo(args, bench: Path, splits: dict, common: list[str], ev: Path) -> list[str]:
+def zoo_features(card: dict, folder: Path, bench: Path, splits: dict, views: Path | None, work: Path,
+                 device: str = "auto") -> str | None:
+    """The VER that the zoo's learned-VER navigation entry `card` reads on the demo's val_unseen houses: its
+    perception entry's export of the demo's rendered views `views`, made once into `work`/<perception entry>. None
+    (and why, printed) where it cannot be made: that model trained on one of the houses, or the views are of
+    another rig than the one it trained on."""
+    from ver_model import zoo
+    from ver_model.perception import load_perception
+    from ver_model.provenance import check_rig
+    from ver_model.train.checkpoint import CheckpointError
+    from ver_sim.dataset import open_h5, recorded_rig
+
+    p = zoo.perception_of(card, folder)
+    _, seen = zoo.unseen(p, bench, splits["val_unseen"])
+    if seen:
+        print(f"  zoo/{card['name']}: its perception model zoo/{p['name']} trained on the demo's val_unseen houses "
+              f"{', '.join(seen)}: not scored")
+        return None
+    files = sorted(Path(views).glob("*.h5")) if views else []
+    if not files:
+        print(f"  zoo/{card['name']}: reads the VER of zoo/{p['name']}, and no rendered val_unseen views were given: "
+              "not scored")
+        return None
+    with open_h5(files[0]) as f:
+        rig = recorded_rig(f)
+    try:
+        check_rig(p["checkpoint"], load_perception(p["checkpoint"]), rig, f"the demo's views ({views})",
+                  "run the demo with the --size it trained at")
+    except CheckpointError as e:
+        print(f"  zoo/{card['name']}: {e}: not scored")
+        return None
+    out = work / p["name"] / "val_unseen"
+    if not (out / "export.json").exists():
+        print(f"  zoo/{card['name']}: the VER of the demo's val_unseen views by zoo/{p['name']}")
+        eval_perception.main(["--ckpt", p["checkpoint"], "--data", str(views), "--out", str(out), "--export-features",
+                              "--device", device])
+    return str(out)
+
+
+def score_zoo(args, bench: Path, splits: dict, common: list[str], ev: Path, views: Path | None = None,
+              work: Path | None = None) -> list[str]:
     """The zoo's agents on the demo's val_unseen houses, each checked to have trained on none of them: a table row
-    each (named zoo_<entry>). Entries that read a learned VER need their perception model's features, which the
-    demo does not render: they are named and skipped."""
+    each (named zoo_<entry>). An entry that reads a learned VER reads its perception entry's export of the demo's
+    rendered val_unseen views `views` (made into `work`), where that model is new to the houses too and trained on
+    views of the same rig."""
     from ver_model import zoo
 
     folder = zoo.repo_zoo() if args.zoo is None else (None if args.zoo == "none" else Path(args.zoo))
@@ -124,18 +166,25 @@ def score_zoo(args, bench: Path, splits: dict, common: list[str], ev: Path) -> l
         if card["kind"] != "navigation":
             print(f"  zoo/{card['name']}: a {card['kind']} model, not an agent: not scored here")
             continue
-        if card["features"] != "oracle":
-            print(f"  zoo/{card['name']}: reads a learned VER ({card['features']}), which the demo does not export: skipped")
+        if card["features"] not in ("oracle", "learned"):
+            print(f"  zoo/{card['name']}: reads features {card['features']!r}, which the demo does not make: skipped")
             continue
         new, seen = zoo.unseen(card, bench, splits["val_unseen"])
         if seen:
             print(f"  zoo/{card['name']}: trained on the demo's val_unseen houses {', '.join(seen)}: not scored")
             continue
-        if not (ev / f"{name}_metrics.md").exists():
-            print(f"  zoo/{card['name']}: {card['command']} ({card['commit']}); none of the demo's {len(new)} "
-                  f"val_unseen houses among its {len(card['train_scans'])} training houses")
-            evaluate.main(common + ["--agent", "ver", "--name", name, "--ckpt", card["checkpoint"],
-                                    "--features", "oracle"])
+        if (ev / f"{name}_metrics.md").exists():
+            rows.append((ev / f"{name}_metrics.md").read_text().splitlines()[-1])
+            continue
+        feats = "oracle"
+        if card["features"] == "learned":
+            feats = zoo_features(card, folder, bench, splits, views, work or ev / "zoo_features",
+                                 getattr(args, "device", "auto"))
+            if feats is None:
+                continue
+        print(f"  zoo/{card['name']}: {card['command']} ({card['commit']}); none of the demo's {len(new)} "
+              f"val_unseen houses among its {len(card['train_scans'])} training houses")
+        evaluate.main(common + ["--agent", "ver", "--name", name, "--ckpt", card["checkpoint"], "--features", feats])
         rows.append((ev / f"{name}_metrics.md").read_text().splitlines()[-1])
     return rows
 
@@ -253,7 +302,8 @@ def main(argv=None) -> None:
             evaluate.main(common + flags)
     rows = (ev / "random_metrics.md").read_text().splitlines()
     rows += [(ev / f"{name}_metrics.md").read_text().splitlines()[-1] for name in ("shortest", *list(scored)[1:])]
-    zoo_rows = score_zoo(args, bench, splits, common, ev)
+    zoo_rows = score_zoo(args, bench, splits, common, ev, views=out / "dataset" / "val_unseen",
+                         work=out / "zoo_features")
     from ver_sim.io import atomic_write_text
 
     atomic_write_text(ev / "table.md", "\n".join(rows + zoo_rows) + "\n")

@@ -5,6 +5,10 @@ figures the recipe's row reports, and the digests of the houses it trained on (t
 segmentation PLY, which holds the geometry without the scan's name). `unseen(card, data, scans)` says which of
 `scans` the entry never trained on, so that an evaluation on another benchmark (the demo's) can show that its houses
 are new to the model: by name, and by geometry in case two seeds ever drew the same house.
+
+A navigation entry reads the oracle VER (`features` "oracle") or the VER of a perception model (`features`
+"learned"): then its card names that model's entry of the same zoo (`perception`), which has to be new to the
+houses too, and whose export of their views the agent reads (`perception_of`).
 """
 from __future__ import annotations
 
@@ -43,6 +47,9 @@ def load_card(entry: str | Path) -> dict:
     missing = [k for k in CARD_KEYS if k not in card]
     if missing:
         raise ValueError(f"{path}: missing {', '.join(missing)}; write the card with ver_model.zoo.write_card")
+    if card["kind"] == "navigation" and card["features"] == "learned" and not card.get("perception"):
+        raise ValueError(f"{path}: features 'learned' and no 'perception': name the zoo entry of the perception model "
+                         "whose VER the agent reads")
     if not (entry / "checkpoint.pt").is_file():
         raise ValueError(f"{entry}: no checkpoint.pt beside card.json")
     card["checkpoint"] = str(entry / "checkpoint.pt")
@@ -54,6 +61,19 @@ def entries(zoo: str | Path | None) -> list[dict]:
     if zoo is None:
         return []
     return [load_card(p) for p in sorted(Path(zoo).iterdir()) if (p / "card.json").exists()]
+
+
+def perception_of(card: dict, zoo: str | Path) -> dict:
+    """The perception entry (of the zoo folder `zoo`) whose VER the navigation entry `card` reads."""
+    entry = Path(zoo) / card["perception"]
+    if not (entry / "card.json").exists():
+        raise ValueError(f"{Path(card['checkpoint']).parent / 'card.json'}: perception {card['perception']!r} is not an "
+                         f"entry of {zoo}: commit that entry beside it or correct the name")
+    p = load_card(entry)
+    if p["kind"] != "perception":
+        raise ValueError(f"{entry / 'card.json'}: kind {p['kind']!r}, not 'perception': {card['name']}'s perception "
+                         "names a perception entry")
+    return p
 
 
 def unseen(card: dict, data: str | Path, scans: list[str]) -> tuple[list[str], list[str]]:

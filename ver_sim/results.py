@@ -150,3 +150,68 @@ def add_result_args(ap, data_help: str) -> None:
     ap.add_argument("--data", required=True, help=data_help)
     ap.add_argument("--split", default="val_unseen")
     ap.add_argument("results", nargs="+", help="evaluate.py prefixes: DIR/NAME for DIR/NAME_metrics.json")
+
+
+# The arms of experiments/compare_views.sh, read back from its output folder: each arm's runs by seed (ROOT/<run>/eval/
+# <name>_metrics.json, and <name>_zero_visual_metrics.json where the arm was scored with zeros too), their means, and
+# the sign tests paired by seed that docs/results/navigation.md reports ("The volume against the views").
+
+VIEWS_ARMS = {   # arm -> (label, R2R run folder, REVERIE run folder, result name); {s}: the seed
+    "ver": ("learned VER, no volume state", "ver_s{s}", "ver_reverie_s{s}", "ver"),
+    "views": ("learned views, the views agent", "views_s{s}", "views_reverie_s{s}", "views"),
+    "views_oracle": ("oracle views, the views agent", "views_oracle_s{s}", "views_oracle_reverie_s{s}", "views_oracle"),
+    # on R2R the oracle VER arm is experiments/nav_oracle_ver.sh with OUT=ROOT/oracle_ver_nostate_s{s}
+    "oracle_ver": ("oracle VER, no volume state", "oracle_ver_nostate_s{s}", "oracle_ver_reverie_s{s}", None),
+    "blind": ("vision-free (VER zeroed, no volume state)", "blind_s{s}", "blind_reverie_s{s}", "ver_blind"),
+}
+VIEWS_PAIRS = (("ver", "views"), ("oracle_ver", "views_oracle"))   # the question: the volume against the views
+
+
+def arm_runs(root: str | Path, arm: str, dataset: str, seeds=(0, 1, 2)) -> list[tuple[int, Path, Path | None]]:
+    """(seed, metrics file, zeroed metrics file or None) of each seed of `arm` found under compare_views.sh's `root`."""
+    _, r2r, reverie, name = VIEWS_ARMS[arm]
+    name = name or ("ver_oracle" if dataset == "r2r" else "oracle_ver")
+    runs = []
+    for s in seeds:
+        ev = Path(root) / (r2r if dataset == "r2r" else reverie).format(s=s) / "eval"
+        if (ev / f"{name}_metrics.json").exists():
+            zero = ev / f"{name}_zero_visual_metrics.json"
+            runs.append((s, ev / f"{name}_metrics.json", zero if zero.exists() else None))
+    return runs
+
+
+def views_table(root: str | Path, dataset: str = "r2r", seeds=(0, 1, 2)) -> tuple[list[str], list[str]]:
+    """(markdown table rows, sign-test lines) of compare_views.sh's arms under `root` on `dataset` (r2r: SR, SPL,
+    nDTW; reverie: SR, SPL, RGS, RGSPL): every seed's SR (and RGS), the means, the zeroed SR's mean; then each pair of
+    VIEWS_PAIRS and each arm against the vision-free one, seed by seed, on SR (and RGS)."""
+    keys = ("sr", "spl", "ndtw") if dataset == "r2r" else ("sr", "spl", "rgs", "rgspl")
+    metrics = ("sr",) if dataset == "r2r" else ("sr", "rgs")
+    summary = lambda p: json.loads(Path(p).read_text())["summary"]           # noqa: E731
+    runs = {arm: arm_runs(root, arm, dataset, seeds) for arm in VIEWS_ARMS}
+    head = ["agent", "seeds", "SR, by seed", *[f"{k.upper()} mean" for k in keys]]
+    if dataset == "reverie":
+        head.insert(3, "RGS, by seed")
+    rows = ["| " + " | ".join(head + ["SR zeroed, mean"]) + " |", "|" + "---|" * (len(head) + 1)]
+    for arm, rs in runs.items():
+        if not rs:
+            continue
+        ms = [summary(m) for _, m, _ in rs]
+        cells = [VIEWS_ARMS[arm][0], " / ".join(str(s) for s, _, _ in rs), " / ".join(f"{m['sr']:.2f}" for m in ms)]
+        if dataset == "reverie":
+            cells.append(" / ".join(f"{m['rgs']:.2f}" for m in ms))
+        cells += [f"{sum(m[k] for m in ms) / len(ms):.2f}" for k in keys]
+        zs = [summary(z)["sr"] for _, _, z in rs if z]
+        cells.append(f"{sum(zs) / len(zs):.2f}" if zs else "")
+        rows.append("| " + " | ".join(cells) + " |")
+    tests = []
+    pairs = list(VIEWS_PAIRS) + [(arm, "blind") for arm in VIEWS_ARMS if arm != "blind"]
+    for a, b in pairs:
+        by_seed = {s: m for s, m, _ in runs[b]}
+        for s, ma, _ in runs[a]:
+            if s not in by_seed:
+                continue
+            for metric in metrics:
+                r = compare(successes(ma, metric), successes(by_seed[s], metric), (str(ma), str(by_seed[s])))
+                tests.append(f"{a} against {b}, seed {s}, {metric}: {r['sr_a']:.2f} against {r['sr_b']:.2f}, "
+                             f"{r['only_a']}/{r['only_b']} instructions only one succeeds, p = {r['p']:.2g}")
+    return rows, tests
