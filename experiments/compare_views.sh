@@ -3,13 +3,14 @@
 # preset, 40 procedural training houses, 2285 updates by step, no volume state: the views agent has none), for each
 # seed of SEEDS, scored on R2R val_unseen (6 houses, 306 instructions) and with their features zeroed. The arms
 # (ARMS): `views`, the views agent (ver_model/views.py) on the 36 views of the learned-VER row's perception model;
-# `ver`, the VER agent on the VER of the same model; `views_oracle`, the views agent on each view's rendered classes.
-# The perception model and its VER come from experiments/nav_learned_ver.sh (FEATURES_ONLY=1), run first where
-# missing. The oracle VER arm is experiments/nav_oracle_ver.sh at these updates (docs/results/navigation.md).
+# `ver`, the VER agent on the VER of the same model; `views_oracle`, the views agent on each view's rendered classes;
+# `oracle_ver`, the VER agent on the oracle VER (nav_oracle_ver.sh's flags: the page's R2R rows of it were made by
+# that script at these updates); `blind`, the vision-free control (nav_vision_free.sh's zeroed VER, without the
+# volume state as the other arms). The perception model and its VER come from experiments/nav_learned_ver.sh
+# (FEATURES_ONLY=1), run first where missing.
 # DATASET=reverie trains each arm's REVERIE agent instead (one agent a dataset, as the paper: `--dataset reverie`,
-# SAP and OG, the same updates), scored on REVERIE val_unseen (279 instructions: SR and RGS); there the arms
-# `oracle_ver` (nav_oracle_ver.sh's flags) and `blind` (nav_vision_free.sh's zeroed VER, without the volume state as
-# the other arms) run here too.
+# SAP and OG, the same updates), scored on REVERIE val_unseen (279 instructions: SR and RGS).
+# `python diagnostics/compare_views.py [--dataset reverie]` prints the table and the sign tests from OUT.
 # Measured (docs/results/navigation.md, "The volume against the views"): SR, seeds 0 / 1 / 2, the oracle views
 # 46.08 / 46.73 / 40.52; the learned VER 52.61 / 51.63 / 58.50; the learned views 48.04 / 46.08 / 48.04. REVERIE
 # SR and RGS are on the same page.

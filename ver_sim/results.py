@@ -156,27 +156,34 @@ def add_result_args(ap, data_help: str) -> None:
 # <name>_metrics.json, and <name>_zero_visual_metrics.json where the arm was scored with zeros too), their means, and
 # the sign tests paired by seed that docs/results/navigation.md reports ("The volume against the views").
 
-VIEWS_ARMS = {   # arm -> (label, R2R run folder, REVERIE run folder, result name); {s}: the seed
-    "ver": ("learned VER, no volume state", "ver_s{s}", "ver_reverie_s{s}", "ver"),
-    "views": ("learned views, the views agent", "views_s{s}", "views_reverie_s{s}", "views"),
-    "views_oracle": ("oracle views, the views agent", "views_oracle_s{s}", "views_oracle_reverie_s{s}", "views_oracle"),
-    # on R2R the oracle VER arm is experiments/nav_oracle_ver.sh with OUT=ROOT/oracle_ver_nostate_s{s}
-    "oracle_ver": ("oracle VER, no volume state", "oracle_ver_nostate_s{s}", "oracle_ver_reverie_s{s}", None),
-    "blind": ("vision-free (VER zeroed, no volume state)", "blind_s{s}", "blind_reverie_s{s}", "ver_blind"),
+VIEWS_ARMS = {   # arm -> (label, its runs' (folder, result name) on R2R, on REVERIE); {s}: the seed
+    "ver": ("learned VER, no volume state", [("ver_s{s}", "ver")], [("ver_reverie_s{s}", "ver")]),
+    "views": ("learned views, the views agent", [("views_s{s}", "views")], [("views_reverie_s{s}", "views")]),
+    "views_oracle": ("oracle views, the views agent", [("views_oracle_s{s}", "views_oracle")],
+                     [("views_oracle_reverie_s{s}", "views_oracle")]),
+    # on R2R the oracle VER arm is compare_views.sh's, or experiments/nav_oracle_ver.sh's with
+    # OUT=ROOT/oracle_ver_nostate_s{s} (the same flags), which made the page's rows
+    "oracle_ver": ("oracle VER, no volume state", [("oracle_ver_s{s}", "oracle_ver"),
+                                                   ("oracle_ver_nostate_s{s}", "ver_oracle")],
+                   [("oracle_ver_reverie_s{s}", "oracle_ver")]),
+    "blind": ("vision-free (VER zeroed, no volume state)", [("blind_s{s}", "ver_blind")],
+              [("blind_reverie_s{s}", "ver_blind")]),
 }
 VIEWS_PAIRS = (("ver", "views"), ("oracle_ver", "views_oracle"))   # the question: the volume against the views
 
 
 def arm_runs(root: str | Path, arm: str, dataset: str, seeds=(0, 1, 2)) -> list[tuple[int, Path, Path | None]]:
-    """(seed, metrics file, zeroed metrics file or None) of each seed of `arm` found under compare_views.sh's `root`."""
-    _, r2r, reverie, name = VIEWS_ARMS[arm]
-    name = name or ("ver_oracle" if dataset == "r2r" else "oracle_ver")
+    """(seed, metrics file, zeroed metrics file or None) of each seed of `arm` found under compare_views.sh's `root`
+    (of a seed's candidate folders, the first that holds the result)."""
+    _, r2r, reverie = VIEWS_ARMS[arm]
     runs = []
     for s in seeds:
-        ev = Path(root) / (r2r if dataset == "r2r" else reverie).format(s=s) / "eval"
-        if (ev / f"{name}_metrics.json").exists():
-            zero = ev / f"{name}_zero_visual_metrics.json"
-            runs.append((s, ev / f"{name}_metrics.json", zero if zero.exists() else None))
+        for folder, name in (r2r if dataset == "r2r" else reverie):
+            ev = Path(root) / folder.format(s=s) / "eval"
+            if (ev / f"{name}_metrics.json").exists():
+                zero = ev / f"{name}_zero_visual_metrics.json"
+                runs.append((s, ev / f"{name}_metrics.json", zero if zero.exists() else None))
+                break
     return runs
 
 
