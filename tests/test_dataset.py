@@ -5,6 +5,7 @@ import sys
 
 import h5py
 import numpy as np
+import pytest
 
 from ver_sim.dataset import DatasetError, is_complete, read_viewpoint, verify_file
 
@@ -244,3 +245,66 @@ def test_label_method_and_picture_source_are_recorded_and_compared(benchmark_dir
     acc = read_viewpoint(f, vid)["occupancy"]["16x60x60"]
     mesh = read_viewpoint(tmp_path / "mesh" / f.name, vid)["occupancy"]["16x60x60"]
     assert 0 < (acc > 0).sum() < (mesh > 0).sum()
+
+
+def _same_files(a_path, b_path):
+    """Two dataset files hold the same request, viewpoints, arrays and attributes."""
+    with h5py.File(a_path, "r") as a, h5py.File(b_path, "r") as b:
+        assert json.loads(a.attrs["config"]) == json.loads(b.attrs["config"]) and a.attrs["complete"]
+        names = []
+        b.visititems(lambda k, o: names.append(k))
+        got = []
+        a.visititems(lambda k, o: got.append(k))
+        assert sorted(got) == sorted(names) and names
+        for k in names:
+            assert dict(a[k].attrs).keys() == dict(b[k].attrs).keys(), k
+            for at, v in b[k].attrs.items():
+                assert np.array_equal(a[k].attrs[at], v), f"{k}.{at}"
+            if isinstance(b[k], h5py.Dataset):
+                assert np.array_equal(a[k][()], b[k][()]), k
+                assert (a[k].compression, a[k].chunks, a[k].fletcher32) == (b[k].compression, b[k].chunks,
+                                                                             b[k].fletcher32), k
+
+
+def test_one_scan_is_cut_across_the_workers_and_merged_into_the_file_one_worker_writes(benchmark_dir, tmp_path):
+    """--workers 2 on one scan of 5 viewpoints: two parts of 3 and 2, rendered at once and merged; the file is one
+    worker's, array for array, verified, and no part is left."""
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert _render(benchmark_dir, one, "--split", "val_unseen", "--limit", "5").returncode == 0
+    r = _render(benchmark_dir, two, "--split", "val_unseen", "--limit", "5", "--workers", "2")
+    assert r.returncode == 0, r.stderr
+    assert "5 viewpoints in 2 parts" in r.stdout
+    (name,) = [p.name for p in one.glob("*.h5")]
+    assert [p.name for p in two.glob("*.h5")] == [name] and not list(two.glob(".*.tmp"))
+    _same_files(two / name, one / name)
+    assert verify_file(two / name) == []
+    again = _render(benchmark_dir, two, "--split", "val_unseen", "--limit", "5", "--workers", "2")
+    assert again.returncode == 0 and "1 already complete, 0 to render" in again.stdout
+
+
+def test_the_cut_gives_a_big_scan_parts_and_leaves_many_alike_whole():
+    from ver_cli.render_dataset import split_jobs
+
+    assert split_jobs([("a", list("abcde"))], 2) == {"a": 2}
+    assert split_jobs([("a", list("abcde"))], 1) == {"a": 1}
+    alike = [(f"s{i}", [str(k) for k in range(30)]) for i in range(40)]
+    assert set(split_jobs(alike, 2).values()) == {1}
+    big = alike[:4] + [("big", [str(k) for k in range(376)])]        # 496 viewpoints: a share of 248
+    assert split_jobs(big, 2) == {**{f"s{i}": 1 for i in range(4)}, "big": 2}
+    assert split_jobs([("a", ["x"])], 4) == {"a": 1}                   # never more parts than viewpoints
+
+
+def test_parts_of_two_requests_are_not_merged(benchmark_dir, tmp_path):
+    from ver_sim.dataset import merge_parts
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert _render(benchmark_dir, a, "--split", "val_unseen", "--limit", "1").returncode == 0
+    assert _render(benchmark_dir, b, "--split", "val_unseen", "--limit", "1", "--headings", "6").returncode == 0
+    (fa,), (fb,) = list(a.glob("*.h5")), list(b.glob("*.h5"))
+    with h5py.File(fa, "r") as f:
+        vids = list(f.keys())
+    with pytest.raises(DatasetError, match="not complete files of one request"):
+        merge_parts([fa, fb], tmp_path / "m.h5", vids)
+    with pytest.raises(DatasetError, match="no part holds viewpoints"):
+        merge_parts([fa], tmp_path / "m.h5", vids + ["nowhere"])
+    assert fa.exists() and fb.exists() and not list(tmp_path.glob("*m.h5*"))

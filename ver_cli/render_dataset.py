@@ -10,7 +10,9 @@ of the scene files) matches this run's is skipped; one made otherwise is refused
 again with --overwrite (the old file stays until the new one is complete). Each file is written under
 a temporary name and renamed. Workers end with their parent; SIGTERM or Ctrl-C removes the temporaries,
 and a run sweeps those a killed run left. `--shard i/n` (or RANK and WORLD_SIZE from the environment)
-renders the scans i, i+n, ...
+renders the scans i, i+n, ... With --workers N, a scan of more than its share of the viewpoints (all of them
+over N) is rendered in parts by several workers and merged into its one file when they are done (the same
+arrays as one worker's), so that one big house keeps every worker busy.
 """
 from __future__ import annotations
 
@@ -28,7 +30,8 @@ from pathlib import Path
 
 
 from ver_sim import cli as arg
-from ver_sim.dataset import DatasetError, is_complete, request, request_mismatch, verify_file, write_scan
+from ver_sim.dataset import (DatasetError, is_complete, merge_parts, part_path, request, request_mismatch, verify_file,
+                             write_scan)
 from ver_sim.episodes import dataset_file, load_r2r
 from ver_sim.geometry import DEFAULT_LABEL_GRIDS
 from ver_sim.io import sweep_stale, temporaries
@@ -67,7 +70,7 @@ _PROGRESS = None       # a worker's queue of finished-viewpoint counts for the p
 
 
 def _render_one(job, progress=None):
-    data, scan_id, out, rig, vids, label_method, mesh = job
+    data, scan_id, out, rig, vids, label_method, mesh, final = job
     from ver_sim.labels import LabelMaker
     from ver_sim.render import Renderer
     from ver_sim.scene.scan import Scan
@@ -78,7 +81,7 @@ def _render_one(job, progress=None):
         labels = LabelMaker(scan, cache_dir=Path(out) / ".cache", method=label_method)
         if progress is None and _PROGRESS is not None:
             progress = _PROGRESS.put
-        write_scan(scan, renderer, labels, DEFAULT_LABEL_GRIDS, out, vids, progress=progress)
+        write_scan(scan, renderer, labels, DEFAULT_LABEL_GRIDS, out, vids, progress=progress, final=final)
     finally:
         renderer.close()
     return scan_id, len(vids)
@@ -171,6 +174,17 @@ def plan(data: Path, scans: list[str], out: Path, rig: CameraRig, limit: int | N
     return todo, skipped, mismatched
 
 
+def split_jobs(todo: list[tuple[str, list[str]]], workers: int) -> dict[str, int]:
+    """How many parts each scan of `todo` is rendered in by `workers` processes: a scan of more viewpoints than
+    its workers' fair share (all of them over `workers`, rounded up) is cut into shares of about that size, so
+    that one big house does not leave the other workers idle (one part per scan where the scans are many and
+    alike). Each part loads the scan and builds its labels again: the price of the cut."""
+    if workers <= 1 or not todo:
+        return {s: 1 for s, _ in todo}
+    share = -(-sum(len(v) for _, v in todo) // workers)
+    return {s: max(1, min(len(v), -(-len(v) // share))) for s, v in todo}
+
+
 def _sweep(out: Path) -> list[Path]:
     """Remove the temporaries that dead processes of this host left in the dataset folder and its label cache."""
     return [t for folder in (out, out / ".cache") if folder.is_dir() for t in sweep_stale(folder)]
@@ -250,7 +264,13 @@ def main(argv=None) -> int:
     if not todo:
         return 0
     total = sum(len(v) for _, v in todo)
-    jobs = [(data, s, out, rig, v, args.labels, args.mesh) for s, v in todo]
+    cuts = split_jobs(todo, args.workers)
+    parts = {s: [part_path(out, s, k, cuts[s]) for k in range(cuts[s])] for s, _ in todo if cuts[s] > 1}
+    jobs = [(data, s, out, rig, v[k::cuts[s]], args.labels, args.mesh, parts[s][k] if s in parts else None)
+            for s, v in todo for k in range(cuts[s])]
+    jobs.sort(key=lambda j: -len(j[4]))                 # the longest first: no big job starts last
+    for s in parts:
+        print(f"[render_dataset] {s}: {len(dict(todo)[s])} viewpoints in {cuts[s]} parts, merged when all are done")
     t0 = time.time()
     signal.signal(signal.SIGTERM, _exit_on_signal)
     try:
@@ -273,7 +293,12 @@ def main(argv=None) -> int:
                         bar.update(q.get())
                     pool.close()               # the workers end by themselves: the pool's exit would SIGTERM
                     pool.join()                # them, and one in its atexit clean-up printed a SystemExit
+        for s, files in parts.items():
+            merge_parts(files, out / f"{s}.h5", dict(todo)[s])
     except BaseException:
+        for files in parts.values():           # this process's parts: never a finished scan's file
+            for p in files:
+                p.unlink(missing_ok=True)
         # the pool's workers have been ended (SIGTERM: each removes its own temporary); sweep what is left
         _sweep(out)
         done = sum(is_complete(out / f"{s}.h5") for s, _ in todo)

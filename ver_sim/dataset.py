@@ -78,11 +78,16 @@ def request(scan_id: str, scene_digest: str, rig, grids: tuple[GridSpec, ...], v
            "labels": labels, "mesh": mesh,
            "rig": json.loads(json.dumps(asdict(rig))),
            "grids": [{"lo": list(g.lo), "hi": list(g.hi), "shape": list(g.shape)} for g in grids],
-           "viewpoints": len(vids), "viewpoint_ids": hashlib.sha256("\n".join(vids).encode()).hexdigest(),
+           **viewpoint_fields(vids),
            "scene_digest": scene_digest}
     if lights != "all":
         out["lights"] = lights
     return out
+
+
+def viewpoint_fields(vids: list[str]) -> dict:
+    """The request's record of its viewpoints: how many, and the sha256 of their ids in order."""
+    return {"viewpoints": len(vids), "viewpoint_ids": hashlib.sha256("\n".join(vids).encode()).hexdigest()}
 
 
 def request_mismatch(path: str | Path, want: dict) -> list[str]:
@@ -111,12 +116,13 @@ def recorded_rig(f: h5py.File) -> dict | None:
 
 
 def write_scan(scan, renderer, label_maker, grids: tuple[GridSpec, ...], out: str | Path,
-               viewpoints: list[str] | None = None, progress=None) -> Path:
-    """Render and label every viewpoint of a scan into `<out>/<scan>.h5` (atomically)."""
+               viewpoints: list[str] | None = None, progress=None, final: str | Path | None = None) -> Path:
+    """Render and label every viewpoint of a scan (or those of `viewpoints`) into `<out>/<scan>.h5`, or into
+    `final` (a part of the scan's file, see merge_parts), atomically."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    final = out / f"{scan.id}.h5"
-    tmp = out / f".{scan.id}.h5.{tmp_tag()}.tmp"
+    final = Path(final) if final is not None else out / f"{scan.id}.h5"
+    tmp = final.with_name(f".{final.name}.{tmp_tag()}.tmp")
     vids = viewpoints if viewpoints is not None else scan.graph.viewpoints
     config = request(scan.id, renderer.scene_digest, renderer.rig, grids, vids, label_maker.method, renderer.mesh,
                      renderer.lights)
@@ -169,6 +175,50 @@ def write_scan(scan, renderer, label_maker, grids: tuple[GridSpec, ...], out: st
     finally:
         if tmp.exists():
             tmp.unlink()
+    return final
+
+
+def part_path(out: str | Path, scan_id: str, k: int, n: int) -> Path:
+    """The file of part k of n of a scan's viewpoints: a temporary of this process (the parent that merges it), so
+    that a run that dies leaves it to the next run's sweep."""
+    return Path(out) / f".{scan_id}.h5.part{k}of{n}.{tmp_tag()}.tmp"
+
+
+def merge_parts(parts: list[Path], final: str | Path, vids: list[str]) -> Path:
+    """One scan's dataset file from the files of its parts (write_scan's, each holding a share of `vids`): every
+    viewpoint's group copied as it is (the same arrays, filters and attributes), in the order of `vids`, under the
+    request of the whole list; written under a temporary name and renamed, then the parts removed. Parts whose
+    requests differ in anything but their viewpoints, or that lack one of `vids`, are a DatasetError."""
+    final = Path(final)
+    tmp = final.with_name(f".{final.name}.{tmp_tag()}.tmp")
+    try:
+        files = [h5py.File(p, "r") for p in parts]
+        try:
+            configs = [json.loads(f.attrs["config"]) for f in files]
+            strip = lambda c: {k: v for k, v in c.items() if k not in ("viewpoints", "viewpoint_ids")}  # noqa: E731
+            if any(strip(c) != strip(configs[0]) for c in configs) or not all(f.attrs.get("complete") for f in files):
+                raise DatasetError(f"{final}: its parts {', '.join(p.name for p in parts)} are not complete files of "
+                                   "one request: render the scan again")
+            where = {v: f for f in files for v in f.keys()}
+            missing = [v for v in vids if v not in where]
+            if missing:
+                raise DatasetError(f"{final}: no part holds viewpoints {missing[:3]} ({len(missing)} in all): render "
+                                   "the scan again")
+            ensure_space(tmp, sum(Path(p).stat().st_size for p in parts) + (1 << 20))
+            with h5py.File(tmp, "w") as f:
+                f.attrs["config"] = json.dumps({**configs[0], **viewpoint_fields(vids)})
+                for v in vids:
+                    where[v].copy(where[v][v], f, name=v)
+                f.attrs["complete"] = True
+        finally:
+            for f in files:
+                f.close()
+        os.replace(tmp, final)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    for p in parts:
+        Path(p).unlink(missing_ok=True)
     return final
 
 
