@@ -246,3 +246,46 @@ def test_a_house_of_many_rooms_lights_the_nearest_ones(tower, scan, tmp_path):
     diff = request_mismatch(tmp_path / "old.h5", request(*args, lights=r.lights))
     assert len(diff) == 1 and diff[0].startswith("lights")
     assert request_mismatch(tmp_path / "old.h5", request(*args)) == []
+
+
+
+def test_the_nearest_rooms_are_lit_in_one_order_whatever_came_before(tower):
+    """The shader sums the point lights in the order they were turned on, and a sum's last bit depends on its order
+    (a scan of 376 viewpoints rendered in two parts differed from one worker's in one pixel by one level): where a
+    viewpoint's set of nearest rooms changes, every light goes off and the chosen ones come on in the scene's
+    order, so the order after any history is the order of a fresh renderer."""
+    from ver_sim.render import MAX_POINT_LIGHTS, CameraRig, Renderer
+
+    _, big = tower
+    r = Renderer(big, CameraRig(headings=2, elevations=(0.0,), width=16, height=12))
+    order = []
+
+    class Recorded:                                    # a light that records the order of its enable calls
+        def __init__(self, light, i):
+            self.light, self.i = light, i
+
+        @property
+        def is_enabled(self):
+            return self.light.is_enabled
+
+        def enable(self):
+            order.append(self.i)
+            self.light.enable()
+
+        def disable(self):
+            self.light.disable()
+
+    real, where = r._point_lights[0]
+    lights = [Recorded(light, i) for i, light in enumerate(real)]
+    r._point_lights[0] = (lights, where)
+    vids = big.graph.viewpoints
+    sets = []
+    for v in (vids[0], vids[-1], vids[len(vids) // 2], vids[-1]):
+        order.clear()
+        r._light_near(big.viewpoint_position(v))
+        on = [i for i, light in enumerate(lights) if light.is_enabled]
+        assert len(on) == MAX_POINT_LIGHTS
+        assert order in ([], on), (order, on)          # no change, or every chosen light again, in the scene's order
+        sets.append((on, bool(order)))
+    assert sets[1][0] != sets[2][0] and all(changed for _, changed in sets[1:])
+    r.close()

@@ -237,15 +237,22 @@ class Renderer:
 
     def _light_near(self, pos: np.ndarray) -> None:
         """Of more than MAX_POINT_LIGHTS point lights, turn on the nearest to `pos` and off the others (svulkan2
-        would drop those past its limit in the scene's order, leaving the last rooms of a big house dark)."""
+        would drop those past its limit in the scene's order, leaving the last rooms of a big house dark). Where the
+        set changes, every light is turned off and the chosen ones on in the scene's order: the shader sums the lights
+        in the order they were turned on, so a viewpoint's pictures do not depend on which viewpoint came before it
+        (to the last bit: a scan rendered in parts by several workers is the scan rendered by one)."""
         for lights, where in self._point_lights:
             if len(lights) <= MAX_POINT_LIGHTS:
                 continue
             on = np.zeros(len(lights), bool)
             on[np.argsort(np.linalg.norm(where - pos, axis=1), kind="stable")[:MAX_POINT_LIGHTS]] = True
+            if [light.is_enabled for light in lights] == on.tolist():
+                continue
+            for light in lights:
+                light.disable()
             for light, want in zip(lights, on):
-                if light.is_enabled != want:
-                    light.enable() if want else light.disable()
+                if want:
+                    light.enable()
 
     def _build(self, ambient: float, cull: bool) -> None:
         import sapien
