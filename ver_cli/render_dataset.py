@@ -264,13 +264,14 @@ def main(argv=None) -> int:
     if not todo:
         return 0
     total = sum(len(v) for _, v in todo)
+    vids_of = dict(todo)
     cuts = split_jobs(todo, args.workers)
     parts = {s: [part_path(out, s, k, cuts[s]) for k in range(cuts[s])] for s, _ in todo if cuts[s] > 1}
     jobs = [(data, s, out, rig, v[k::cuts[s]], args.labels, args.mesh, parts[s][k] if s in parts else None)
             for s, v in todo for k in range(cuts[s])]
     jobs.sort(key=lambda j: -len(j[4]))                 # the longest first: no big job starts last
     for s in parts:
-        print(f"[render_dataset] {s}: {len(dict(todo)[s])} viewpoints in {cuts[s]} parts, merged when all are done")
+        print(f"[render_dataset] {s}: {len(vids_of[s])} viewpoints in {cuts[s]} parts, merged when all are done")
     t0 = time.time()
     signal.signal(signal.SIGTERM, _exit_on_signal)
     try:
@@ -294,7 +295,7 @@ def main(argv=None) -> int:
                     pool.close()               # the workers end by themselves: the pool's exit would SIGTERM
                     pool.join()                # them, and one in its atexit clean-up printed a SystemExit
         for s, files in parts.items():
-            merge_parts(files, out / f"{s}.h5", dict(todo)[s])
+            merge_parts(files, out / f"{s}.h5", vids_of[s])
     except BaseException:
         for files in parts.values():           # this process's parts: never a finished scan's file
             for p in files:

@@ -29,7 +29,7 @@ import numpy as np
 
 from .fusion import VISIBILITY_MAX_CELLS, visibility_levels
 from .geometry import GridSpec
-from .io import ensure_space, tmp_tag
+from .io import atomic_path, ensure_space, tmp_tag
 from .scene.errors import InputError
 
 FORMAT_VERSION = 2     # 2: visibility/<grid> masks
@@ -190,33 +190,28 @@ def merge_parts(parts: list[Path], final: str | Path, vids: list[str]) -> Path:
     request of the whole list; written under a temporary name and renamed, then the parts removed. Parts whose
     requests differ in anything but their viewpoints, or that lack one of `vids`, are a DatasetError."""
     final = Path(final)
-    tmp = final.with_name(f".{final.name}.{tmp_tag()}.tmp")
+    files = [h5py.File(p, "r") for p in parts]
     try:
-        files = [h5py.File(p, "r") for p in parts]
-        try:
-            configs = [json.loads(f.attrs["config"]) for f in files]
-            strip = lambda c: {k: v for k, v in c.items() if k not in ("viewpoints", "viewpoint_ids")}  # noqa: E731
-            if any(strip(c) != strip(configs[0]) for c in configs) or not all(f.attrs.get("complete") for f in files):
-                raise DatasetError(f"{final}: its parts {', '.join(p.name for p in parts)} are not complete files of "
-                                   "one request: render the scan again")
-            where = {v: f for f in files for v in f.keys()}
-            missing = [v for v in vids if v not in where]
-            if missing:
-                raise DatasetError(f"{final}: no part holds viewpoints {missing[:3]} ({len(missing)} in all): render "
-                                   "the scan again")
+        configs = [json.loads(f.attrs["config"]) for f in files]
+        strip = lambda c: {k: v for k, v in c.items() if k not in ("viewpoints", "viewpoint_ids")}  # noqa: E731
+        if any(strip(c) != strip(configs[0]) for c in configs) or not all(f.attrs.get("complete") for f in files):
+            raise DatasetError(f"{final}: its parts {', '.join(p.name for p in parts)} are not complete files of "
+                               "one request: render the scan again")
+        where = {v: f for f in files for v in f.keys()}
+        missing = [v for v in vids if v not in where]
+        if missing:
+            raise DatasetError(f"{final}: no part holds viewpoints {missing[:3]} ({len(missing)} in all): render "
+                               "the scan again")
+        with atomic_path(final) as tmp:
             ensure_space(tmp, sum(Path(p).stat().st_size for p in parts) + (1 << 20))
             with h5py.File(tmp, "w") as f:
                 f.attrs["config"] = json.dumps({**configs[0], **viewpoint_fields(vids)})
                 for v in vids:
                     where[v].copy(where[v][v], f, name=v)
                 f.attrs["complete"] = True
-        finally:
-            for f in files:
-                f.close()
-        os.replace(tmp, final)
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        for f in files:
+            f.close()
     for p in parts:
         Path(p).unlink(missing_ok=True)
     return final
